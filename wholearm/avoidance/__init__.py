@@ -1,0 +1,21 @@
+"""Avoidance parts: the tau_o of (5). One implementation a module, registered by name."""
+
+from __future__ import annotations
+
+from .base import Avoidance, NoAvoidance
+
+REGISTRY: dict[str, type[Avoidance]] = {"none": NoAvoidance}
+
+
+def register(cls: type[Avoidance]) -> type[Avoidance]:
+    """Class decorator: make an avoidance method available under ``cls.name``."""
+    REGISTRY[cls.name] = cls
+    return cls
+
+
+def choices() -> list[str]:
+    """Registered avoidance names."""
+    return sorted(REGISTRY)
+
+
+__all__ = ["Avoidance", "NoAvoidance", "REGISTRY", "register", "choices"]

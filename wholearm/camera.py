@@ -1,0 +1,199 @@
+"""A simulated camera that sees the obstacle as the paper's testbed does.
+
+The image plane is parallel to the workspace (paper Sec. V-B, note 15). Each frame, the
+camera renders a binarized image (white obstacle on black robot and background) by
+casting one ray per pixel against each obstacle sphere, finds each blob's centroid from its
+image moments, and back-projects it to metres on the obstacle plane with its pinhole
+calibration. Between frames the 500 Hz loop holds the last measurement.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .exceptions import ParameterError
+
+
+@dataclass
+class CameraConfig:
+    """Camera parameters.
+
+    Attributes:
+        rate_hz: frame rate [Hz] (the paper's 10 Hz).
+        latency_s: delay from exposure to the measurement reaching the controller [s].
+        noise_px: standard deviation of Gaussian centroid noise [px].
+        dropout: probability that a frame is lost [-].
+        width_px, height_px: image size [px].
+        center: world point on the optical axis, in the workspace plane ``(3,)`` [m].
+        distance: distance from the optical centre to the workspace plane [m].
+        focal_px: focal length [px].
+        seed: random seed for noise and dropouts.
+    """
+
+    rate_hz: float = 10.0
+    latency_s: float = 0.0
+    noise_px: float = 0.0
+    dropout: float = 0.0
+    width_px: int = 640
+    height_px: int = 480
+    center: tuple[float, float, float] = (0.0, -0.25, 0.0)
+    distance: float = 1.5
+    focal_px: float = 1000.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        checks = {
+            "rate_hz": self.rate_hz > 0,
+            "latency_s": self.latency_s >= 0,
+            "noise_px": self.noise_px >= 0,
+            "dropout": 0 <= self.dropout < 1,
+            "width_px": self.width_px >= 8,
+            "height_px": self.height_px >= 8,
+            "distance": self.distance > 0,
+            "focal_px": self.focal_px > 0,
+        }
+        for key, ok in checks.items():
+            val = getattr(self, key)
+            if not (ok and math.isfinite(val)):
+                raise ParameterError(f"camera.{key} has an impossible value: {val}")
+
+    @property
+    def metres_per_px(self) -> float:
+        """Ground sampling distance on the workspace plane [m/px]."""
+        return self.distance / self.focal_px
+
+
+@dataclass
+class Frame:
+    """One processed frame."""
+
+    t_exposure: float  # [s]
+    t_available: float  # [s]
+    centroids: np.ndarray  # (K, 3) [m]; NaN rows for obstacles not seen
+    image: np.ndarray | None = field(default=None, repr=False)
+
+
+class Camera:
+    """Pinhole camera looking along -z at the workspace plane z = center[2]."""
+
+    def __init__(self, config: CameraConfig | None = None):
+        self.config = config or CameraConfig()
+        c = self.config
+        self.cx = (c.width_px - 1) / 2
+        self.cy = (c.height_px - 1) / 2
+        self.eye = np.array(c.center, float) + np.array([0.0, 0.0, c.distance])
+        self.rng = np.random.default_rng(c.seed)
+
+    # -- calibration ----------------------------------------------------------------------
+    def project(self, p: np.ndarray) -> np.ndarray:
+        """Pixel coordinates (u, v) of world point(s) ``p`` (u right = +x, v down = -y)."""
+        p = np.atleast_2d(p)
+        d = p - self.eye
+        depth = -d[:, 2]
+        u = self.cx + self.config.focal_px * d[:, 0] / depth
+        v = self.cy - self.config.focal_px * d[:, 1] / depth
+        return np.column_stack([u, v])
+
+    def back_project(self, uv: np.ndarray, plane_z: float = 0.0) -> np.ndarray:
+        """World point on the plane z = plane_z seen at pixel(s) uv."""
+        uv = np.atleast_2d(uv)
+        f = self.config.focal_px
+        ray = np.column_stack([(uv[:, 0] - self.cx) / f, -(uv[:, 1] - self.cy) / f, -np.ones(len(uv))])
+        s = (plane_z - self.eye[2]) / ray[:, 2]
+        return self.eye + s[:, None] * ray
+
+    # -- imaging --------------------------------------------------------------------------
+    def render(self, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Binarized image ``(H, W)`` bool: True where a pixel's ray hits an obstacle sphere."""
+        c = self.config
+        img = np.zeros((c.height_px, c.width_px), bool)
+        for k in range(len(centers)):
+            img |= self._sphere_mask(centers[k], radii[k], (c.height_px, c.width_px))
+        return img
+
+    def _sphere_mask(self, center, radius, shape) -> np.ndarray:
+        H, W = shape
+        mask = np.zeros(shape, bool)
+        uv = self.project(center)[0]
+        depth = self.eye[2] - center[2]
+        rpx = self.config.focal_px * radius / max(depth - radius, 1e-9) + 2
+        u0, u1 = int(max(0, math.floor(uv[0] - rpx))), int(min(W - 1, math.ceil(uv[0] + rpx)))
+        v0, v1 = int(max(0, math.floor(uv[1] - rpx))), int(min(H - 1, math.ceil(uv[1] + rpx)))
+        if u1 < u0 or v1 < v0:
+            return mask
+        uu, vv = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
+        f = self.config.focal_px
+        dirs = np.stack([(uu - self.cx) / f, -(vv - self.cy) / f, -np.ones_like(uu, float)], -1)
+        dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+        oc = self.eye - center
+        b = dirs @ oc
+        disc = b * b - (oc @ oc - radius * radius)
+        mask[v0 : v1 + 1, u0 : u1 + 1] = disc >= 0
+        return mask
+
+    def measure(self, image: np.ndarray, guesses: np.ndarray, plane_z: np.ndarray) -> np.ndarray:
+        """Centroids ``(K, 3)`` [m] of the white blobs, assigned to the nearest guess.
+
+        With one obstacle the blob is the whole white set. With several, each white pixel
+        goes to the nearest guess (the previous measurement), then moments per group.
+        """
+        K = len(guesses)
+        out = np.full((K, 3), np.nan)
+        vs, us = np.nonzero(image)
+        if len(us) == 0:
+            return out
+        pix = np.column_stack([us, vs]).astype(float)
+        if K == 1:
+            labels = np.zeros(len(us), int)
+        else:
+            g = self.project(guesses)
+            labels = np.argmin(((pix[:, None, :] - g[None]) ** 2).sum(-1), axis=1)
+        for k in range(K):
+            sel = labels == k
+            m00 = np.count_nonzero(sel)
+            if m00 == 0:
+                continue
+            uv = pix[sel].sum(axis=0) / m00  # (m10 / m00, m01 / m00)
+            if self.config.noise_px > 0:
+                uv = uv + self.rng.normal(0.0, self.config.noise_px, 2)
+            out[k] = self.back_project(uv, plane_z[k])[0]
+        return out
+
+    def frame(self, t: float, centers: np.ndarray, radii: np.ndarray, guesses: np.ndarray,
+              keep_image: bool = False) -> Frame | None:
+        """Expose at time t; ``None`` if the frame is dropped."""
+        if self.config.dropout > 0 and self.rng.random() < self.config.dropout:
+            return None
+        img = self.render(centers, radii)
+        cen = self.measure(img, guesses, centers[:, 2])
+        return Frame(t, t + self.config.latency_s, cen, img if keep_image else None)
+
+
+class CameraStream:
+    """Schedules frames at ``rate_hz`` and holds the last measurement that has arrived."""
+
+    def __init__(self, camera: Camera, initial: np.ndarray):
+        self.camera = camera
+        self.period = 1.0 / camera.config.rate_hz
+        self.next_exposure = 0.0
+        self.pending: list[Frame] = []
+        self.held = np.asarray(initial, float).copy()  # (K, 3)
+        self.last_update = -math.inf
+
+    def step(self, t: float, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Advance to time t (seconds) and return the held measurement ``(K, 3)``."""
+        eps = 1e-9
+        while self.next_exposure <= t + eps:
+            fr = self.camera.frame(self.next_exposure, centers, radii, self.held)
+            if fr is not None:
+                self.pending.append(fr)
+            self.next_exposure += self.period
+        while self.pending and self.pending[0].t_available <= t + eps:
+            fr = self.pending.pop(0)
+            seen = np.all(np.isfinite(fr.centroids), axis=1)
+            self.held[seen] = fr.centroids[seen]
+            self.last_update = fr.t_available
+        return self.held.copy()

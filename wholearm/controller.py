@@ -1,0 +1,108 @@
+"""The slave controller (5): Cartesian PID (6)-(8) mapped by J^T, plus tau_o.
+
+The controller is what runs on the testbed's PC: sampled at ``rate_hz`` (500 Hz), it reads
+the master reference and the slave state, computes the torque, saturates it at the effort
+limits, and holds it until the next sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .exceptions import ParameterError
+from .robot import Kinematics
+
+
+def _gain(value, m: int, what: str) -> np.ndarray:
+    g = np.asarray(value, dtype=float)
+    if g.ndim == 0:
+        g = np.full(m, float(g))
+    if g.shape != (m,) or not np.all(np.isfinite(g)) or np.any(g < 0):
+        raise ParameterError(f"controller.{what} must be non-negative, scalar or {m} values")
+    return g
+
+
+@dataclass
+class PIDGains:
+    """Diagonal Cartesian gains of (6), one value per task axis."""
+
+    kp: np.ndarray  # [N/m]
+    kd: np.ndarray  # [N s/m]
+    ki: np.ndarray  # [N/(m s)]
+
+    @classmethod
+    def make(cls, kp, kd, ki, m: int) -> PIDGains:
+        """Gains from scalars or per-axis values, validated."""
+        return cls(_gain(kp, m, "kp"), _gain(kd, m, "kd"), _gain(ki, m, "ki"))
+
+
+@dataclass
+class ControlInput:
+    """What the controller knows at one control instant (shared with tau_o's computation)."""
+
+    t: float  # [s]
+    kin: Kinematics
+    x_ref: np.ndarray  # (m,) [m]   X_m mapped to the slave task space
+    xd_ref: np.ndarray  # (m,) [m/s]
+    q_int: np.ndarray  # (m,) [m s] integral state q_I
+    obstacles: np.ndarray  # (K, 3) [m] measured centres
+    radii: np.ndarray  # (K,) [m]
+
+
+@dataclass
+class ControlOutput:
+    """Torques and PID quantities of one control instant."""
+
+    tau: np.ndarray  # (n,) [N m] applied, after saturation
+    tau_cmd: np.ndarray  # (n,) [N m] before saturation
+    tau_pid: np.ndarray  # (n,) [N m] J^T F_PID
+    force: np.ndarray  # (m,) [N] F_PID of (6)
+    e: np.ndarray  # (m,) [m] e_c of (7)
+    ed: np.ndarray  # (m,) [m/s] e_c' of (8)
+    saturated: np.ndarray  # (n,) bool
+
+
+class CartesianPID:
+    """Cartesian PID (6) with errors (7), (8) and integral state q_I.
+
+    ``F = Kp e + Kd e' + Ki q_I``, ``q_I' = e`` (with conditional-integration anti-windup:
+    q_I is frozen while any joint torque is saturated).
+    """
+
+    def __init__(self, gains: PIDGains, anti_windup: bool = True):
+        self.gains = gains
+        self.anti_windup = anti_windup
+
+    def force(self, e: np.ndarray, ed: np.ndarray, q_int: np.ndarray) -> np.ndarray:
+        """F_PID of (6)."""
+        g = self.gains
+        return g.kp * e + g.kd * ed + g.ki * q_int
+
+
+class SlaveController:
+    """tau_s = sat(J^T F_PID + tau_o), (5), with tau_o from a pluggable avoidance part."""
+
+    def __init__(self, pid: CartesianPID, effort_limit: np.ndarray, avoidance=None):
+        self.pid = pid
+        self.limit = np.asarray(effort_limit, float)
+        self.avoidance = avoidance
+
+    def compute(self, u: ControlInput, tau_o: np.ndarray) -> ControlOutput:
+        """Torque (5) for the input ``u`` and the optimal part ``tau_o``."""
+        kin = u.kin
+        e = u.x_ref - kin.x  # (7)
+        ed = u.xd_ref - kin.xd  # (8)
+        F = self.pid.force(e, ed, u.q_int)  # (6)
+        tau_pid = kin.J.T @ F  # (4)
+        cmd = tau_pid + tau_o  # (5)
+        tau = np.clip(cmd, -self.limit, self.limit)
+        sat = np.abs(cmd) > self.limit
+        return ControlOutput(tau, cmd, tau_pid, F, e, ed, sat)
+
+    def integral_rate(self, out: ControlOutput) -> np.ndarray:
+        """q_I' : the error e, or zero while saturated (anti-windup)."""
+        if self.pid.anti_windup and np.any(out.saturated):
+            return np.zeros_like(out.e)
+        return out.e

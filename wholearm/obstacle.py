@@ -1,0 +1,106 @@
+"""Obstacles: a sphere of given radius on a motion unknown to the controller."""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from .exceptions import ParameterError
+
+
+class Motion(ABC):
+    """Position of an obstacle's centre as a function of time."""
+
+    @abstractmethod
+    def position(self, t: float) -> np.ndarray:
+        """Centre ``(3,)`` [m] at time t [s]."""
+
+    def positions(self, t: np.ndarray) -> np.ndarray:
+        """Centres ``(N, 3)`` [m] at times t."""
+        return np.array([self.position(float(ti)) for ti in np.asarray(t)])
+
+
+class WaypointMotion(Motion):
+    """Time-stamped waypoints ``[[t, x, y(, z)], ...]``, quintic between them, held after the last.
+
+    The obstacle rests at the first waypoint before its time.
+    """
+
+    def __init__(self, waypoints):
+        W = np.asarray(waypoints, dtype=float)
+        if W.ndim != 2 or W.shape[1] not in (3, 4) or len(W) < 1:
+            raise ParameterError("obstacle waypoints must be rows [t, x, y] or [t, x, y, z]")
+        if not np.all(np.isfinite(W)):
+            raise ParameterError("obstacle waypoints must be finite")
+        if np.any(np.diff(W[:, 0]) <= 0):
+            raise ParameterError("obstacle waypoint times must increase")
+        self.t = W[:, 0].copy()
+        self.p = np.zeros((len(W), 3))
+        self.p[:, : W.shape[1] - 1] = W[:, 1:]
+
+    def position(self, t: float) -> np.ndarray:
+        """Quintic (C2, rest-to-rest) interpolation between waypoints."""
+        if t <= self.t[0]:
+            return self.p[0].copy()
+        if t >= self.t[-1]:
+            return self.p[-1].copy()
+        k = int(np.searchsorted(self.t, t, side="right")) - 1
+        s = (t - self.t[k]) / (self.t[k + 1] - self.t[k])
+        s = s**3 * (10 - 15 * s + 6 * s * s)
+        return self.p[k] + s * (self.p[k + 1] - self.p[k])
+
+
+class ConstantVelocity(Motion):
+    """Straight-line motion ``p0 + v (t - t0)`` for t >= t0, at rest at p0 before."""
+
+    def __init__(self, start, velocity, t0: float = 0.0, t1: float = math.inf):
+        self.p0 = _vec3(start, "obstacle start")
+        self.v = _vec3(velocity, "obstacle velocity")
+        self.t0, self.t1 = float(t0), float(t1)
+
+    def position(self, t: float) -> np.ndarray:
+        """Centre at time t."""
+        return self.p0 + self.v * (min(max(t, self.t0), self.t1) - self.t0)
+
+
+class CircularMotion(Motion):
+    """Circle of given radius about a centre in the x-y plane, angular rate omega [rad/s]."""
+
+    def __init__(self, center, radius: float, omega: float, phase: float = 0.0):
+        self.c = _vec3(center, "obstacle circle centre")
+        if not (radius > 0 and math.isfinite(radius) and math.isfinite(omega)):
+            raise ParameterError("circle radius must be positive and omega finite")
+        self.r, self.w, self.phase = float(radius), float(omega), float(phase)
+
+    def position(self, t: float) -> np.ndarray:
+        """Centre at time t."""
+        a = self.w * t + self.phase
+        return self.c + self.r * np.array([math.cos(a), math.sin(a), 0.0])
+
+
+@dataclass
+class Obstacle:
+    """A spherical obstacle: radius [m] and motion (paper note 13: it has a size)."""
+
+    radius: float
+    motion: Motion
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.radius) and self.radius > 0):
+            raise ParameterError(f"obstacle radius must be positive, got {self.radius}")
+
+    def position(self, t: float) -> np.ndarray:
+        """Centre ``(3,)`` at time t."""
+        return self.motion.position(t)
+
+
+def _vec3(v, what: str) -> np.ndarray:
+    a = np.asarray(v, float)
+    if a.shape == (2,):
+        a = np.append(a, 0.0)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ParameterError(f"{what} must be 2 or 3 finite values, got {v!r}")
+    return a

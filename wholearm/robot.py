@@ -1,0 +1,298 @@
+"""The slave robot: a Pinocchio model loaded from URDF, and the kinematics of one instant.
+
+A :class:`Robot` owns the Pinocchio ``Model``/``Data``, the collision geometry, the frames
+the controller needs (the tip X_s and each link's end point X_s,i of (18)) and the task axes.
+:meth:`Robot.kinematics` runs forward kinematics and Jacobians once and returns a
+:class:`Kinematics` snapshot that every consumer of that control step shares.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from .exceptions import InvalidFrame, ModelError, ParameterError
+
+#: Packaged robots: name -> (urdf file, tip frame, link end frames, task axes).
+PACKAGED = {
+    "planar3r": (
+        "planar3r.urdf",
+        "tip",
+        ("link1_end", "link2_end", "link3_end"),
+        (0, 1),
+    ),
+}
+
+#: Defaults for example-robot-data arms: name -> (tip frame, joints to lock).
+ERD_DEFAULTS = {
+    "panda": ("panda_hand_tcp", ("panda_finger_joint1", "panda_finger_joint2")),
+}
+
+
+def urdf_dir() -> Path:
+    """Directory of the packaged URDF files (installed wheel or source checkout)."""
+    installed = resources.files("wholearm") / "urdf"
+    if installed.is_dir():
+        return Path(str(installed))
+    source = Path(__file__).resolve().parent.parent / "urdf"
+    if source.is_dir():
+        return source
+    raise ModelError("packaged URDF directory not found; reinstall wholearm")
+
+
+def robot_choices() -> list[str]:
+    """Names accepted by :func:`load_robot` besides a path."""
+    return sorted(PACKAGED) + ["erd:<name> (example-robot-data)", "<path>.urdf"]
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """Kinematic quantities of one instant, computed once and shared.
+
+    Attributes:
+        q: joint positions ``(n,)`` [rad].
+        v: joint velocities ``(n,)`` [rad/s].
+        x: tip position on the task axes ``(m,)`` [m].
+        xd: tip velocity ``J v`` on the task axes ``(m,)`` [m/s].
+        J: tip Jacobian on the task axes ``(m, n)``.
+        link_ends: end point of each link in the world ``(L, 3)`` [m] (X_s,i of (18)).
+        link_starts: start point (joint origin) of each link ``(L, 3)`` [m].
+    """
+
+    q: np.ndarray
+    v: np.ndarray
+    x: np.ndarray
+    xd: np.ndarray
+    J: np.ndarray
+    link_ends: np.ndarray
+    link_starts: np.ndarray
+
+
+@dataclass
+class Robot:
+    """A fixed-base arm ready for simulation and control.
+
+    Build it with :func:`load_robot`.
+    """
+
+    name: str
+    model: pin.Model
+    collision_model: pin.GeometryModel
+    visual_model: pin.GeometryModel
+    urdf_path: str | None
+    package_dirs: list[str]
+    tip_frame: str
+    link_frames: tuple[str, ...]
+    task_axes: tuple[int, ...]
+    link_width: float = 0.025  # [m] in-plane width used for segment clearances
+    data: pin.Data = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.data = self.model.createData()
+        names = [f.name for f in self.model.frames]
+        for fname in (self.tip_frame, *self.link_frames):
+            if not self.model.existFrame(fname):
+                raise InvalidFrame(fname, names)
+        self.tip_id = self.model.getFrameId(self.tip_frame)
+        self.link_ids = [self.model.getFrameId(f) for f in self.link_frames]
+        # Start of link i: the joint frame that carries it; link i spans joint i .. end i.
+        self.link_joint = [self.model.frames[i].parentJoint for i in self.link_ids]
+        lim = np.asarray(self.model.effortLimit, dtype=float)
+        if not np.all(np.isfinite(lim)) or np.any(lim <= 0):
+            raise ModelError(
+                f"robot '{self.name}': every joint needs a positive finite effort limit, "
+                f"got {lim.tolist()}"
+            )
+
+    # -- sizes and limits ---------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return self.model.nv
+
+    @property
+    def m(self) -> int:
+        """Task dimension."""
+        return len(self.task_axes)
+
+    @property
+    def effort_limit(self) -> np.ndarray:
+        """Joint torque limits ``(n,)`` [N m]."""
+        return np.asarray(self.model.effortLimit, dtype=float).copy()
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower joint limits ``(n,)`` [rad]."""
+        return np.asarray(self.model.lowerPositionLimit, dtype=float).copy()
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper joint limits ``(n,)`` [rad]."""
+        return np.asarray(self.model.upperPositionLimit, dtype=float).copy()
+
+    @property
+    def damping(self) -> np.ndarray:
+        """Viscous friction coefficients F of (1) ``(n,)`` [N m s/rad]."""
+        return np.asarray(self.model.damping, dtype=float).copy()
+
+    @property
+    def reach(self) -> float:
+        """Sum of the link lengths from the base to the tip at q = 0 [m] (upper bound on reach)."""
+        data = self.model.createData()
+        q0 = pin.neutral(self.model)
+        pin.framesForwardKinematics(self.model, data, q0)
+        pts = [data.oMi[1].translation] + [data.oMf[i].translation for i in self.link_ids]
+        return float(sum(np.linalg.norm(b - a) for a, b in zip(pts[:-1], pts[1:], strict=True)))
+
+    # -- kinematics ---------------------------------------------------------------------
+    def kinematics(self, q: np.ndarray, v: np.ndarray) -> Kinematics:
+        """Forward kinematics, frame placements and Jacobians at (q, v): once per step."""
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        ax = list(self.task_axes)
+        J6 = pin.getFrameJacobian(model, data, self.tip_id, pin.LOCAL_WORLD_ALIGNED)
+        J = J6[ax, :]
+        x = data.oMf[self.tip_id].translation[ax].copy()
+        ends = np.array([data.oMf[i].translation for i in self.link_ids])
+        starts = np.array([data.oMi[j].translation for j in self.link_joint])
+        return Kinematics(q=q, v=v, x=x, xd=J @ v, J=J, link_ends=ends, link_starts=starts)
+
+    def tip_position(self, q: np.ndarray) -> np.ndarray:
+        """Tip position on the task axes (2) ``(m,)`` [m]."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self.tip_id].translation[list(self.task_axes)].copy()
+
+    def link_points(self, q: np.ndarray) -> np.ndarray:
+        """Base, then each link's end point, in the world ``(L + 1, 3)`` [m]."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        starts = [self.data.oMi[self.link_joint[0]].translation]
+        return np.array(starts + [self.data.oMf[i].translation for i in self.link_ids])
+
+
+def _as_vector(value, n: int, what: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise ParameterError(f"{what} must be a finite scalar or {n} values, got {value!r}")
+    return arr
+
+
+def load_robot(
+    spec: str = "planar3r",
+    *,
+    gravity=(0.0, -9.81, 0.0),
+    armature=0.0,
+    tip_frame: str | None = None,
+    link_frames: tuple[str, ...] | list[str] | None = None,
+    task_axes: tuple[int, ...] | list[int] | None = None,
+) -> Robot:
+    """Load a slave robot.
+
+    Args:
+        spec: a packaged name (``"planar3r"``), a path to a ``.urdf`` file, or
+            ``"erd:<name>"`` for an example-robot-data robot (``"erd:panda"``).
+        gravity: gravity vector in the world [m/s^2] (paper note 4: not stated by the paper).
+        armature: joint-side rotor inertia, scalar or per joint [kg m^2] (paper note 5).
+        tip_frame: frame whose origin is the end effector X_s.
+        link_frames: frames at the end of each link, X_s,i of (18).
+        task_axes: world axes of the task space (``(0, 1)`` for a planar arm).
+
+    Raises:
+        ModelError: unknown name, missing or malformed URDF, unsupported joints.
+        InvalidFrame: a frame that does not exist.
+    """
+    if not isinstance(spec, str) or not spec:
+        raise ModelError(f"robot model must be a string; choices: {', '.join(robot_choices())}")
+    locked: tuple[str, ...] = ()
+    if spec in PACKAGED:
+        fname, tip0, links0, axes0 = PACKAGED[spec]
+        path = str(urdf_dir() / fname)
+        name = spec
+        model, cmodel, vmodel = _build_from_urdf(path, [str(urdf_dir())])
+        pkg_dirs = [str(urdf_dir())]
+    elif spec.startswith("erd:"):
+        name = spec[4:]
+        try:
+            import example_robot_data as erd
+        except ImportError as exc:  # pragma: no cover - a core dependency
+            raise ModelError("example-robot-data-loaders is not installed") from exc
+        try:
+            wrapper = erd.load(name)
+        except Exception as exc:
+            raise ModelError(f"unknown example-robot-data robot '{name}': {exc}") from None
+        model, cmodel, vmodel = wrapper.model, wrapper.collision_model, wrapper.visual_model
+        path = getattr(wrapper, "urdf", None)
+        pkg_dirs = []
+        tip0, locked = ERD_DEFAULTS.get(name, (model.frames[len(model.frames) - 1].name, ()))
+        links0 = None
+        axes0 = (0, 1, 2)
+    elif spec.endswith(".urdf") or os.path.sep in spec:
+        path = spec
+        if not os.path.isfile(path):
+            raise ModelError(f"URDF file not found: {path}")
+        name = Path(path).stem
+        pkg_dirs = [str(Path(path).resolve().parent)]
+        model, cmodel, vmodel = _build_from_urdf(path, pkg_dirs)
+        tip0 = model.frames[len(model.frames) - 1].name
+        links0 = None
+        axes0 = (0, 1, 2)
+    else:
+        raise ModelError(
+            f"unknown robot '{spec}'; choices: {', '.join(robot_choices())}"
+        )
+    if locked:
+        ids = [model.getJointId(j) for j in locked if model.existJointName(j)]
+        q0 = pin.neutral(model)
+        model, (cmodel, vmodel) = pin.buildReducedModel(model, [cmodel, vmodel], ids, q0)
+    if model.nq != model.nv:
+        raise ModelError(
+            f"robot '{name}' has joints with nq != nv (continuous or free joints); "
+            "only revolute and prismatic joints are supported"
+        )
+    if model.nv < 1:
+        raise ModelError(f"robot '{name}' has no actuated joint")
+    tip = tip_frame or tip0
+    if links0 is None:
+        # End of link j = origin of joint j + 1; the last link ends at the tip.
+        links0 = tuple(model.names[j] for j in range(2, model.njoints)) + (tip,)
+    links = tuple(link_frames) if link_frames else links0
+    axes = tuple(int(a) for a in (task_axes if task_axes is not None else axes0))
+    if not axes or any(a not in (0, 1, 2) for a in axes) or len(set(axes)) != len(axes):
+        raise ParameterError(f"task_axes must be distinct values among 0, 1, 2; got {axes}")
+    g = np.asarray(gravity, dtype=float)
+    if g.shape != (3,) or not np.all(np.isfinite(g)):
+        raise ParameterError(f"gravity must be 3 finite values, got {gravity!r}")
+    model.gravity.linear = g
+    arm = _as_vector(armature, model.nv, "armature")
+    if np.any(arm < 0):
+        raise ParameterError(f"armature must be non-negative, got {armature!r}")
+    model.armature = arm
+    return Robot(
+        name=name,
+        model=model,
+        collision_model=cmodel,
+        visual_model=vmodel,
+        urdf_path=path,
+        package_dirs=pkg_dirs,
+        tip_frame=tip,
+        link_frames=links,
+        task_axes=axes,
+    )
+
+
+def _build_from_urdf(path: str, package_dirs: list[str]):
+    try:
+        model = pin.buildModelFromUrdf(path)
+        cmodel = pin.buildGeomFromUrdf(model, path, pin.COLLISION, package_dirs=package_dirs)
+        vmodel = pin.buildGeomFromUrdf(model, path, pin.VISUAL, package_dirs=package_dirs)
+    except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ModelError(f"cannot load URDF '{path}': {msg}") from None
+    return model, cmodel, vmodel
