@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from .exceptions import ParameterError
 from .robot import Kinematics
@@ -82,12 +83,30 @@ class CartesianPID:
 
 
 class SlaveController:
-    """tau_s = sat(J^T F_PID + tau_o), (5), with tau_o from a pluggable avoidance part."""
+    """tau_s = sat(J^T F_PID + G(q) + tau_o): (5), with an optional gravity feed-forward.
 
-    def __init__(self, pid: CartesianPID, effort_limit: np.ndarray, avoidance=None):
+    ``gravity_compensation=True`` adds the model's G(q) (Pinocchio's generalized gravity),
+    a deviation from (5) documented in the README; with False the torque is (5) exactly.
+    """
+
+    def __init__(self, pid: CartesianPID, effort_limit: np.ndarray,
+                 gravity_compensation: bool = False, robot=None):
         self.pid = pid
         self.limit = np.asarray(effort_limit, float)
-        self.avoidance = avoidance
+        if np.any(self.limit <= 0) or not np.all(np.isfinite(self.limit)):
+            raise ParameterError("effort limits must be positive and finite")
+        self.gravity_compensation = bool(gravity_compensation)
+        if self.gravity_compensation and robot is None:
+            raise ParameterError("gravity compensation needs the robot model")
+        self.robot = robot
+        if robot is not None:
+            self._data = robot.model.createData()
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """G(q) of (1) ``(n,)`` [N m], or zeros when compensation is off."""
+        if not self.gravity_compensation:
+            return np.zeros_like(q)
+        return pin.computeGeneralizedGravity(self.robot.model, self._data, q).copy()
 
     def compute(self, u: ControlInput, tau_o: np.ndarray) -> ControlOutput:
         """Torque (5) for the input ``u`` and the optimal part ``tau_o``."""
@@ -97,6 +116,8 @@ class SlaveController:
         F = self.pid.force(e, ed, u.q_int)  # (6)
         tau_pid = kin.J.T @ F  # (4)
         cmd = tau_pid + tau_o  # (5)
+        if self.gravity_compensation:
+            cmd = cmd + self.gravity(kin.q)
         tau = np.clip(cmd, -self.limit, self.limit)
         sat = np.abs(cmd) > self.limit
         return ControlOutput(tau, cmd, tau_pid, F, e, ed, sat)

@@ -1,0 +1,151 @@
+"""Reproducing the paper: the runs of Sec. VI, their figures and a summary table."""
+
+from __future__ import annotations
+
+import copy
+import json
+from importlib import resources
+from pathlib import Path
+
+from .scenario import build, resolve
+
+#: Claims of the paper checked for every run (metric, test, wording).
+CLAIMS = (
+    ("no collision", lambda m: not m["collided"]),
+    ("tracking rms <= 3 mm", lambda m: m["tracking_rms_m"] is not None
+     and m["tracking_rms_m"] <= 3e-3),
+    ("tracking max <= 15 mm", lambda m: m["tracking_max_m"] is not None
+     and m["tracking_max_m"] <= 15e-3),
+    ("joints inside +-q*", lambda m: m["joints_inside_limits"]),
+    ("torques inside limits", lambda m: m["torques_inside_limits"]),
+    ("finite", lambda m: m["finite"]),
+)
+
+
+def paper_scenario() -> dict:
+    """The packaged paper scenario (raw TOML, unresolved)."""
+    import tomllib
+
+    text = (resources.files("wholearm") / "scenarios" / "paper-meca.toml").read_text("utf-8")
+    return tomllib.loads(text)
+
+
+def paper_runs() -> dict[str, dict]:
+    """The runs of the reproduction: name -> raw scenario."""
+    from .avoidance import REGISTRY
+
+    base = paper_scenario()
+    runs: dict[str, dict] = {}
+    free = copy.deepcopy(base)
+    free.pop("obstacle", None)
+    free["name"] = "no-obstacle"
+    runs["no-obstacle"] = free
+    hit = copy.deepcopy(base)
+    hit["name"] = "obstacle-no-avoidance"
+    runs["obstacle-no-avoidance"] = hit
+    if "gradient-flow" in REGISTRY:
+        printed = copy.deepcopy(base)
+        printed["name"] = "obstacle-paper-parameters"
+        printed["controller"]["avoidance"] = "gradient-flow"
+        printed["controller"]["gradient_flow"] = {"preset": "paper"}
+        runs["obstacle-paper-parameters"] = printed
+        rec = copy.deepcopy(base)
+        rec["name"] = "obstacle-recommended"
+        rec["controller"]["avoidance"] = "gradient-flow"
+        runs["obstacle-recommended"] = rec
+        recfree = copy.deepcopy(free)
+        recfree["name"] = "no-obstacle-recommended"
+        recfree["controller"]["avoidance"] = "gradient-flow"
+        runs["no-obstacle-recommended"] = recfree
+    literal = copy.deepcopy(free)
+    literal["name"] = "no-obstacle-literal-5"
+    literal["controller"]["gravity_compensation"] = False
+    runs["no-obstacle-literal-5"] = literal
+    return runs
+
+
+def summary_table(results: dict[str, dict]) -> str:
+    """Markdown table: runs x metrics, and which of the paper's claims each run meets."""
+    def mm(x):
+        return "-" if x is None else f"{1000 * x:.2f}"
+
+    lines = [
+        "| run | collided | min clearance [mm] | per link [mm] | rms [mm] | max [mm] | "
+        "min joint margin [rad] | max abs tau [N m] | saturated | realtime x | claims met |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, m in results.items():
+        met = [c for c, f in CLAIMS if f(m)]
+        missed = [c for c, f in CLAIMS if not f(m)]
+        claims = "all" if not missed else "misses: " + ", ".join(missed)
+        per = ", ".join(mm(x) for x in m.get("min_clearance_per_link_m", [])) or "-"
+        lines.append(
+            f"| {name} | {m['collided']} | {mm(m.get('min_clearance_m'))} | {per} | "
+            f"{mm(m['tracking_rms_m'])} | {mm(m['tracking_max_m'])} | "
+            f"{m['min_joint_margin_rad']:.3f} | "
+            f"{', '.join(f'{x:.2f}' for x in m['max_abs_torque_nm'])} | "
+            f"{100 * m['saturated_fraction']:.1f}% | {m['realtime_factor']:.1f} | {claims} |"
+        )
+        _ = met
+    return "\n".join(lines) + "\n"
+
+
+def reproduce(out: str | Path, progress: bool | None = None, only: list[str] | None = None,
+              duration: float | None = None) -> dict[str, dict]:
+    """Run the reproduction into ``out``; returns name -> metrics."""
+    from .io import write_run
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, dict] = {}
+    arrays: dict[str, dict] = {}
+    robot = None
+    for name, raw in paper_runs().items():
+        if only and name not in only:
+            continue
+        if duration is not None:
+            raw["duration"] = duration
+        sc = resolve(raw)
+        sim = build(sc)
+        robot = sim.robot
+        res = sim.run(progress=progress, label=f"{name:>26s}")
+        write_run(out / name, sc, res)
+        results[name] = res.metrics
+        arrays[name] = res.arrays
+        (out / "summary.md").write_text(_summary_md(results), encoding="utf-8")
+        if not res.completed:
+            break
+    (out / "metrics.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    try:
+        _figures(robot, arrays, out)
+    except Exception as exc:  # plotting is optional; the numbers are already written
+        (out / "figures-error.txt").write_text(str(exc) + "\n", encoding="utf-8")
+    return results
+
+
+def _summary_md(results: dict[str, dict]) -> str:
+    head = (
+        "# Reproduction of AMCA 2009, Sec. VI\n\n"
+        "Scenario: the master writes \"meca\" for 60 s; an obstacle (radius 20 mm) approaches "
+        "the second link. Clearances are obstacle surface to link surface (coal, link boxes "
+        "25 mm x 9.525 mm); tracking after 2 s.\n\n"
+        "The paper's claims: no collision, small Cartesian errors (here: rms <= 3 mm, "
+        "max <= 15 mm), joints inside +-q*, torques inside their limits.\n\n"
+    )
+    return head + summary_table(results)
+
+
+def _figures(robot, arrays: dict[str, dict], out: Path) -> None:
+    from .plots import fig2_trajectories, fig3_errors, fig4_configurations
+
+    pick = {k: v for k, v in arrays.items() if k in (
+        "no-obstacle", "obstacle-no-avoidance", "obstacle-paper-parameters",
+        "obstacle-recommended")}
+    if not pick or robot is None:
+        return
+    fig2_trajectories({k: v for k, v in pick.items() if k != "obstacle-no-avoidance"}
+                      or pick, out / "fig2_trajectories.png")
+    fig3_errors(pick, out / "fig3_errors.png")
+    four = {k: v for k, v in pick.items() if k in ("no-obstacle", "obstacle-recommended",
+                                                   "obstacle-no-avoidance")}
+    fig4_configurations(robot, four or pick, out / "fig4_configurations.png")
