@@ -18,4 +18,6 @@ def choices() -> list[str]:
     return sorted(REGISTRY)
 
 
+from . import gradient_flow  # noqa: E402,F401  (registers "gradient-flow")
+
 __all__ = ["Avoidance", "NoAvoidance", "REGISTRY", "register", "choices"]

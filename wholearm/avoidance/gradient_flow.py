@@ -1,0 +1,191 @@
+"""The paper's on-line optimal controller: tau_o from the gradient flow (10).
+
+    tau_o' = -gamma grad_{tau_o} I^T                                           (10)
+    grad_{tau_o} I = dI/dxi  d(xi)/d(tau_o) + dI/d(tau_o)                      (11)
+
+with d(xi)/d(tau_o) = S from the sensitivity system (14) of the closed loop (13), and I the
+objective (20) made of the terms in :mod:`wholearm.objective`. The terms here do not
+depend on tau_o directly, so the second part of (11) is zero.
+
+Beyond the printed scheme (paper notes 8, 9; README "Deviations from the paper"):
+
+* ``forgetting``: leak of the sensitivity system, keeps S bounded in the null space.
+* ``tau_o_max``: bound on |tau_o| (fraction of each effort limit); with conditional
+  integration (a component that pushes a saturated joint further is not integrated) it is
+  the anti-windup of the flow: the total torque stays inside the limits by saturation and
+  tau_o cannot wind up behind it.
+* ``tau_o_leak``: ``tau_o' = -gamma grad^T - leak tau_o``. The arm's null space has no
+  stiffness, so (10) acting on it through S is an undamped oscillator (tau_o integrates the
+  gradient, the null-space velocity integrates tau_o); the leak damps it and lets tau_o
+  return to zero when nothing asks for it.
+* ``start_s``: the flow starts after the saturated start-up transient.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..closed_loop import ClosedLoop
+from ..exceptions import ParameterError, ScenarioError
+from ..objective import JointLimitBarrier, ObjectiveContext, ObstacleTerm, TrackingTerm
+from ..sensitivity import SensitivitySystem
+from . import register
+from .base import Avoidance
+
+#: The paper's printed parameters (Sec. VI) with the project's defaults for the rest.
+PAPER = {
+    "gamma": 0.1, "alpha": 0.002, "rho": 0.001, "mu": 0.01, "q_star": 2.618,
+    "distance": "link-ends", "gradient": "paper",
+}
+
+#: The project's recommended preset (see README: how it was chosen and what it achieves).
+RECOMMENDED = {
+    "gamma": 20.0, "alpha": 0.002, "rho": 0.004, "mu": 0.01, "q_star": 2.618,
+    "distance": "whole-arm", "gradient": "full", "tracking_weight": 1.0e4, "tau_o_leak": 5.0,
+}
+
+#: Design parameters the paper does not print: defaults and reasons.
+COMMON = {
+    "tracking_weight": 1.0,   # w of I_c = 1/2 w |e_c|^2 (paper note 10)
+    "forgetting": 2.0,        # [1/s] leak of (14): S bounded in the null space (note 8)
+    "tau_o_max": 1.0,         # fraction of each effort limit: |tau_o| bound (note 9)
+    "tau_o_leak": 2.0,        # [1/s] damping of the flow: without it the null space is an
+                              # undamped oscillator under (10) (README)
+    "start_s": 1.0,           # [s] the flow starts after the saturated start (note 6)
+    "sensitivity": "implicit-euler",  # A-stable for the stiff loop (note 7)
+}
+
+PRESETS = {"paper": PAPER, "recommended": RECOMMENDED}
+_NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgetting",
+            "tau_o_max", "tau_o_leak", "start_s")
+_CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"),
+            "sensitivity": ("implicit-euler", "explicit-euler")}
+
+
+@register
+class GradientFlow(Avoidance):
+    """Gradient flow (10) over the closed-loop sensitivities (11)-(14), minimizing (20)."""
+
+    name = "gradient-flow"
+
+    def __init__(self, n: int, preset: str = "recommended", **options):
+        opts = self.resolve_options({"preset": preset, **options}, "controller.gradient_flow")
+        self.options = opts
+        self.n = n
+        self.gamma = np.broadcast_to(np.asarray(opts["gamma"], float), (n,)).copy()
+        self.tau_o = np.zeros(n)
+        self._diag: dict[str, float] = {}
+
+    @classmethod
+    def resolve_options(cls, table: dict, key: str) -> dict:
+        """Validate a ``[controller.gradient_flow]`` table and fill it from its preset."""
+        valid = {"preset", *_NUMERIC, *_CHOICES}
+        for k in table:
+            if k not in valid:
+                raise ScenarioError(f"{key}.{k}",
+                                    f"unknown key; valid keys: {', '.join(sorted(valid))}")
+        preset = table.get("preset", "recommended")
+        if preset not in PRESETS:
+            raise ScenarioError(f"{key}.preset",
+                                f"unknown preset '{preset}'; choices: {', '.join(PRESETS)}")
+        out = {"preset": preset, **COMMON, **PRESETS[preset]}
+        for k, v in table.items():
+            if k == "preset":
+                continue
+            if k in _CHOICES:
+                if v not in _CHOICES[k]:
+                    raise ScenarioError(f"{key}.{k}", f"unknown value {v!r}; choices: "
+                                        f"{', '.join(_CHOICES[k])}")
+                out[k] = v
+                continue
+            vals = v if isinstance(v, list) else [v]
+            if not vals or any(isinstance(x, bool) or not isinstance(x, int | float)
+                               or not math.isfinite(x) for x in vals):
+                raise ScenarioError(f"{key}.{k}", f"expected a finite number (or list), got {v!r}")
+            if k in ("rho", "q_star") and any(x <= 0 for x in vals):
+                raise ScenarioError(f"{key}.{k}", f"must be positive, got {v!r}")
+            if any(x < 0 for x in vals):
+                raise ScenarioError(f"{key}.{k}", f"must be non-negative, got {v!r}")
+            if k == "tau_o_max" and any(x > 1 for x in vals):
+                raise ScenarioError(f"{key}.{k}", "is a fraction of the effort limit, at most 1")
+            out[k] = [float(x) for x in v] if isinstance(v, list) else float(v)
+        return out
+
+    # -- the loop's interface ------------------------------------------------------------
+    def reset(self, sim) -> None:
+        """Build the closed-loop model, the sensitivity system and the objective."""
+        o = self.options
+        robot, ctl = sim.robot, sim.controller
+        self.robot = robot
+        self.loop = ClosedLoop(robot, ctl.pid.gains, ctl.limit, ctl.gravity_compensation,
+                               ctl.pid.anti_windup)
+        self.sens = SensitivitySystem(self.loop.k, robot.n, o["forgetting"], o["sensitivity"])
+        try:
+            self.track = TrackingTerm(o["tracking_weight"])
+            self.obst = ObstacleTerm(robot, o["alpha"], o["rho"], o["distance"])
+            self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
+        except ParameterError as exc:
+            raise ScenarioError("controller.gradient_flow", str(exc)) from None
+        if o["gradient"] == "paper" and len(robot.link_ids) != robot.n:
+            raise ScenarioError("controller.gradient_flow.gradient",
+                                "'paper' pairs link i with joint i and needs one link per "
+                                "joint; use 'full'")
+        self.tau_max = np.asarray(o["tau_o_max"], float) * ctl.limit
+        self.start_s = o["start_s"]
+        self.leak = o["tau_o_leak"]
+        self.decoupled = o["gradient"] == "paper"
+        self.tau_o = np.zeros(robot.n)
+        self.sens.reset()
+
+    def command(self, u) -> np.ndarray:
+        """The flow's current tau_o."""
+        return self.tau_o
+
+    def gradient(self, ctx: ObjectiveContext, S: np.ndarray):
+        """grad_{tau_o} I (11) ``(n,)`` and the objective's value (20)."""
+        tv = self.track.evaluate(ctx)
+        ov = self.obst.evaluate(ctx)
+        bv = self.barrier.evaluate(ctx)
+        value = tv.value + ov.value + bv.value
+        if not self.decoupled:
+            g = (tv.grad + ov.grad + bv.grad) @ S
+        else:
+            # (21) with alpha_i = mu_i = 0 for i != j: column j keeps link j and joint j.
+            g = tv.grad @ S
+            own = np.zeros((self.n, ctx.k))
+            np.add.at(own, ov.owners, ov.parts)
+            np.add.at(own, bv.owners, bv.parts)
+            g = g + np.einsum("jk,kj->j", own, S)
+        self._diag = {"I": value, "I_track": tv.value, "I_obstacle": ov.value,
+                      "I_barrier": bv.value, "clearance_est": ov.info.get("clearance_min",
+                                                                          math.nan)}
+        return g, value
+
+    def advance(self, u, out, dt: float) -> None:
+        """Integrate (14) and (10) over one control period (implicit / explicit Euler)."""
+        lj = self.loop.jacobians(u.kin, out.e, out.ed, out.force, out.tau, out.tau_cmd)
+        S = self.sens.step(lj.A, lj.B, dt)
+        ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii)
+        g, _ = self.gradient(ctx, S)
+        self._diag["S_norm"] = float(np.abs(S).max())
+        if u.t < self.start_s:
+            return
+        step = -dt * (self.gamma * g + self.leak * self.tau_o)  # (10), with a leak
+        # Conditional integration: do not push a saturated joint further (anti-windup).
+        deeper = out.saturated & (np.sign(step) == np.sign(out.tau_cmd))
+        step[deeper] = 0.0
+        self.tau_o = np.clip(self.tau_o + step, -self.tau_max, self.tau_max)
+        if not np.all(np.isfinite(self.tau_o)):
+            from ..exceptions import SimulationError
+
+            raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
+
+    def diagnostics(self) -> dict[str, float]:
+        """Objective terms and the sensitivity's size at the last step."""
+        d = dict(self._diag)
+        d.setdefault("S_norm", 0.0)
+        for key in ("I", "I_track", "I_obstacle", "I_barrier", "clearance_est"):
+            d.setdefault(key, math.nan)
+        return d
