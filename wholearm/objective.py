@@ -94,9 +94,14 @@ class ObstacleTerm(Term):
     """Obstacle potentials ``sum_i alpha_i / (e_o,i + rho_i)`` of (19)-(20), over all obstacles.
 
     ``distance="link-ends"``: e_o,i of (18), the squared distance from the obstacle centre
-    to the end point of link i. ``distance="whole-arm"``: ``e_o,i = max(c_i, 0)^2`` with c_i
-    the signed distance from the obstacle's surface to link i's collision geometry (coal),
-    whose gradient is ``-n^T J_p(w_i)`` at the link's witness point w_i.
+    to the end point of link i. ``distance="whole-arm"``: ``e_o,i = c_i``, the signed
+    distance [m] from the obstacle's surface to link i's collision geometry (coal), whose
+    gradient is ``-n^T J_p(w_i)`` at the link's witness point w_i. The distance enters
+    linearly, not squared as in (18): with e = c^2 the potential's slope
+    ``-2 alpha c / (c^2 + rho)^2`` vanishes at contact, so the push fades exactly when the
+    obstacle touches the link; with e = c it is largest there (``alpha / rho^2``). Inside
+    the geometry (c < 0) the potential continues linearly with that slope, so it stays
+    finite and keeps pushing out.
     """
 
     def __init__(self, robot: Robot, alpha, rho, distance: str = "link-ends"):
@@ -160,10 +165,8 @@ class ObstacleTerm(Term):
                                 self.res.normal.copy(), self.gmodel.geometryObjects[gid].parentJoint)
                 c, w, nrm, joint = best
                 clear[o, i] = c
-                if c > 0:
-                    Jp = ctx.point_jacobian(joint, w)
-                    e[o, i] = c * c
-                    de[o, i] = -2.0 * c * (nrm @ Jp)
+                e[o, i] = c
+                de[o, i] = -(nrm @ ctx.point_jacobian(joint, w))
         return e, de, clear
 
     def evaluate(self, ctx: ObjectiveContext) -> TermValue:
@@ -172,9 +175,18 @@ class ObstacleTerm(Term):
         if len(ctx.radii) == 0:
             return TermValue(0.0, np.zeros(k), np.zeros((self.L, k)), self.owners)
         e, de, clear = self.distances(ctx)
-        den = e + self.rho[None, :]
-        value = float(np.sum(self.alpha[None, :] / den))
-        coef = -self.alpha[None, :] / den**2  # dI/de (K, L)
+        a, rho = self.alpha[None, :], self.rho[None, :]
+        if self.distance == "whole-arm":
+            # Linear continuation below contact: C1, finite, slope alpha / rho^2.
+            inside = e < 0.0
+            den = np.where(inside, rho, e + rho)
+            pot = np.where(inside, a / rho - a / rho**2 * e, a / den)
+            coef = -a / den**2  # dI/de (K, L)
+        else:
+            den = e + rho
+            pot = a / den
+            coef = -a / den**2
+        value = float(np.sum(pot))
         parts = np.zeros((self.L, k))
         parts[:, :n] = np.einsum("ol,oln->ln", coef, de)
         return TermValue(value, parts.sum(axis=0), parts, self.owners,

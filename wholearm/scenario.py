@@ -102,7 +102,7 @@ ROBOT = ("model", "gravity", "armature", "tip_frame", "link_frames", "task_axes"
 MASTER = ("device", "dk", "l2", "l3", "text", "waypoints", "font", "origin", "height",
           "width", "start", "hold_start", "hold_end", "lift")
 MAPPING = ("scale", "rotation_deg", "offset", "axes")
-OBSTACLE = ("radius", "waypoints", "start", "velocity", "t0", "t1", "center",
+OBSTACLE = ("radius", "motion", "waypoints", "start", "velocity", "t0", "t1", "center",
             "circle_radius", "omega", "phase")
 CAMERA = ("rate_hz", "latency_s", "noise_px", "dropout", "width_px", "height_px", "center",
           "distance", "focal_px")
@@ -311,6 +311,9 @@ def _obstacle(key: str, o) -> dict:
             "(constant); or center + circle_radius + omega (circle)"
         )
     kind = kinds[0]
+    if "motion" in o and o["motion"] != kind:
+        raise ScenarioError(f"{key}.motion", f"is '{o['motion']}' but the keys given describe "
+                            f"'{kind}'; choices: waypoints, constant, circle")
     out["motion"] = kind
     if kind == "waypoints":
         out["waypoints"] = _rows(f"{key}.waypoints", o["waypoints"], (3, 4))
@@ -411,7 +414,7 @@ def build(s: dict):
             plant_substeps=s["simulation"]["plant_substeps"], settle_s=s["settle_s"], q0=q0,
         )
     except ParameterError as exc:
-        raise ScenarioError("master", f"the pen path cannot be followed: {exc}") from None
+        raise ScenarioError("master.origin", f"the master cannot follow the pen path: {exc}") from None
     _check_reach(sim, robot)
     return sim
 

@@ -201,15 +201,19 @@ def writing_path(
     Args:
         text: any text; strokes come from a single-stroke Hershey font.
         duration: total time [s]; the pen rests at ``start`` for ``hold_start`` s, moves to
-            the first stroke, writes, and rests at the end for ``hold_end`` s.
+            the first stroke, writes, and rests at the end for ``hold_end`` s (the holds
+            shrink to at most 25 % and 15 % of a short duration).
         start: master position at t = 0 [m] (the paper's (0.25, -0.26)).
         origin: board position of the text's lower-left corner [m].
         height: height of the text's bounding box [m]; ``width`` (if given) caps its width.
         lift: pen-up height along master z [m].
         ds: spacing of the B-spline control points along each stroke [m].
     """
-    if not (duration > hold_start + hold_end > 0):
-        raise ParameterError("duration must exceed the start and end holds")
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ParameterError(f"duration must be positive, got {duration}")
+    # Short runs (previews, tests) keep the same shape: holds shrink with the duration.
+    hold_start = min(hold_start, 0.25 * duration)
+    hold_end = min(hold_end, 0.15 * duration)
     if not (height > 0 and math.isfinite(height)):
         raise ParameterError(f"master.height must be positive, got {height}")
     strokes = text_strokes(text, font)

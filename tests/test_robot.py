@@ -1,0 +1,111 @@
+"""The slave model: Table I, DK (23), the loader and its errors."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from wholearm.exceptions import InvalidFrame, ModelError, ParameterError
+from wholearm.robot import load_robot, urdf_dir
+
+L = (0.175, 0.130, 0.147)
+
+
+def dk23(q):
+    """The paper's slave direct kinematics (23)."""
+    q1, q2, q3 = q
+    x = L[0] * math.sin(q1) + L[1] * math.sin(q1 + q2) + L[2] * math.sin(q1 + q2 + q3)
+    y = -L[0] * math.cos(q1) - L[1] * math.cos(q1 + q2) - L[2] * math.cos(q1 + q2 + q3)
+    return np.array([x, y])
+
+
+def test_dk_equals_23_on_random_configurations(planar, rng):
+    for _ in range(200):
+        q = rng.uniform(-2.618, 2.618, 3)
+        assert np.max(np.abs(planar.tip_position(q) - dk23(q))) < 1e-12
+
+
+def test_initial_position_and_link_ends(planar):
+    assert np.allclose(planar.tip_position(np.zeros(3)), [0.0, -0.452], atol=1e-15)
+    pts = planar.link_points(np.zeros(3))
+    assert np.allclose(pts[:, 1], [0.0, -0.175, -0.305, -0.452])
+    assert planar.link_frames == ("link1_end", "link2_end", "link3_end")
+    assert abs(planar.reach - 0.452) < 1e-12
+
+
+def test_table_one(planar):
+    m = planar.model
+    masses = [m.inertias[j].mass for j in (1, 2, 3)]
+    assert np.allclose(masses, [0.7, 0.6, 0.12])
+    izz = [m.inertias[j].inertia[2, 2] for j in (1, 2, 3)]
+    assert np.allclose(izz, [16.84e-3, 8.4e-3, 0.25e-3])
+    lc = [-m.inertias[j].lever[1] for j in (1, 2, 3)]
+    assert np.allclose(lc, [0.144, 0.108, 0.060])
+    assert np.allclose(planar.damping, [0.1, 0.1, 0.1])
+    assert np.allclose(planar.effort_limit, [4.0, 3.5, 3.0])
+    assert np.allclose(planar.upper, 2.618) and np.allclose(planar.lower, -2.618)
+    assert np.allclose(m.armature, 1e-3)
+    assert np.allclose(m.gravity.linear, [0, -9.81, 0])
+
+
+def test_collision_geometry_is_the_aluminium_bars(planar):
+    for g, length in zip(planar.collision_model.geometryObjects, L, strict=True):
+        half = g.geometry.halfSide * 2
+        assert np.allclose(sorted(half), sorted([0.025, length, 0.009525]))
+
+
+def test_jacobian_matches_finite_differences(planar, rng):
+    q = rng.uniform(-2, 2, 3)
+    J = planar.kinematics(q, np.zeros(3)).J
+    h = 1e-7
+    fd = np.column_stack([(dk23(q + h * e) - dk23(q - h * e)) / (2 * h) for e in np.eye(3)])
+    assert np.max(np.abs(J - fd)) < 1e-8
+
+
+def test_parameters_gravity_and_armature():
+    r = load_robot("planar3r", gravity=(0, 0, -9.81), armature=[0.0, 1e-3, 2e-3])
+    assert np.allclose(r.model.armature, [0.0, 1e-3, 2e-3])
+    # Gravity normal to the plane: no gravity torque in the plane.
+    assert np.allclose(pin.computeGeneralizedGravity(r.model, r.data, np.ones(3)), 0.0)
+    with pytest.raises(ParameterError):
+        load_robot("planar3r", armature=-1.0)
+    with pytest.raises(ParameterError):
+        load_robot("planar3r", gravity=(0, float("nan"), 0))
+
+
+def test_erd_panda_is_a_spatial_arm(panda):
+    assert panda.n == 7 and panda.m == 3
+    assert panda.tip_frame == "panda_hand_tcp"
+    assert len(panda.link_frames) == 7
+
+
+def test_urdf_path_and_packaged_dir():
+    assert (urdf_dir() / "planar3r.urdf").is_file()
+    r = load_robot(str(urdf_dir() / "planar3r.urdf"))
+    assert r.n == 3
+
+
+def test_unknown_robot_lists_choices():
+    with pytest.raises(ModelError, match="planar3r"):
+        load_robot("nosuchrobot")
+    with pytest.raises(ModelError, match="example-robot-data"):
+        load_robot("erd:nosuchrobot")
+
+
+def test_malformed_urdf(tmp_path: Path):
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'><link name='a'></robot>")
+    with pytest.raises(ModelError, match="cannot load URDF"):
+        load_robot(str(bad))
+    with pytest.raises(ModelError, match="not found"):
+        load_robot(str(tmp_path / "missing.urdf"))
+
+
+def test_unknown_frame_names_valid_frames():
+    with pytest.raises(InvalidFrame) as err:
+        load_robot("planar3r", tip_frame="hand")
+    assert "link3_end" in str(err.value) and "hand" in str(err.value)

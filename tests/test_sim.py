@@ -1,0 +1,100 @@
+"""The 500 Hz PID loop on the paper's scenario: tracking, limits, collisions, run folders."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from wholearm.paper import paper_runs
+from wholearm.scenario import build, resolve
+
+
+@pytest.fixture(scope="module")
+def pid_runs():
+    runs = paper_runs()
+    out = {}
+    for name in ("no-obstacle", "obstacle-no-avoidance"):
+        sc = resolve(runs[name])
+        out[name] = build(sc).run(progress=False)
+    return out
+
+
+def test_pid_tracks_meca_without_obstacle(pid_runs, planar):
+    res = pid_runs["no-obstacle"]
+    m = res.metrics
+    assert m["completed"] and m["finite"]
+    assert m["tracking_rms_m"] < 2e-3
+    assert m["tracking_max_m"] < 10e-3
+    tau = res.arrays["tau"]
+    assert np.all(np.abs(tau) <= planar.effort_limit + 1e-12)
+    q = res.arrays["q"]
+    assert np.all(q < planar.upper) and np.all(q > planar.lower)
+    assert m["control_steps"] == 30001 and abs(m["sim_time_s"] - 60.0) < 1e-9
+    # The start is a saturated transient (paper note 6): the torque hits its limit.
+    assert np.any(res.arrays["saturated"][:250])
+
+
+def test_paper_obstacle_hits_link_two_without_avoidance(pid_runs):
+    m = pid_runs["obstacle-no-avoidance"].metrics
+    assert m["collided"]
+    assert 2 in m["collided_links"]
+    assert m["min_clearance_per_link_m"][1] < 0.0
+    assert m["min_clearance_per_link_m"][0] > 0.0
+
+
+def test_the_loop_is_sampled_at_500_hz(pid_runs):
+    a = pid_runs["no-obstacle"].arrays
+    assert np.allclose(np.diff(a["t"]), 0.002)
+    # Camera at 10 Hz: the measured obstacle changes at most every 50 control steps.
+    a = pid_runs["obstacle-no-avoidance"].arrays
+    changes = np.nonzero(np.any(np.diff(a["obstacle_measured"][:, 0], axis=0) != 0, axis=1))[0]
+    assert np.all(np.diff(changes) % 50 == 0)
+
+
+def test_interrupted_run_keeps_what_it_computed(monkeypatch):
+    sim = build(resolve({"duration": 5.0}))
+    calls = {"n": 0}
+    orig = sim.plant.step
+
+    def step(*args):
+        calls["n"] += 1
+        if calls["n"] == 600:
+            raise KeyboardInterrupt
+        return orig(*args)
+
+    monkeypatch.setattr(sim.plant, "step", step)
+    res = sim.run(progress=False)
+    assert not res.completed and res.error == "interrupted"
+    assert len(res.arrays["t"]) == 600 and res.metrics["control_steps"] == 600
+    assert np.all(np.isfinite(res.arrays["q"]))
+
+
+def test_cli_simulate_writes_a_run_folder(tmp_path):
+    sc = tmp_path / "s.toml"
+    sc.write_text(
+        'name = "short"\nduration = 3.0\n[[obstacle]]\nradius = 0.02\n'
+        "waypoints = [[0.0, -0.25, -0.24], [20.0, -0.02, -0.24]]\n"
+    )
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "-m", "wholearm.cli", "simulate", str(sc), "--out",
+                        str(out)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    z = np.load(out / "run.npz")
+    N = 1501
+    shapes = {"t": (N,), "q": (N, 3), "v": (N, 3), "tau": (N, 3), "tau_o": (N, 3),
+              "x_master": (N, 2), "x_slave": (N, 2), "obstacle_true": (N, 1, 3),
+              "obstacle_measured": (N, 1, 3)}
+    for k, s in shapes.items():
+        assert z[k].shape == s, k
+    m = json.loads((out / "metrics.json").read_text())
+    for k in ("collided", "min_clearance_m", "min_clearance_per_link_m", "tracking_rms_m",
+              "tracking_max_m", "min_joint_margin_rad", "max_abs_torque_nm",
+              "torque_limits_nm", "saturated_fraction", "finite", "sim_time_s",
+              "wall_time_s", "control_steps"):
+        assert k in m, k
+    assert len(m["min_clearance_per_link_m"]) == 3
+    assert (out / "scenario.toml").read_text().count("[controller]") == 1
