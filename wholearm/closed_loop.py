@@ -26,20 +26,42 @@ from .robot import Robot
 def _tensor(H, n: int) -> np.ndarray:
     """Pinocchio 4.1 returns the kinematic Hessian as a C-strided view of column-major data.
 
-    Returns ``T`` with ``T[:, j, l] = d J[:, j] / d q_l`` ``(6, n, n)``.
+    Returns ``T`` with ``T[:, j, l] = d J[:, j] / d q_l`` ``(6, n, n)`` (a view, no copy).
     """
-    return np.asarray(H).ravel(order="C").reshape((6, n, n), order="F")
+    return np.asarray(H).reshape(n, n, 6).transpose(2, 1, 0)
 
 
-def point_hessian(p: np.ndarray, Jw: np.ndarray, Hw: np.ndarray, Jp: np.ndarray) -> np.ndarray:
+#: Levi-Civita symbol: (a x b)_i = EPS[i, j, k] a_j b_k.
+EPS = np.zeros((3, 3, 3))
+EPS[0, 1, 2] = EPS[1, 2, 0] = EPS[2, 0, 1] = 1.0
+EPS[0, 2, 1] = EPS[2, 1, 0] = EPS[1, 0, 2] = -1.0
+
+
+
+
+#: ``skew(w).ravel() = w @ _E2``: the Levi-Civita symbol laid out as (j, i * 3 + k).
+_E2 = EPS.transpose(1, 0, 2).reshape(3, 9)
+
+
+def skew(p) -> np.ndarray:
+    """The matrix ``[p]x`` with ``[p]x b = p x b``."""
+    return (p @ _E2).reshape(3, 3)
+
+
+def point_hessian(p: np.ndarray, Jw: np.ndarray, Hw: np.ndarray, Jp: np.ndarray,
+                  Sp: np.ndarray | None = None) -> np.ndarray:
     """``d J_p[:, j] / d q_l`` ``(3, n, n)`` for the point p fixed on a joint.
 
     ``J_p = J_v - [p]x J_w`` from the WORLD joint Jacobian ``Jw`` (6, n) and Hessian ``Hw``
-    (6, n, n); the chain rule adds ``- J_p[:, l] x J_w[:, j]``.
+    (6, n, n); the chain rule adds ``- J_p[:, l] x J_w[:, j] = [J_w[:, j]]x J_p[:, l]``.
+    ``Sp`` is ``skew(p)`` when the caller has it.
     """
-    Hv, Hw_ = Hw[:3], Hw[3:]
-    T = Hv - np.cross(p, Hw_, axisa=0, axisb=0, axisc=0)
-    T -= np.cross(Jp[:, None, :], Jw[3:, :, None], axisa=0, axisb=0, axisc=0)
+    n = Jw.shape[1]
+    if Sp is None:
+        Sp = skew(p)
+    T = Hw[:3] - (Sp @ Hw[3:].reshape(3, n * n)).reshape(3, n, n)
+    Sk = (Jw[3:].T @ _E2).reshape(n, 3, 3)  # Sk[j] = [J_w[:, j]]x (angular rows only)
+    T += (Sk @ Jp).transpose(1, 0, 2)
     return T
 
 
@@ -71,6 +93,11 @@ class ClosedLoop:
         self.ax = list(robot.task_axes)
         self.tip_joint = robot.model.frames[robot.tip_id].parentJoint
         self.Kp, self.Kd, self.Ki = gains.kp, gains.kd, gains.ki
+        self.rows = robot._rows
+        self._Kp_col = gains.kp[:, None]
+        self._Kd_col = gains.kd[:, None]
+        self._C = np.zeros((n, self.k))
+        self._F_diag = np.diag(self.friction)
         self._A = np.zeros((self.k, self.k))
         self._A[:n, n : 2 * n] = np.eye(n)
         self._B = np.zeros((self.k, n))
@@ -108,42 +135,48 @@ class ClosedLoop:
 
         ``kin`` is the step's :class:`~wholearm.robot.Kinematics` (its Jacobians are in
         ``robot.data``, computed once); ``tau`` is the saturated torque actually applied.
+        The returned arrays are this object's buffers, overwritten by the next call.
         """
-        model, rdata = self.model, self.robot.data
-        n, m = self.n, self.m
-        q, v = kin.q, kin.v
+        model, rdata, data = self.model, self.robot.data, self.data
+        n = self.n
+        q, v, J = kin.q, kin.v, kin.J
         # Kinematic Hessian of the tip point (WORLD, from the step's joint Jacobians).
         pin.computeJointKinematicHessians(model, rdata, q)
         Hw = _tensor(pin.getJointKinematicHessian(model, rdata, self.tip_joint, pin.WORLD), n)
-        Jw = pin.getJointJacobian(model, rdata, self.tip_joint, pin.WORLD)
-        p = rdata.oMf[self.robot.tip_id].translation
-        Jp = Jw[:3] - np.cross(p, Jw[3:], axisa=0, axisb=0, axisc=0)
-        T = point_hessian(p, Jw, Hw, Jp)[self.ax]  # (m, n, n)
-        J = kin.J
-        dJv_dq = np.einsum("ajl,j->al", T, v)  # d(J v)/dq (m, n)
-        dJTF_dq = np.einsum("a,ajl->jl", F, T)  # d(J^T F)/dq at fixed F (n, n)
-        dF_dq = -self.Kp[:, None] * J - self.Kd[:, None] * dJv_dq
-        JT = J.T
-        dcmd_dq = dJTF_dq + JT @ dF_dq
+        # The tip frame's LOCAL_WORLD_ALIGNED Jacobian: rows 0-2 are the point Jacobian J_p,
+        # rows 3-5 the angular Jacobian (the same in WORLD).
+        Jw = kin.J6
+        T = point_hessian(kin.p, Jw, Hw, Jw[:3])[self.rows]
+        dJv_dq = v @ T  # d(J v)/dq (m, n)
+        C = self._C  # d(tau_cmd)/d(xi) (n, k)
+        # d(J^T F)/dq at fixed F, plus J^T dF/dq with dF/dq = -Kp J - Kd d(J v)/dq.
+        C[:, :n] = (F @ T.reshape(self.m, n * n)).reshape(n, n) - J.T @ (
+            self._Kp_col * J + self._Kd_col * dJv_dq)
         if self.gc:
-            dcmd_dq = dcmd_dq + pin.computeGeneralizedGravityDerivatives(model, self.data, q)
-        dcmd_dv = -(JT * self.Kd) @ J
-        dcmd_dqI = JT * self.Ki
-        unsat = np.abs(tau_cmd) <= self.limit
-        D = unsat.astype(float)[:, None]
-        ddq_dq, ddq_dv, Minv = pin.computeABADerivatives(
-            model, self.data, q, v, tau - self.friction * v
-        )
-        Minv = np.asarray(Minv)
+            C[:, :n] += pin.computeGeneralizedGravityDerivatives(model, data, q)
+        JTKd = J.T * self.Kd
+        C[:, n : 2 * n] = -(JTKd @ J)  # d(tau_cmd)/dv = -J^T Kd J
+        C[:, 2 * n :] = J.T * self.Ki
+        unsat = tau == tau_cmd
+        ddq_dq, ddq_dv, Minv = pin.computeABADerivatives(model, data, q, v,
+                                                         tau - self.friction * v)
         A, B = self._A, self._B
-        A[n : 2 * n, :n] = ddq_dq + Minv @ (D * dcmd_dq)
-        A[n : 2 * n, n : 2 * n] = ddq_dv + Minv @ (D * dcmd_dv - np.diag(self.friction))
-        A[n : 2 * n, 2 * n :] = Minv @ (D * dcmd_dqI)
-        integrating = not (self.anti_windup and not np.all(unsat))
+        rows = A[n : 2 * n]
+        if unsat.all():  # the usual case: D = I
+            C[:, n : 2 * n] -= self._F_diag  # friction -F v acts on the torque side
+            rows[:] = Minv @ C
+            B[n : 2 * n] = Minv
+            integrating = True
+        else:
+            Mu = Minv * unsat  # Minv D (a saturated joint passes no derivative)
+            rows[:] = Mu @ C
+            rows[:, n : 2 * n] -= Minv * self.friction
+            B[n : 2 * n] = Mu
+            integrating = not self.anti_windup
+        rows[:, :n] += ddq_dq
+        rows[:, n : 2 * n] += ddq_dv
         A[2 * n :, :n] = -J if integrating else 0.0
-        B[n : 2 * n] = Minv * unsat.astype(float)[None, :]
-        _ = (e, ed, m)
-        return LoopJacobians(A.copy(), B.copy(), unsat, integrating)
+        return LoopJacobians(A, B, unsat, integrating)
 
     def jacobians_at(self, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray,
                      xd_ref: np.ndarray) -> LoopJacobians:

@@ -39,7 +39,7 @@ class PIDGains:
         return cls(_gain(kp, m, "kp"), _gain(kd, m, "kd"), _gain(ki, m, "ki"))
 
 
-@dataclass
+@dataclass(slots=True)
 class ControlInput:
     """What the controller knows at one control instant (shared with tau_o's computation)."""
 
@@ -52,7 +52,7 @@ class ControlInput:
     radii: np.ndarray  # (K,) [m]
 
 
-@dataclass
+@dataclass(slots=True)
 class ControlOutput:
     """Torques and PID quantities of one control instant."""
 
@@ -95,6 +95,7 @@ class SlaveController:
         self.limit = np.asarray(effort_limit, float)
         if np.any(self.limit <= 0) or not np.all(np.isfinite(self.limit)):
             raise ParameterError("effort limits must be positive and finite")
+        self._neg_limit = -self.limit
         self.gravity_compensation = bool(gravity_compensation)
         if self.gravity_compensation and robot is None:
             raise ParameterError("gravity compensation needs the robot model")
@@ -113,13 +114,14 @@ class SlaveController:
         kin = u.kin
         e = u.x_ref - kin.x  # (7)
         ed = u.xd_ref - kin.xd  # (8)
-        F = self.pid.force(e, ed, u.q_int)  # (6)
-        tau_pid = kin.J.T @ F  # (4)
+        g = self.pid.gains
+        F = g.kp * e + g.kd * ed + g.ki * u.q_int  # (6)
+        tau_pid = F @ kin.J  # J^T F, (4)
         cmd = tau_pid + tau_o  # (5)
         if self.gravity_compensation:
-            cmd = cmd + self.gravity(kin.q)
-        tau = np.clip(cmd, -self.limit, self.limit)
-        sat = np.abs(cmd) > self.limit
+            cmd += pin.computeGeneralizedGravity(self.robot.model, self._data, kin.q)
+        tau = np.minimum(np.maximum(cmd, self._neg_limit), self.limit)
+        sat = tau != cmd
         return ControlOutput(tau, cmd, tau_pid, F, e, ed, sat)
 
     def integral_rate(self, out: ControlOutput) -> np.ndarray:

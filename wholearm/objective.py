@@ -37,6 +37,8 @@ class ObjectiveContext:
     The robot's ``data`` must hold this instant's kinematics (``Robot.kinematics``).
     """
 
+    __slots__ = ("robot", "kin", "x_ref", "obstacles", "radii", "n", "m", "k", "_link_end_J")
+
     def __init__(self, robot: Robot, kin: Kinematics, x_ref: np.ndarray,
                  obstacles: np.ndarray, radii: np.ndarray):
         self.robot, self.kin, self.x_ref = robot, kin, x_ref
@@ -116,20 +118,18 @@ class ObstacleTerm(Term):
         self.robot = robot
         self.L = L
         if distance == "whole-arm":
-            self.gmodel = robot.collision_model
-            self.gdata = pin.GeometryData(self.gmodel)
             self.link_geoms = []
             for j in robot.link_joint:
-                ids = [i for i, g in enumerate(self.gmodel.geometryObjects) if g.parentJoint == j]
+                ids = [i for i, g in enumerate(robot.collision_model.geometryObjects)
+                       if g.parentJoint == j]
                 if not ids:
                     raise ParameterError(
                         f"whole-arm distance: no collision geometry on joint "
                         f"'{robot.model.names[j]}'; use distance = 'link-ends'"
                     )
                 self.link_geoms.append(ids)
-            self.req = coal.DistanceRequest()
-            self.req.enable_signed_distance = True
-            self.res = coal.DistanceResult()
+            self._radii: tuple[float, ...] | None = None
+            self._radii_obj = None
         # Joint that owns link i in the decoupled gradient: the link's own joint index.
         self.owners = np.array([robot.model.joints[j].idx_v for j in robot.link_joint])
 
@@ -147,50 +147,105 @@ class ObstacleTerm(Term):
                 de[o] = -2.0 * np.einsum("ia,ian->in", d, Jl)
                 clear[o] = np.sqrt(e[o]) - ctx.radii[o]
             return e, de, clear
-        r = self.robot
-        pin.updateGeometryPlacements(r.model, r.data, self.gmodel, self.gdata)
+        self._ensure_geometry(ctx.radii)
+        r, gd = self.robot, self.gdata
         for o in range(K):
-            sphere = coal.Sphere(float(ctx.radii[o]))
-            tf = coal.Transform3s(np.eye(3), np.asarray(ctx.obstacles[o], float))
-            for i, ids in enumerate(self.link_geoms):
-                best = (np.inf, None, None, None)
-                for gid in ids:
-                    self.res.clear()
-                    M = self.gdata.oMg[gid]
-                    d = coal.distance(self.gmodel.geometryObjects[gid].geometry,
-                                      coal.Transform3s(M.rotation, M.translation), sphere, tf,
-                                      self.req, self.res)
-                    if d < best[0]:
-                        best = (d, self.res.getNearestPoint1().copy(),
-                                self.res.normal.copy(), self.gmodel.geometryObjects[gid].parentJoint)
-                c, w, nrm, joint = best
+            self._obs_objects[o].placement.translation = ctx.obstacles[o]
+        pin.updateGeometryPlacements(r.model, r.data, self.gmodel, gd)
+        pin.computeDistances(self.gmodel, gd)  # every link-obstacle pair, in C++ (coal)
+        results = gd.distanceResults
+        G6 = self._G6
+        for o in range(K):
+            for i, pairs in enumerate(self.pairs[o]):
+                if len(pairs) == 1:
+                    res = results[pairs[0]]
+                else:
+                    pk = min(pairs, key=lambda p: results[p].min_distance)
+                    self._mask_idx[o, i] = self._pair_mask[pk]
+                    res = results[pk]
+                c = res.min_distance
+                wx, wy, wz = res.getNearestPoint1().tolist()  # witness point on the link
+                nx, ny, nz = res.normal.tolist()  # unit normal, link -> obstacle
                 clear[o, i] = c
-                e[o, i] = c
-                de[o, i] = -(nrm @ ctx.point_jacobian(joint, w))
-        return e, de, clear
+                # dc/dq = -n^T J_p(w), J_p = J_v - [w]x J_w, so n^T J_p = [n, w x n] . J
+                G6[o, i] = (-nx, -ny, -nz, wz * ny - wy * nz, wx * nz - wz * nx,
+                            wy * nx - wx * ny)
+        # data.J holds every joint's WORLD Jacobian column; a joint's Jacobian keeps its
+        # supporting columns (the mask).
+        if self._multi:
+            self._mask_K = self._masks[self._mask_idx]
+        de = (G6 @ r.data.J) * self._mask_K
+        return clear, de, clear
+
+    def _ensure_geometry(self, radii: np.ndarray) -> None:
+        """A geometry model with one sphere per obstacle and a pair per link geometry."""
+        if radii is self._radii_obj:
+            return
+        key = tuple(float(x) for x in radii)
+        if key == self._radii:
+            self._radii_obj = radii
+            return
+        gm = self.robot.collision_model.copy()
+        self.obs_ids, self.pairs, self.pair_joint = [], [], []
+        for r in key:
+            sphere = pin.GeometryObject(f"obstacle_{len(self.obs_ids)}", 0, pin.SE3.Identity(),
+                                        coal.Sphere(r))
+            self.obs_ids.append(gm.addGeometryObject(sphere))
+        for oid in self.obs_ids:
+            per_link = []
+            for ids in self.link_geoms:
+                idx = []
+                for gid in ids:
+                    gm.addCollisionPair(pin.CollisionPair(gid, oid))
+                    idx.append(len(self.pair_joint))
+                    self.pair_joint.append(gm.geometryObjects[gid].parentJoint)
+                per_link.append(idx)
+            self.pairs.append(per_link)
+        self.gmodel, self.gdata = gm, pin.GeometryData(gm)
+        for req in self.gdata.distanceRequests:
+            req.enable_signed_distance = True
+        self._R = np.eye(3)
+        self._radii, self._radii_obj = key, radii
+        self._obs_objects = [gm.geometryObjects[i] for i in self.obs_ids]
+        model = self.robot.model
+        # Support mask of each joint: which columns of data.J act on a point of that joint.
+        joints = sorted(set(self.pair_joint))
+        self._masks = np.zeros((len(joints), model.nv))
+        for row, j in enumerate(joints):
+            for s_ in model.supports[j]:
+                if s_ > 0:
+                    jm = model.joints[s_]
+                    self._masks[row, jm.idx_v : jm.idx_v + jm.nv] = 1.0
+        self._pair_mask = [joints.index(j) for j in self.pair_joint]
+        K = len(key)
+        self._G6 = np.zeros((K, self.L, 6))
+        self._mask_idx = np.array([[self._pair_mask[pl[0]] for pl in po] for po in self.pairs],
+                                  dtype=int).reshape(K, self.L)
+        self._mask_K = self._masks[self._mask_idx]
+        self._multi = any(len(pl) > 1 for po in self.pairs for pl in po)
 
     def evaluate(self, ctx: ObjectiveContext) -> TermValue:
         """Value, gradient and per-link parts."""
         n, k = ctx.n, ctx.k
+        parts = np.zeros((self.L, k))
         if len(ctx.radii) == 0:
-            return TermValue(0.0, np.zeros(k), np.zeros((self.L, k)), self.owners)
+            return TermValue(0.0, np.zeros(k), parts, self.owners)
         e, de, clear = self.distances(ctx)
-        a, rho = self.alpha[None, :], self.rho[None, :]
-        if self.distance == "whole-arm":
+        a, rho = self.alpha, self.rho
+        cmin = float(clear.min())
+        if self.distance == "whole-arm" and cmin < 0.0:
             # Linear continuation below contact: C1, finite, slope alpha / rho^2.
             inside = e < 0.0
             den = np.where(inside, rho, e + rho)
             pot = np.where(inside, a / rho - a / rho**2 * e, a / den)
-            coef = -a / den**2  # dI/de (K, L)
         else:
             den = e + rho
             pot = a / den
-            coef = -a / den**2
-        value = float(np.sum(pot))
-        parts = np.zeros((self.L, k))
-        parts[:, :n] = np.einsum("ol,oln->ln", coef, de)
-        return TermValue(value, parts.sum(axis=0), parts, self.owners,
-                         {"clearance_min": float(clear.min())})
+        coef = -a / (den * den)  # dI/de (K, L)
+        parts[:, :n] = (coef[:, :, None] * de).sum(axis=0)
+        grad = np.zeros(k)
+        grad[:n] = coef.ravel() @ de.reshape(-1, n)
+        return TermValue(float(pot.sum()), grad, parts, self.owners, {"clearance_min": cmin})
 
 
 class JointLimitBarrier(Term):
@@ -207,19 +262,30 @@ class JointLimitBarrier(Term):
         if np.any(self.qs <= 0):
             raise ParameterError("q_star must be positive")
         self.owners = np.arange(n)
+        self.qs2 = self.qs**2
+        self._q_in = (1 - 1e-6) * self.qs
+        self._den_min = float(np.min(self.qs2 - self._q_in**2))
+        self._c1 = 2 * self.mu * self.qs
+        self._c2 = 4 * self.mu * self.qs
 
     def evaluate(self, ctx: ObjectiveContext) -> TermValue:
         """Value, gradient and per-joint parts."""
         n, k = ctx.n, ctx.k
-        q = np.clip(ctx.kin.q, -(1 - 1e-6) * self.qs, (1 - 1e-6) * self.qs)
-        den = self.qs**2 - q**2
-        value = float(np.sum(2 * self.mu * self.qs / den))
-        g = 4 * self.mu * self.qs * q / den**2
-        parts = np.zeros((n, k))
-        parts[np.arange(n), np.arange(n)] = g
+        q = ctx.kin.q
+        den = self.qs2 - q * q
+        if den.min() <= self._den_min:  # at or beyond +-q*: evaluate just inside
+            q = np.clip(q, -self._q_in, self._q_in)
+            den = self.qs2 - q * q
+        value = float((self._c1 / den).sum())
         grad = np.zeros(k)
-        grad[:n] = g
-        return TermValue(value, grad, parts, self.owners)
+        grad[:n] = self._c2 * q / (den * den)
+        return TermValue(value, grad, None, self.owners)
+
+    def part_gradients(self, tv: TermValue, n: int) -> np.ndarray:
+        """Per-joint gradients ``(n, k)``: joint i's barrier depends on q_i only."""
+        parts = np.zeros((n, tv.grad.shape[0]))
+        parts[np.arange(n), np.arange(n)] = tv.grad[:n]
+        return parts
 
 
 def _per(value, size: int, what: str) -> np.ndarray:

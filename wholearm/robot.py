@@ -50,7 +50,6 @@ def robot_choices() -> list[str]:
     return sorted(PACKAGED) + ["erd:<name> (example-robot-data)", "<path>.urdf"]
 
 
-@dataclass(frozen=True)
 class Kinematics:
     """Kinematic quantities of one instant, computed once and shared.
 
@@ -60,17 +59,39 @@ class Kinematics:
         x: tip position on the task axes ``(m,)`` [m].
         xd: tip velocity ``J v`` on the task axes ``(m,)`` [m/s].
         J: tip Jacobian on the task axes ``(m, n)``.
-        link_ends: end point of each link in the world ``(L, 3)`` [m] (X_s,i of (18)).
-        link_starts: start point (joint origin) of each link ``(L, 3)`` [m].
+        J6: the tip frame's full Jacobian ``(6, n)`` (LOCAL_WORLD_ALIGNED: rows 0-2 are the
+            tip point's velocity Jacobian, rows 3-5 the angular one).
+        p: tip position in the world ``(3,)`` [m].
+
+    ``link_ends`` (X_s,i of (18), ``(L, 3)`` [m]) and ``link_starts`` (each link's joint
+    origin) are read from the robot's data on first use: valid until the robot's next
+    :meth:`Robot.kinematics` call, that is, within the control step.
     """
 
-    q: np.ndarray
-    v: np.ndarray
-    x: np.ndarray
-    xd: np.ndarray
-    J: np.ndarray
-    link_ends: np.ndarray
-    link_starts: np.ndarray
+    __slots__ = ("q", "v", "x", "xd", "J", "J6", "p", "_robot", "_ends", "_starts")
+
+    def __init__(self, q, v, x, xd, J, robot=None, J6=None, p=None):
+        self.q, self.v, self.x, self.xd, self.J = q, v, x, xd, J
+        self.J6, self.p = J6, p
+        self._robot = robot
+        self._ends = None
+        self._starts = None
+
+    @property
+    def link_ends(self) -> np.ndarray:
+        """End point of each link in the world ``(L, 3)`` [m]."""
+        if self._ends is None:
+            d = self._robot.data
+            self._ends = np.array([d.oMf[i].translation for i in self._robot.link_ids])
+        return self._ends
+
+    @property
+    def link_starts(self) -> np.ndarray:
+        """Start point (joint origin) of each link ``(L, 3)`` [m]."""
+        if self._starts is None:
+            d = self._robot.data
+            self._starts = np.array([d.oMi[j].translation for j in self._robot.link_joint])
+        return self._starts
 
 
 @dataclass
@@ -102,6 +123,9 @@ class Robot:
         self.link_ids = [self.model.getFrameId(f) for f in self.link_frames]
         # Start of link i: the joint frame that carries it; link i spans joint i .. end i.
         self.link_joint = [self.model.frames[i].parentJoint for i in self.link_ids]
+        ax = list(self.task_axes)
+        # Rows of the task axes: a slice when contiguous (a view, no copy) else an index list.
+        self._rows = slice(ax[0], ax[-1] + 1) if ax == list(range(ax[0], ax[-1] + 1)) else ax
         lim = np.asarray(self.model.effortLimit, dtype=float)
         if not np.all(np.isfinite(lim)) or np.any(lim <= 0):
             raise ModelError(
@@ -155,13 +179,10 @@ class Robot:
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
-        ax = list(self.task_axes)
         J6 = pin.getFrameJacobian(model, data, self.tip_id, pin.LOCAL_WORLD_ALIGNED)
-        J = J6[ax, :]
-        x = data.oMf[self.tip_id].translation[ax].copy()
-        ends = np.array([data.oMf[i].translation for i in self.link_ids])
-        starts = np.array([data.oMi[j].translation for j in self.link_joint])
-        return Kinematics(q=q, v=v, x=x, xd=J @ v, J=J, link_ends=ends, link_starts=starts)
+        J = J6[self._rows]
+        p = data.oMf[self.tip_id].translation
+        return Kinematics(q, v, p[self._rows], J @ v, J, self, J6, p)
 
     def tip_position(self, q: np.ndarray) -> np.ndarray:
         """Tip position on the task axes (2) ``(m,)`` [m]."""

@@ -23,6 +23,16 @@ import numpy as np
 
 from .exceptions import ParameterError
 
+try:  # LAPACK's gesv without np.linalg.solve's Python-level checks (3x faster for 8 x 8)
+    from numpy.linalg import _umath_linalg as _ul
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _ul.solve(a, b, signature="dd->d")
+
+    _solve(np.eye(2), np.ones((2, 1)))
+except Exception:  # pragma: no cover - other numpy layouts
+    _solve = np.linalg.solve
+
 
 class SensitivitySystem:
     """Integrates (14) with implicit Euler and a forgetting factor."""
@@ -49,7 +59,8 @@ class SensitivitySystem:
         lam = self.forgetting
         if self.method == "implicit-euler":
             M = (1.0 + dt * lam) * self._I - dt * A
-            self.S = np.linalg.solve(M, self.S + dt * B)
+            # A singular M gives NaN here; the flow's finiteness check stops the run then.
+            self.S = _solve(M, self.S + dt * B)
         else:  # kept for the stability test: it is not stable for the stiff loop
             self.S = self.S + dt * ((A - lam * self._I) @ self.S + B)
         return self.S

@@ -133,6 +133,7 @@ class GradientFlow(Avoidance):
                                 "'paper' pairs link i with joint i and needs one link per "
                                 "joint; use 'full'")
         self.tau_max = np.asarray(o["tau_o_max"], float) * ctl.limit
+        self._neg_tau_max = -self.tau_max
         self.start_s = o["start_s"]
         self.leak = o["tau_o_leak"]
         self.decoupled = o["gradient"] == "paper"
@@ -156,7 +157,7 @@ class GradientFlow(Avoidance):
             g = tv.grad @ S
             own = np.zeros((self.n, ctx.k))
             np.add.at(own, ov.owners, ov.parts)
-            np.add.at(own, bv.owners, bv.parts)
+            own += self.barrier.part_gradients(bv, self.n)
             g = g + np.einsum("jk,kj->j", own, S)
         self._diag = {"I": value, "I_track": tv.value, "I_obstacle": ov.value,
                       "I_barrier": bv.value, "clearance_est": ov.info.get("clearance_min",
@@ -169,15 +170,14 @@ class GradientFlow(Avoidance):
         S = self.sens.step(lj.A, lj.B, dt)
         ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii)
         g, _ = self.gradient(ctx, S)
-        self._diag["S_norm"] = float(np.abs(S).max())
         if u.t < self.start_s:
             return
         step = -dt * (self.gamma * g + self.leak * self.tau_o)  # (10), with a leak
-        # Conditional integration: do not push a saturated joint further (anti-windup).
-        deeper = out.saturated & (np.sign(step) == np.sign(out.tau_cmd))
-        step[deeper] = 0.0
-        self.tau_o = np.clip(self.tau_o + step, -self.tau_max, self.tau_max)
-        if not np.all(np.isfinite(self.tau_o)):
+        if out.saturated.any():
+            # Conditional integration: do not push a saturated joint further (anti-windup).
+            step[out.saturated & (step * out.tau_cmd > 0)] = 0.0
+        self.tau_o = np.minimum(np.maximum(self.tau_o + step, self._neg_tau_max), self.tau_max)
+        if not np.isfinite(self.tau_o).all():
             from ..exceptions import SimulationError
 
             raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
@@ -185,7 +185,7 @@ class GradientFlow(Avoidance):
     def diagnostics(self) -> dict[str, float]:
         """Objective terms and the sensitivity's size at the last step."""
         d = dict(self._diag)
-        d.setdefault("S_norm", 0.0)
+        d["S_norm"] = float(np.abs(self.sens.S).max()) if hasattr(self, "sens") else 0.0
         for key in ("I", "I_track", "I_obstacle", "I_barrier", "clearance_est"):
             d.setdefault(key, math.nan)
         return d

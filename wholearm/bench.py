@@ -1,0 +1,129 @@
+"""``wholearm bench``: the loop's costs, measured side by side in one process.
+
+Every figure is a mean over repeated calls on the paper's scenario. Ratios (speed-up of the
+analytic Jacobians over finite differences, controller step over the bare Pinocchio floor)
+come from the same run, so machine noise largely cancels.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from .paper import paper_runs
+from .scenario import build, resolve
+
+
+def _mean_us(fn, reps: int) -> float:
+    fn()  # warm up
+    best = np.inf
+    for _ in range(3):  # best of three blocks: robust to a busy machine
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / reps)
+    return 1e6 * best
+
+
+def run_bench(quick: bool = False) -> dict:
+    """Measure and return the figures (see the README for each key)."""
+    reps = 200 if quick else 2000
+    raw = paper_runs()["obstacle-recommended"]
+    sim = build(resolve(raw))
+    robot, ctl, av = sim.robot, sim.controller, sim.avoidance
+    model = robot.model
+    av.reset(sim)
+    # A representative state: mid-run of a short PID simulation.
+    pre = build(resolve({**raw, "duration": 12.0}))
+    r0 = pre.run(progress=False)
+    k = len(r0.arrays["t"]) - 1
+    q, v = r0.arrays["q"][k].copy(), r0.arrays["v"][k].copy()
+    q_int = r0.arrays["q_int"][k].copy()
+    x_ref, obs = r0.arrays["x_master"][k].copy(), r0.arrays["obstacle_true"][k].copy()
+    radii = r0.arrays["obstacle_radius"]
+    xd_ref = np.zeros(robot.m)
+    from .controller import ControlInput
+
+    def controller_step():
+        kin = robot.kinematics(q, v)
+        u = ControlInput(0.0, kin, x_ref, xd_ref, q_int, obs, radii)
+        return ctl.compute(u, av.command(u)), u
+
+    out, u = controller_step()
+    u.t = 10.0
+
+    def full_step():
+        o, uu = controller_step()
+        uu.t = 10.0
+        av.advance(uu, o, sim.dt)
+
+    tau = out.tau
+    res = {}
+    res["plant_step_us"] = _mean_us(lambda: sim.plant.step(q, v, tau, sim.dt), reps)
+    res["controller_step_us"] = _mean_us(controller_step, reps)
+    tau_o0 = av.tau_o.copy()
+    res["avoidance_controller_step_us"] = _mean_us(full_step, reps)
+    av.tau_o[:] = tau_o0
+
+    # Analytic A, B against central finite differences on the same state.
+    loop = av.loop
+    xi = np.concatenate([q, v, q_int])
+    to = np.zeros(robot.n)
+    res["jacobians_analytic_us"] = _mean_us(lambda: loop.jacobians_at(xi, to, x_ref, xd_ref),
+                                            reps)
+    res["jacobians_fd_us"] = _mean_us(lambda: loop.jacobians_fd(xi, to, x_ref, xd_ref),
+                                      max(reps // 20, 10))
+    res["jacobians_speedup"] = res["jacobians_fd_us"] / res["jacobians_analytic_us"]
+
+    # The floor: the bare Pinocchio and coal calls one avoiding controller step makes (the
+    # same calls, in the same order, with the same data accessors), and nothing else.
+    data, d2 = robot.data, loop.data
+    dgc = ctl._data
+    tip, tj = robot.tip_id, loop.tip_joint
+    obst = av.obst
+    obst._ensure_geometry(radii)
+    gm, gd = obst.gmodel, obst.gdata
+    R = np.eye(3)
+    npairs = len(gd.distanceResults)
+    LWA, WORLD = pin.LOCAL_WORLD_ALIGNED, pin.WORLD
+
+    def floor():
+        pin.computeJointJacobians(model, data, q)  # kinematics
+        pin.updateFramePlacements(model, data)
+        pin.getFrameJacobian(model, data, tip, LWA)
+        data.oMf[tip].translation
+        pin.computeGeneralizedGravity(model, dgc, q)  # gravity feed-forward
+        pin.computeJointKinematicHessians(model, data, q)  # A, B
+        pin.getJointKinematicHessian(model, data, tj, WORLD)
+        pin.getJointJacobian(model, data, tj, WORLD)
+        data.oMf[tip].translation
+        pin.computeGeneralizedGravityDerivatives(model, d2, q)
+        pin.computeABADerivatives(model, d2, q, v, tau)
+        for o in obst._obs_objects:  # whole-arm distances
+            o.placement = pin.SE3(R, obs[0])
+        pin.updateGeometryPlacements(model, data, gm, gd)
+        pin.computeDistances(gm, gd)
+        results = gd.distanceResults
+        for k in range(npairs):
+            res = results[k]
+            res.min_distance
+            res.getNearestPoint1()
+            res.normal
+        data.J
+
+    res["pinocchio_floor_us"] = _mean_us(floor, reps)
+    res["step_over_floor"] = res["avoidance_controller_step_us"] / res["pinocchio_floor_us"]
+
+    # Whole runs: simulated seconds per wall-clock second.
+    dur = 10.0 if quick else 60.0
+    for key, name in (("realtime_factor", "obstacle-recommended"),
+                      ("realtime_factor_pid_only", "obstacle-no-avoidance")):
+        s = build(resolve({**paper_runs()[name], "duration": dur}))
+        t0 = time.perf_counter()
+        s.run(progress=False)
+        res[key] = dur / (time.perf_counter() - t0)
+    res["realtime_run_s"] = dur
+    res["quick"] = bool(quick)
+    return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.items()}
