@@ -52,10 +52,12 @@ def test_tracking_term(planar, rng):
         assert np.isclose(tv.value, 1.5 * e @ e)
 
 
-@pytest.mark.parametrize("distance", ["link-ends", "whole-arm"])
-def test_obstacle_term(planar, rng, distance):
+@pytest.mark.parametrize(("distance", "form"), [("link-ends", "linear"),
+                                               ("whole-arm", "linear"),
+                                               ("whole-arm", "squared")])
+def test_obstacle_term(planar, rng, distance, form):
     term = ObstacleTerm(planar, alpha=[0.002, 0.003, 0.001], rho=[0.001, 0.002, 0.003],
-                        distance=distance)
+                        distance=distance, whole_arm_form=form)
     n_checked = 0
     while n_checked < 6:
         q = rng.uniform(-1.5, 1.5, 3)

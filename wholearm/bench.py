@@ -81,13 +81,13 @@ def run_bench(quick: bool = False) -> dict:
     # same calls, in the same order, with the same data accessors), and nothing else.
     data, d2 = robot.data, loop.data
     dgc = ctl._data
-    tip, tj = robot.tip_id, loop.tip_joint
+    tip = robot.tip_id
     obst = av.obst
     obst._ensure_geometry(radii)
     gm, gd = obst.gmodel, obst.gdata
     R = np.eye(3)
     npairs = len(gd.distanceResults)
-    LWA, WORLD = pin.LOCAL_WORLD_ALIGNED, pin.WORLD
+    LWA = pin.LOCAL_WORLD_ALIGNED
 
     def floor():
         pin.computeJointJacobians(model, data, q)  # kinematics
@@ -96,9 +96,7 @@ def run_bench(quick: bool = False) -> dict:
         data.oMf[tip].translation
         pin.computeGeneralizedGravity(model, dgc, q)  # gravity feed-forward
         pin.computeJointKinematicHessians(model, data, q)  # A, B
-        pin.getJointKinematicHessian(model, data, tj, WORLD)
-        pin.getJointJacobian(model, data, tj, WORLD)
-        data.oMf[tip].translation
+        pin.getFrameKinematicHessian(model, data, tip, LWA)
         pin.computeGeneralizedGravityDerivatives(model, d2, q)
         pin.computeABADerivatives(model, d2, q, v, tau)
         for o in obst._obs_objects:  # whole-arm distances
@@ -125,5 +123,16 @@ def run_bench(quick: bool = False) -> dict:
         s.run(progress=False)
         res[key] = dur / (time.perf_counter() - t0)
     res["realtime_run_s"] = dur
+
+    # Convergence of the plant integration: halve the RK4 step over the first 10 s of the
+    # paper run (saturated start and writing) and compare the trajectories.
+    traj = []
+    for sub in (4, 8):
+        s = build(resolve({**paper_runs()["obstacle-no-avoidance"], "duration": 10.0,
+                           "simulation": {"plant_substeps": sub}}))
+        traj.append(s.run(progress=False).arrays)
+    res["plant_halving_tip_diff_m"] = float(np.max(np.abs(traj[0]["x_slave"]
+                                                         - traj[1]["x_slave"])))
+    res["plant_halving_joint_diff_rad"] = float(np.max(np.abs(traj[0]["q"] - traj[1]["q"])))
     res["quick"] = bool(quick)
-    return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.items()}
+    return {k: (float(f"{v:.4g}") if isinstance(v, float) else v) for k, v in res.items()}

@@ -6,52 +6,77 @@ Errors from bad input print one line, ``wholearm: error: ...``, and exit with co
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import sys
 from pathlib import Path
 
-from .exceptions import WholearmError
+from .exceptions import ScenarioError, WholearmError
+from .io import to_json
 
 
 def _simulate(args) -> int:
-    from .io import write_run
-    from .scenario import build, load
+    from .io import held_sigint, prepare_out, write_run
+    from .scenario import build, load, resolve
 
     sc = load(args.scenario)
     if args.duration is not None:
-        sc["duration"] = args.duration
+        sc = resolve({**sc, "duration": args.duration})
     sim = build(sc)
-    res = sim.run(progress=args.progress, label=sc["name"])
-    write_run(args.out, sc, res)
+    prepare_out(args.out)  # refuse a bad --out before the run, not after it
+    with held_sigint(first_raises=True):  # Ctrl-C stops the loop; a second one waits
+        res = sim.run(progress=args.progress, label=sc["name"])
+        write_run(args.out, sc, res)
     _print_metrics(res.metrics, args.out)
     if not res.completed:
-        print(f"wholearm: run stopped early ({res.error}); partial results in {args.out}",
-              file=sys.stderr)
-        return 1
+        return _stopped_early(res.error, res.metrics, sc["duration"], args.out)
     return 0
+
+
+def _stopped_early(error: str | None, metrics: dict, duration, out) -> int:
+    """Say on one line that a run stopped early; the exit code (130 when interrupted)."""
+    t = metrics.get("sim_time_s")
+    at = f" at t = {t:.2f} s" if isinstance(t, int | float) else ""
+    at += f" of {duration:g} s" if at and isinstance(duration, int | float) else ""
+    print(f"wholearm: run stopped early ({error}){at}; partial results in {out}",
+          file=sys.stderr)
+    return 130 if error == "interrupted" else 1
 
 
 def _print_metrics(m: dict, out) -> None:
     keys = ("collided", "min_clearance_m", "tracking_rms_m", "tracking_max_m",
             "min_joint_margin_rad", "saturated_fraction", "realtime_factor")
-    print(json.dumps({k: m.get(k) for k in keys}))
+    print(to_json({k: m.get(k) for k in keys}))
     print(f"results in {out}")
 
 
 def _reproduce(args) -> int:
-    from .paper import reproduce
+    from .io import held_sigint, prepare_out
+    from .paper import paper_runs, reproduce
+    from .scenario import resolve
 
-    results = reproduce(args.out, progress=args.progress, only=args.only,
-                        duration=args.duration)
+    runs = paper_runs()
+    for name in args.only or ():
+        if name not in runs:
+            raise ScenarioError("--only", f"unknown run '{name}'; runs: {', '.join(runs)}")
+    for name, raw in runs.items():  # refuse a bad --duration before anything runs
+        if args.duration is not None and (not args.only or name in args.only):
+            resolve({**raw, "duration": args.duration})
+    prepare_out(args.out)
+    with held_sigint(first_raises=True):
+        results = reproduce(args.out, progress=args.progress, only=args.only,
+                            duration=args.duration)
     print((Path(args.out) / "summary.md").read_text(encoding="utf-8"))
-    return 0 if all(m.get("completed", True) for m in results.values()) else 1
+    codes = [_stopped_early(m.get("error"), m, args.duration or runs[name].get("duration"),
+                            Path(args.out) / name)
+             for name, m in results.items() if not m.get("completed", True)]
+    return max(codes, default=0)
 
 
 def _bench(args) -> int:
     from .bench import run_bench
 
     res = run_bench(quick=args.quick)
-    print(json.dumps(res) if args.json else json.dumps(res, indent=2))
+    print(to_json(res) if args.json else to_json(res, indent=2))
     return 0
 
 
@@ -69,9 +94,30 @@ def _replay(args) -> int:
     return viz.replay_cli(args)
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line, ``wholearm: error: ...``."""
+
+    def error(self, message: str):
+        """Print one line naming the help to read and exit with code 2."""
+        msg = " ".join(message.split())
+        self.exit(2, f"wholearm: error: {msg} (see `{self.prog} --help`)\n")
+
+
+def _duration(text: str) -> float:
+    """A ``--duration`` value: a positive, finite number of seconds."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(
+            f"must be a positive, finite number of seconds, got '{text}'")
+    return v
+
+
 def parser() -> argparse.ArgumentParser:
     """The argument parser (also used to document the commands)."""
-    p = argparse.ArgumentParser(prog="wholearm", description=__doc__.splitlines()[0])
+    p = _Parser(prog="wholearm", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     def progress_flags(sp):
@@ -84,14 +130,15 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="run a scenario TOML file")
     s.add_argument("scenario")
     s.add_argument("--out", required=True, help="run folder to write")
-    s.add_argument("--duration", type=float, default=None, help="override the duration [s]")
+    s.add_argument("--duration", type=_duration, default=None, help="override the duration [s]")
     progress_flags(s)
     s.set_defaults(func=_simulate)
 
     r = sub.add_parser("reproduce-paper", help="run the paper's experiment and its figures")
     r.add_argument("--out", default="paper-results")
-    r.add_argument("--only", nargs="*", default=None, help="run names to keep")
-    r.add_argument("--duration", type=float, default=None, help="override the duration [s]")
+    r.add_argument("--only", nargs="+", default=None, metavar="NAME",
+                   help="run names to keep (an unknown name is refused with the list)")
+    r.add_argument("--duration", type=_duration, default=None, help="override the duration [s]")
     progress_flags(r)
     r.set_defaults(func=_reproduce)
 
@@ -130,6 +177,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("wholearm: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:
+        print("wholearm: error: out of memory; shorten the run (--duration)", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file the user named cannot be read or written
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"wholearm: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -6,8 +6,9 @@ State ``xi = [q, q', q_I]`` (k = 2n + m). With the controller (5)-(8)::
     v'   = ABA(q, v, sat(J^T F_PID + G_c(q) + tau_o) - F v)          (12)
     q_I' = e   (0 while saturated, with anti-windup)
 
-A and B are analytic: ``computeABADerivatives`` for the plant, the WORLD-frame kinematic
-Hessian of the tip's joint (``computeJointKinematicHessians``) for the q-dependence of
+A and B are analytic: ``computeABADerivatives`` for the plant, the tip frame's kinematic
+Hessian (``computeJointKinematicHessians``, ``getFrameKinematicHessian`` in
+LOCAL_WORLD_ALIGNED, whose linear rows are d J_p / dq) for the q-dependence of
 J(q)^T F_PID and of J(q) q', ``computeGeneralizedGravityDerivatives`` for the gravity
 feed-forward, and the saturation mask D (a saturated joint passes no derivative).
 """
@@ -24,45 +25,11 @@ from .robot import Robot
 
 
 def _tensor(H, n: int) -> np.ndarray:
-    """Pinocchio 4.1 returns the kinematic Hessian as a C-strided view of column-major data.
+    """Pinocchio 4.1 returns a kinematic Hessian as a C-strided view of column-major data.
 
     Returns ``T`` with ``T[:, j, l] = d J[:, j] / d q_l`` ``(6, n, n)`` (a view, no copy).
     """
     return np.asarray(H).reshape(n, n, 6).transpose(2, 1, 0)
-
-
-#: Levi-Civita symbol: (a x b)_i = EPS[i, j, k] a_j b_k.
-EPS = np.zeros((3, 3, 3))
-EPS[0, 1, 2] = EPS[1, 2, 0] = EPS[2, 0, 1] = 1.0
-EPS[0, 2, 1] = EPS[2, 1, 0] = EPS[1, 0, 2] = -1.0
-
-
-
-
-#: ``skew(w).ravel() = w @ _E2``: the Levi-Civita symbol laid out as (j, i * 3 + k).
-_E2 = EPS.transpose(1, 0, 2).reshape(3, 9)
-
-
-def skew(p) -> np.ndarray:
-    """The matrix ``[p]x`` with ``[p]x b = p x b``."""
-    return (p @ _E2).reshape(3, 3)
-
-
-def point_hessian(p: np.ndarray, Jw: np.ndarray, Hw: np.ndarray, Jp: np.ndarray,
-                  Sp: np.ndarray | None = None) -> np.ndarray:
-    """``d J_p[:, j] / d q_l`` ``(3, n, n)`` for the point p fixed on a joint.
-
-    ``J_p = J_v - [p]x J_w`` from the WORLD joint Jacobian ``Jw`` (6, n) and Hessian ``Hw``
-    (6, n, n); the chain rule adds ``- J_p[:, l] x J_w[:, j] = [J_w[:, j]]x J_p[:, l]``.
-    ``Sp`` is ``skew(p)`` when the caller has it.
-    """
-    n = Jw.shape[1]
-    if Sp is None:
-        Sp = skew(p)
-    T = Hw[:3] - (Sp @ Hw[3:].reshape(3, n * n)).reshape(3, n, n)
-    Sk = (Jw[3:].T @ _E2).reshape(n, 3, 3)  # Sk[j] = [J_w[:, j]]x (angular rows only)
-    T += (Sk @ Jp).transpose(1, 0, 2)
-    return T
 
 
 @dataclass
@@ -140,13 +107,11 @@ class ClosedLoop:
         model, rdata, data = self.model, self.robot.data, self.data
         n = self.n
         q, v, J = kin.q, kin.v, kin.J
-        # Kinematic Hessian of the tip point (WORLD, from the step's joint Jacobians).
+        # d J_p / dq of the tip point: the LOCAL_WORLD_ALIGNED frame kinematic Hessian, whose
+        # linear rows are the derivative of the point Jacobian (from the step's Jacobians).
         pin.computeJointKinematicHessians(model, rdata, q)
-        Hw = _tensor(pin.getJointKinematicHessian(model, rdata, self.tip_joint, pin.WORLD), n)
-        # The tip frame's LOCAL_WORLD_ALIGNED Jacobian: rows 0-2 are the point Jacobian J_p,
-        # rows 3-5 the angular Jacobian (the same in WORLD).
-        Jw = kin.J6
-        T = point_hessian(kin.p, Jw, Hw, Jw[:3])[self.rows]
+        T = _tensor(pin.getFrameKinematicHessian(model, rdata, self.robot.tip_id,
+                                                 pin.LOCAL_WORLD_ALIGNED), n)[self.rows]
         dJv_dq = v @ T  # d(J v)/dq (m, n)
         C = self._C  # d(tau_cmd)/d(xi) (n, k)
         # d(J^T F)/dq at fixed F, plus J^T dF/dq with dF/dq = -Kp J - Kd d(J v)/dq.

@@ -1,14 +1,35 @@
-"""Run folders: scenario.toml, run.npz and metrics.json."""
+"""Run folders: scenario.toml, run.npz and metrics.json.
+
+:func:`write_run` writes a folder (also for a run that stopped early); each file is written
+to a temporary name and renamed, with Ctrl-C held until the three are in place, so a folder
+never holds a half-written file. :func:`read_run` reads one back and refuses a folder that
+is not a run folder, or whose files are corrupt, with a :class:`RunFolderError`.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
+import signal
+import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
 
 from .exceptions import WholearmError
+
+#: The files of a run folder.
+RUN_FILES = ("scenario.toml", "run.npz", "metrics.json")
+
+#: Arrays every run.npz holds, one row per control instant.
+REQUIRED_ARRAYS = ("t", "q", "x_master", "x_slave")
+
+
+class RunFolderError(WholearmError):
+    """A run folder cannot be read or written (missing, corrupt, or not writable)."""
 
 
 def _clean(obj):
@@ -16,27 +37,101 @@ def _clean(obj):
         return {k: _clean(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
-    if isinstance(obj, np.generic):
-        return obj.item()
     return obj
 
 
+def to_json(obj, indent: int | None = None) -> str:
+    """Strict JSON text of ``obj``: a non-finite float becomes ``null``, NumPy values plain."""
+    return json.dumps(_clean(obj), indent=indent, allow_nan=False)
+
+
+@contextlib.contextmanager
+def held_sigint(first_raises: bool = False):
+    """Hold Ctrl-C (SIGINT) inside the block; deliver a held one to the old handler after.
+
+    With ``first_raises`` the first Ctrl-C raises :class:`KeyboardInterrupt` at once (a
+    simulation loop catches it and keeps its samples) and only later ones are held; they are
+    dropped at the end. Outside the main thread the block runs unguarded.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    state = {"raised": False, "held": 0}
+
+    def on_sigint(signum, frame):
+        if first_raises and not state["raised"]:
+            state["raised"] = True
+            raise KeyboardInterrupt
+        state["held"] += 1
+
+    old = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if state["held"] and not first_raises:
+        if callable(old):
+            old(signal.SIGINT, None)
+        elif old != signal.SIG_IGN:
+            raise KeyboardInterrupt
+
+
+def prepare_out(out: str | Path) -> Path:
+    """Create the output folder ``out`` (and parents) and check that it can be written to."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise RunFolderError(f"cannot write to {out}: it is an existing file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise RunFolderError(f"cannot write to {out}: {exc.strerror or exc}") from None
+    return out
+
+
+def _replace(path: Path, write) -> None:
+    """Write ``path`` through a temporary file in its folder, then rename it into place."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
 def write_run(out: str | Path, scenario: dict, result) -> Path:
-    """Write a run folder; returns its path. Works for a run that stopped early."""
+    """Write a run folder; returns its path. Works for a run that stopped early.
+
+    Raises:
+        RunFolderError: ``out`` is an existing file or cannot be written.
+    """
     import tomli_w
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    sc = {k: v for k, v in _clean(scenario).items()}
-    (out / "scenario.toml").write_text(tomli_w.dumps(_drop_none(sc)), encoding="utf-8")
+    out = prepare_out(out)
+    sc = _drop_none(_clean(scenario))
     arrays = dict(result.arrays)
     for k, v in result.diagnostics.items():
         arrays[f"diag_{k}"] = v
-    np.savez_compressed(out / "run.npz", **arrays)
-    (out / "metrics.json").write_text(json.dumps(_clean(result.metrics), indent=2) + "\n",
-                                      encoding="utf-8")
+    texts = {"scenario.toml": tomli_w.dumps(sc),
+             "metrics.json": to_json(result.metrics, indent=2) + "\n"}
+    try:
+        with held_sigint():
+            _replace(out / "run.npz", lambda f: np.savez_compressed(f, **arrays))
+            for name, text in texts.items():
+                _replace(out / name, lambda f, text=text: f.write(text.encode("utf-8")))
+    except OSError as exc:
+        raise RunFolderError(f"cannot write the run folder {out}: {exc.strerror or exc}") \
+            from None
     return out
 
 
@@ -48,16 +143,73 @@ def _drop_none(d):
     return d
 
 
+def is_run_folder(d: str | Path) -> bool:
+    """Whether ``d`` holds the three files of a run folder."""
+    return all((Path(d) / f).is_file() for f in RUN_FILES)
+
+
+def run_folders(d: str | Path) -> list[Path]:
+    """The run folders directly inside ``d`` (a reproduce-paper folder), sorted by name."""
+    d = Path(d)
+    if not d.is_dir():
+        return []
+    return sorted(p for p in d.iterdir() if p.is_dir() and is_run_folder(p))
+
+
 def read_run(run_dir: str | Path) -> tuple[dict, dict[str, np.ndarray], dict]:
-    """Read a run folder: (scenario, arrays, metrics)."""
+    """Read a run folder: (scenario, arrays, metrics).
+
+    Raises:
+        RunFolderError: not a run folder (the message lists the runs of a folder of runs),
+            or a file that is corrupt or lacks what a run holds.
+    """
     import tomllib
 
     d = Path(run_dir)
-    for f in ("scenario.toml", "run.npz", "metrics.json"):
+    if not d.is_dir():
+        raise RunFolderError(f"run folder not found: {d}")
+    for f in RUN_FILES:
         if not (d / f).is_file():
-            raise WholearmError(f"{d} is not a run folder: {f} is missing")
-    scenario = tomllib.loads((d / "scenario.toml").read_text(encoding="utf-8"))
-    with np.load(d / "run.npz") as z:
-        arrays = {k: z[k] for k in z.files}
-    metrics = json.loads((d / "metrics.json").read_text(encoding="utf-8"))
+            inside = run_folders(d)
+            if inside:
+                names = ", ".join(p.name for p in inside)
+                raise RunFolderError(f"{d} is a folder of runs, not a run folder; "
+                                     f"pass one of its runs: {names}")
+            raise RunFolderError(f"{d} is not a run folder: {f} is missing")
+    try:
+        scenario = tomllib.loads((d / "scenario.toml").read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise RunFolderError(f"{d / 'scenario.toml'} is not valid TOML: {exc}") from None
+    arrays = _read_arrays(d / "run.npz")
+    try:
+        metrics = json.loads((d / "metrics.json").read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise RunFolderError(f"{d / 'metrics.json'} is not valid JSON: {exc}") from None
+    if not isinstance(metrics, dict):
+        raise RunFolderError(f"{d / 'metrics.json'} does not hold a JSON object")
     return scenario, arrays, metrics
+
+
+def _read_arrays(path: Path) -> dict[str, np.ndarray]:
+    import zipfile
+
+    if not zipfile.is_zipfile(path):
+        raise RunFolderError(f"{path} is not a .npz archive (not a zip file)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as exc:  # a corrupt archive raises many kinds (zip, zlib, format, EOF)
+        raise RunFolderError(f"{path} is not a readable .npz archive: {exc}") from None
+    missing = [k for k in REQUIRED_ARRAYS if k not in arrays]
+    if missing:
+        raise RunFolderError(f"{path} lacks the arrays {', '.join(missing)}")
+    t = arrays["t"]
+    if t.ndim != 1 or not len(t) or not np.issubdtype(t.dtype, np.number) \
+            or not np.all(np.isfinite(t)):
+        raise RunFolderError(f"{path}: 't' must be a non-empty, finite 1-D time array")
+    for k in REQUIRED_ARRAYS[1:]:
+        a = arrays[k]
+        if a.ndim != 2 or len(a) != len(t) or not np.issubdtype(a.dtype, np.number):
+            raise RunFolderError(f"{path}: '{k}' must be numbers with one row per sample "
+                                 f"({len(t)}), got shape {a.shape}")
+    return arrays

@@ -65,11 +65,18 @@ class ObjectiveContext:
 
 
 class Term(ABC):
-    """One term of (20)."""
+    """One term of (20). Terms here depend on q only, so dI/dxi = [dI/dq, 0, 0]."""
 
     @abstractmethod
+    def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
+        """Value and ``dI/dq`` ``(n,)``: the hot path of the flow."""
+
     def evaluate(self, ctx: ObjectiveContext) -> TermValue:
-        """Value and gradient at the instant ``ctx``."""
+        """Value and gradient with respect to xi ``(k,)`` at the instant ``ctx``."""
+        value, gq = self.value_grad_q(ctx)
+        g = np.zeros(ctx.k)
+        g[: ctx.n] = gq
+        return TermValue(value, g)
 
 
 class TrackingTerm(Term):
@@ -84,12 +91,10 @@ class TrackingTerm(Term):
             raise ParameterError(f"tracking weight must be non-negative, got {weight}")
         self.w = float(weight)
 
-    def evaluate(self, ctx: ObjectiveContext) -> TermValue:
+    def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
         """Value and gradient."""
         e = ctx.x_ref - ctx.kin.x
-        g = np.zeros(ctx.k)
-        g[: ctx.n] = -self.w * (e @ ctx.kin.J)
-        return TermValue(0.5 * self.w * float(e @ e), g)
+        return 0.5 * self.w * float(e @ e), (-self.w * e) @ ctx.kin.J
 
 
 class ObstacleTerm(Term):
@@ -103,10 +108,12 @@ class ObstacleTerm(Term):
     ``-2 alpha c / (c^2 + rho)^2`` vanishes at contact, so the push fades exactly when the
     obstacle touches the link; with e = c it is largest there (``alpha / rho^2``). Inside
     the geometry (c < 0) the potential continues linearly with that slope, so it stays
-    finite and keeps pushing out.
+    finite and keeps pushing out. ``whole_arm_form="squared"`` keeps (18)'s square,
+    ``e = max(c, 0)^2``, for comparison.
     """
 
-    def __init__(self, robot: Robot, alpha, rho, distance: str = "link-ends"):
+    def __init__(self, robot: Robot, alpha, rho, distance: str = "link-ends",
+                 whole_arm_form: str = "linear"):
         L = len(robot.link_ids)
         self.alpha = _per(alpha, L, "alpha")
         self.rho = _per(rho, L, "rho")
@@ -114,9 +121,14 @@ class ObstacleTerm(Term):
             raise ParameterError("rho must be positive (it keeps the potential finite)")
         if distance not in ("link-ends", "whole-arm"):
             raise ParameterError(f"unknown distance '{distance}'; choices: link-ends, whole-arm")
+        if whole_arm_form not in ("linear", "squared"):
+            raise ParameterError(
+                f"unknown whole_arm_form '{whole_arm_form}'; choices: linear, squared")
+        self.squared = whole_arm_form == "squared"
         self.distance = distance
         self.robot = robot
         self.L = L
+        self.last_clearance = float("nan")
         if distance == "whole-arm":
             self.link_geoms = []
             for j in robot.link_joint:
@@ -175,6 +187,9 @@ class ObstacleTerm(Term):
         if self._multi:
             self._mask_K = self._masks[self._mask_idx]
         de = (G6 @ r.data.J) * self._mask_K
+        if self.squared:  # e = max(c, 0)^2, the form of (18), for comparison
+            cp = np.maximum(clear, 0.0)
+            return cp * cp, (2.0 * cp)[:, :, None] * de, clear
         return clear, de, clear
 
     def _ensure_geometry(self, radii: np.ndarray) -> None:
@@ -224,16 +239,12 @@ class ObstacleTerm(Term):
         self._mask_K = self._masks[self._mask_idx]
         self._multi = any(len(pl) > 1 for po in self.pairs for pl in po)
 
-    def evaluate(self, ctx: ObjectiveContext) -> TermValue:
-        """Value, gradient and per-link parts."""
-        n, k = ctx.n, ctx.k
-        parts = np.zeros((self.L, k))
-        if len(ctx.radii) == 0:
-            return TermValue(0.0, np.zeros(k), parts, self.owners)
+    def _potential(self, ctx: ObjectiveContext):
+        """Value, dI/de ``(K, L)``, de/dq ``(K, L, n)`` and the smallest clearance."""
         e, de, clear = self.distances(ctx)
         a, rho = self.alpha, self.rho
         cmin = float(clear.min())
-        if self.distance == "whole-arm" and cmin < 0.0:
+        if self.distance == "whole-arm" and cmin < 0.0 and not self.squared:
             # Linear continuation below contact: C1, finite, slope alpha / rho^2.
             inside = e < 0.0
             den = np.where(inside, rho, e + rho)
@@ -241,11 +252,26 @@ class ObstacleTerm(Term):
         else:
             den = e + rho
             pot = a / den
-        coef = -a / (den * den)  # dI/de (K, L)
+        self.last_clearance = cmin
+        return float(pot.sum()), -a / (den * den), de, cmin
+
+    def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
+        """Value and dI/dq."""
+        if len(ctx.radii) == 0:
+            self.last_clearance = float("nan")
+            return 0.0, np.zeros(ctx.n)
+        value, coef, de, _ = self._potential(ctx)
+        return value, coef.ravel() @ de.reshape(-1, ctx.n)
+
+    def evaluate(self, ctx: ObjectiveContext) -> TermValue:
+        """Value, gradient and per-link parts."""
+        n, k = ctx.n, ctx.k
+        parts = np.zeros((self.L, k))
+        if len(ctx.radii) == 0:
+            return TermValue(0.0, np.zeros(k), parts, self.owners)
+        value, coef, de, cmin = self._potential(ctx)
         parts[:, :n] = (coef[:, :, None] * de).sum(axis=0)
-        grad = np.zeros(k)
-        grad[:n] = coef.ravel() @ de.reshape(-1, n)
-        return TermValue(float(pot.sum()), grad, parts, self.owners, {"clearance_min": cmin})
+        return TermValue(value, parts.sum(axis=0), parts, self.owners, {"clearance_min": cmin})
 
 
 class JointLimitBarrier(Term):
@@ -268,18 +294,20 @@ class JointLimitBarrier(Term):
         self._c1 = 2 * self.mu * self.qs
         self._c2 = 4 * self.mu * self.qs
 
-    def evaluate(self, ctx: ObjectiveContext) -> TermValue:
-        """Value, gradient and per-joint parts."""
-        n, k = ctx.n, ctx.k
+    def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
+        """Value and dI/dq."""
         q = ctx.kin.q
         den = self.qs2 - q * q
         if den.min() <= self._den_min:  # at or beyond +-q*: evaluate just inside
             q = np.clip(q, -self._q_in, self._q_in)
             den = self.qs2 - q * q
-        value = float((self._c1 / den).sum())
-        grad = np.zeros(k)
-        grad[:n] = self._c2 * q / (den * den)
-        return TermValue(value, grad, None, self.owners)
+        return float((self._c1 / den).sum()), self._c2 * q / (den * den)
+
+    def evaluate(self, ctx: ObjectiveContext) -> TermValue:
+        """Value, gradient and per-joint parts (joint i's barrier depends on q_i only)."""
+        tv = super().evaluate(ctx)
+        tv.owners = self.owners
+        return tv
 
     def part_gradients(self, tv: TermValue, n: int) -> np.ndarray:
         """Per-joint gradients ``(n, k)``: joint i's barrier depends on q_i only."""

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .exceptions import WholearmError
+from .exceptions import ScenarioError, WholearmError
+from .io import RunFolderError, is_run_folder, prepare_out, read_run, run_folders
 
 
 def _plt():
@@ -108,21 +109,95 @@ def fig4_configurations(robot, runs: dict[str, dict], path: Path, n_snap: int = 
 
 
 def plot_run(run_dir: str | Path, out: str | Path | None = None) -> list[Path]:
-    """Fig. 2-4 for one run folder (and its sibling runs, if a comparison folder)."""
-    from .io import read_run
+    """Fig. 2-4 for one run folder, or for all the runs of a folder of runs (overlaid).
+
+    A folder written by ``wholearm reproduce-paper`` gets the same figures as that command
+    draws (useful when matplotlib was missing then). The figures go to ``out`` (default: the
+    folder itself); returns their paths.
+
+    Raises:
+        RunFolderError: not a run folder, a corrupt file, or arrays that do not fit the robot.
+        ScenarioError: the run's scenario.toml names an unknown robot or an invalid setting.
+    """
+    _plt()  # refuse at once, before any folder is made, when matplotlib is missing
+    d = Path(run_dir)
+    many = not is_run_folder(d) and bool(run_folders(d))
+    dirs = run_folders(d) if many else [d]
+    runs: dict[str, dict] = {}
+    robot, robot_of = None, None
+    for r in dirs:
+        sc, arrays, _ = read_run(r)
+        spec = _robot_spec(r, sc)
+        if robot is None:
+            robot, robot_of = _load_robot(r, spec), (r, spec)
+        elif spec != robot_of[1]:
+            raise RunFolderError(f"{r} and {robot_of[0]} simulate different robots; plot "
+                                 "them one at a time")
+        _check_arrays(r, arrays, robot)
+        runs[r.name if many else str(sc.get("name", r.name))] = arrays
+    out = prepare_out(out if out else d)
+    names = ("fig2_trajectories.png", "fig3_errors.png", "fig4_configurations.png")
+    if many and set(runs) & set(PAPER_FIGURE_RUNS):
+        from .paper import _figures
+
+        _figures(robot, runs, out)
+    else:
+        fig2_trajectories(runs, out / names[0])
+        fig3_errors(runs, out / names[1])
+        fig4_configurations(robot, runs, out / names[2])
+    return [out / n for n in names]
+
+
+#: The runs the paper's figures show, when present in a folder of runs.
+PAPER_FIGURE_RUNS = ("no-obstacle", "obstacle-no-avoidance", "obstacle-paper-parameters",
+                     "obstacle-recommended")
+
+
+def _robot_spec(run: Path, sc: dict) -> dict:
+    """The run's robot table, validated against the scenario schema."""
+    from .scenario import resolve
+
+    robot = sc.get("robot")
+    if not isinstance(robot, dict):
+        raise _in_file(run, "robot", "missing; a run's scenario names its robot")
+    try:
+        return resolve({"robot": robot})["robot"]
+    except ScenarioError as exc:
+        raise _in_file(run, exc.key, str(exc).removeprefix(f"{exc.key}: ")) from None
+
+
+def _in_file(run: Path, key: str, message: str) -> ScenarioError:
+    """A ScenarioError for ``key`` of the run's scenario.toml; the message names the file."""
+    err = ScenarioError("", f"{run / 'scenario.toml'}: {key}: {message}")
+    err.key = key
+    return err
+
+
+def _load_robot(run: Path, r: dict):
     from .robot import load_robot
 
-    d = Path(run_dir)
-    sc, arrays, _ = read_run(d)
-    r = sc["robot"]
-    robot = load_robot(r["model"], gravity=r["gravity"], armature=r["armature"],
-                       tip_frame=r.get("tip_frame"), link_frames=r.get("link_frames"),
-                       task_axes=r.get("task_axes"))
-    out = Path(out) if out else d
-    out.mkdir(parents=True, exist_ok=True)
-    runs = {sc.get("name", d.name): arrays}
-    return [
-        fig2_trajectories(runs, out / "fig2_trajectories.png"),
-        fig3_errors(runs, out / "fig3_errors.png"),
-        fig4_configurations(robot, runs, out / "fig4_configurations.png"),
-    ]
+    try:
+        return load_robot(r["model"], gravity=r["gravity"], armature=r["armature"],
+                          tip_frame=r.get("tip_frame"), link_frames=r.get("link_frames"),
+                          task_axes=r.get("task_axes"))
+    except WholearmError as exc:
+        raise _in_file(run, "robot", str(exc)) from None
+
+
+def _check_arrays(run: Path, a: dict, robot) -> None:
+    """Refuse arrays that do not belong to ``robot`` (before matplotlib or Pinocchio fail)."""
+    npz = run / "run.npz"
+    if a["q"].shape[1] != robot.n:
+        raise RunFolderError(f"{npz}: 'q' has {a['q'].shape[1]} columns but the robot "
+                             f"'{robot.name}' has {robot.n} joints")
+    for k in ("x_master", "x_slave"):
+        if a[k].shape[1] != robot.m:
+            raise RunFolderError(f"{npz}: '{k}' has {a[k].shape[1]} columns but the task "
+                                 f"space has {robot.m} axes")
+    n = len(a["t"])
+    a.setdefault("obstacle_radius", np.zeros(0))
+    a.setdefault("obstacle_true", np.zeros((n, a["obstacle_radius"].size, 3)))
+    ob, rad = a["obstacle_true"], a["obstacle_radius"]
+    if rad.ndim != 1 or ob.shape != (n, rad.size, 3):
+        raise RunFolderError(f"{npz}: 'obstacle_true' {ob.shape} does not fit {n} samples of "
+                             f"{rad.size} obstacles")

@@ -55,13 +55,15 @@ COMMON = {
                               # undamped oscillator under (10) (README)
     "start_s": 1.0,           # [s] the flow starts after the saturated start (note 6)
     "sensitivity": "implicit-euler",  # A-stable for the stiff loop (note 7)
+    "whole_arm_form": "linear",  # e_o = c (README: the square's slope vanishes at contact)
 }
 
 PRESETS = {"paper": PAPER, "recommended": RECOMMENDED}
 _NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgetting",
             "tau_o_max", "tau_o_leak", "start_s")
 _CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"),
-            "sensitivity": ("implicit-euler", "explicit-euler")}
+            "sensitivity": ("implicit-euler", "explicit-euler"),
+            "whole_arm_form": ("linear", "squared")}
 
 
 @register
@@ -76,7 +78,7 @@ class GradientFlow(Avoidance):
         self.n = n
         self.gamma = np.broadcast_to(np.asarray(opts["gamma"], float), (n,)).copy()
         self.tau_o = np.zeros(n)
-        self._diag: dict[str, float] = {}
+        self._last = (math.nan, math.nan, math.nan, math.nan)
 
     @classmethod
     def resolve_options(cls, table: dict, key: str) -> dict:
@@ -124,7 +126,8 @@ class GradientFlow(Avoidance):
         self.sens = SensitivitySystem(self.loop.k, robot.n, o["forgetting"], o["sensitivity"])
         try:
             self.track = TrackingTerm(o["tracking_weight"])
-            self.obst = ObstacleTerm(robot, o["alpha"], o["rho"], o["distance"])
+            self.obst = ObstacleTerm(robot, o["alpha"], o["rho"], o["distance"],
+                                     o["whole_arm_form"])
             self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
         except ParameterError as exc:
             raise ScenarioError("controller.gradient_flow", str(exc)) from None
@@ -146,22 +149,21 @@ class GradientFlow(Avoidance):
 
     def gradient(self, ctx: ObjectiveContext, S: np.ndarray):
         """grad_{tau_o} I (11) ``(n,)`` and the objective's value (20)."""
-        tv = self.track.evaluate(ctx)
-        ov = self.obst.evaluate(ctx)
-        bv = self.barrier.evaluate(ctx)
-        value = tv.value + ov.value + bv.value
+        n = self.n
+        vt, gt = self.track.value_grad_q(ctx)
+        vo, go = self.obst.value_grad_q(ctx)
+        vb, gb = self.barrier.value_grad_q(ctx)
+        Sq = S[:n]  # the terms depend on q only: dI/dxi S = dI/dq S_q
         if not self.decoupled:
-            g = (tv.grad + ov.grad + bv.grad) @ S
+            g = (gt + go + gb) @ Sq
         else:
             # (21) with alpha_i = mu_i = 0 for i != j: column j keeps link j and joint j.
-            g = tv.grad @ S
-            own = np.zeros((self.n, ctx.k))
+            ov = self.obst.evaluate(ctx)
+            own = np.zeros((n, ctx.k))
             np.add.at(own, ov.owners, ov.parts)
-            own += self.barrier.part_gradients(bv, self.n)
-            g = g + np.einsum("jk,kj->j", own, S)
-        self._diag = {"I": value, "I_track": tv.value, "I_obstacle": ov.value,
-                      "I_barrier": bv.value, "clearance_est": ov.info.get("clearance_min",
-                                                                          math.nan)}
+            g = gt @ Sq + np.einsum("jq,qj->j", own[:, :n], Sq) + gb * np.diag(Sq)
+        value = vt + vo + vb
+        self._last = (value, vt, vo, vb)
         return g, value
 
     def advance(self, u, out, dt: float) -> None:
@@ -184,8 +186,7 @@ class GradientFlow(Avoidance):
 
     def diagnostics(self) -> dict[str, float]:
         """Objective terms and the sensitivity's size at the last step."""
-        d = dict(self._diag)
-        d["S_norm"] = float(np.abs(self.sens.S).max()) if hasattr(self, "sens") else 0.0
-        for key in ("I", "I_track", "I_obstacle", "I_barrier", "clearance_est"):
-            d.setdefault(key, math.nan)
-        return d
+        value, vt, vo, vb = self._last
+        return {"I": value, "I_track": vt, "I_obstacle": vo, "I_barrier": vb,
+                "clearance_est": self.obst.last_clearance if hasattr(self, "obst") else math.nan,
+                "S_norm": float(np.abs(self.sens.S).max()) if hasattr(self, "sens") else 0.0}
