@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from . import _fast
 from .controller import PIDGains
 from .robot import Robot
 
@@ -65,6 +66,7 @@ class ClosedLoop:
         self._Kd_col = gains.kd[:, None]
         self._C = np.zeros((n, self.k))
         self._F_diag = np.diag(self.friction)
+        self._zero_nn = np.zeros((n, n))
         self._A = np.zeros((self.k, self.k))
         self._A[:n, n : 2 * n] = np.eye(n)
         self._B = np.zeros((self.k, n))
@@ -112,20 +114,25 @@ class ClosedLoop:
         pin.computeJointKinematicHessians(model, rdata, q)
         T = _tensor(pin.getFrameKinematicHessian(model, rdata, self.robot.tip_id,
                                                  pin.LOCAL_WORLD_ALIGNED), n)[self.rows]
-        dJv_dq = v @ T  # d(J v)/dq (m, n)
-        C = self._C  # d(tau_cmd)/d(xi) (n, k)
-        # d(J^T F)/dq at fixed F, plus J^T dF/dq with dF/dq = -Kp J - Kd d(J v)/dq.
-        C[:, :n] = (F @ T.reshape(self.m, n * n)).reshape(n, n) - J.T @ (
-            self._Kp_col * J + self._Kd_col * dJv_dq)
-        if self.gc:
-            C[:, :n] += pin.computeGeneralizedGravityDerivatives(model, data, q)
-        JTKd = J.T * self.Kd
-        C[:, n : 2 * n] = -(JTKd @ J)  # d(tau_cmd)/dv = -J^T Kd J
-        C[:, 2 * n :] = J.T * self.Ki
+        dG = (pin.computeGeneralizedGravityDerivatives(model, data, q) if self.gc
+              else self._zero_nn)
         unsat = tau == tau_cmd
         ddq_dq, ddq_dv, Minv = pin.computeABADerivatives(model, data, q, v,
                                                          tau - self.friction * v)
         A, B = self._A, self._B
+        if _fast.enabled:  # the same arithmetic, compiled (wholearm._fast)
+            integrating = _fast.loop_jacobians(J, T, F, v, self.Kp, self.Kd, self.Ki, dG,
+                                               self.gc, ddq_dq, ddq_dv, Minv, unsat,
+                                               self.friction, self.anti_windup, A, B)
+            return LoopJacobians(A, B, unsat, bool(integrating))
+        dJv_dq = v @ T  # d(J v)/dq (m, n)
+        C = self._C  # d(tau_cmd)/d(xi) (n, k)
+        # d(J^T F)/dq at fixed F, plus J^T dF/dq with dF/dq = -Kp J - Kd d(J v)/dq.
+        C[:, :n] = (F @ T.reshape(self.m, n * n)).reshape(n, n) - J.T @ (
+            self._Kp_col * J + self._Kd_col * dJv_dq) + dG
+        JTKd = J.T * self.Kd
+        C[:, n : 2 * n] = -(JTKd @ J)  # d(tau_cmd)/dv = -J^T Kd J
+        C[:, 2 * n :] = J.T * self.Ki
         rows = A[n : 2 * n]
         if unsat.all():  # the usual case: D = I
             C[:, n : 2 * n] -= self._F_diag  # friction -F v acts on the torque side

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _fast
 from .exceptions import ParameterError
 
 try:  # LAPACK's gesv without np.linalg.solve's Python-level checks (3x faster for 8 x 8)
@@ -57,7 +58,10 @@ class SensitivitySystem:
     def step(self, A: np.ndarray, B: np.ndarray, dt: float) -> np.ndarray:
         """Advance S over dt [s]; returns the new S ``(k, n)``."""
         lam = self.forgetting
-        if self.method == "implicit-euler":
+        if self.method == "implicit-euler" and _fast.enabled:
+            if not _fast.sensitivity_step(A, B, self.S, dt, lam):
+                self.S[:] = np.nan  # singular: the flow's finiteness check stops the run
+        elif self.method == "implicit-euler":
             M = (1.0 + dt * lam) * self._I - dt * A
             # A singular M gives NaN here; the flow's finiteness check stops the run then.
             self.S = _solve(M, self.S + dt * B)

@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 
+from .. import _fast
 from ..closed_loop import ClosedLoop
 from ..exceptions import ParameterError, ScenarioError
 from ..objective import JointLimitBarrier, ObjectiveContext, ObstacleTerm, TrackingTerm
@@ -142,6 +143,9 @@ class GradientFlow(Avoidance):
         self.decoupled = o["gradient"] == "paper"
         self.tau_o = np.zeros(robot.n)
         self.sens.reset()
+        self._values = np.zeros(4)
+        self._no_eo = np.zeros((0, len(robot.link_ids)))
+        self._no_de = np.zeros((0, len(robot.link_ids), robot.n))
 
     def command(self, u) -> np.ndarray:
         """The flow's current tau_o."""
@@ -171,6 +175,9 @@ class GradientFlow(Avoidance):
         lj = self.loop.jacobians(u.kin, out.e, out.ed, out.force, out.tau, out.tau_cmd)
         S = self.sens.step(lj.A, lj.B, dt)
         ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii)
+        if _fast.enabled and not self.decoupled:
+            self._advance_fast(u, out, ctx, S, dt)
+            return
         g, _ = self.gradient(ctx, S)
         if u.t < self.start_s:
             return
@@ -180,6 +187,27 @@ class GradientFlow(Avoidance):
             step[out.saturated & (step * out.tau_cmd > 0)] = 0.0
         self.tau_o = np.minimum(np.maximum(self.tau_o + step, self._neg_tau_max), self.tau_max)
         if not np.isfinite(self.tau_o).all():
+            from ..exceptions import SimulationError
+
+            raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
+
+    def _advance_fast(self, u, out, ctx: ObjectiveContext, S: np.ndarray, dt: float) -> None:
+        """:meth:`gradient` (full) and the step of (10) in one compiled call (wholearm._fast)."""
+        ob, bar = self.obst, self.barrier
+        if len(u.radii):
+            eo, de, clear = ob.distances(ctx)
+            ob.last_clearance = float(clear.min())
+        else:
+            eo, de = self._no_eo, self._no_de
+            ob.last_clearance = math.nan
+        ok = _fast.flow_step(u.x_ref - u.kin.x, u.kin.J, self.track.w, eo, de, ob.alpha, ob.rho,
+                             ob.distance == "whole-arm" and not ob.squared, u.kin.q, bar.qs2,
+                             bar._q_in, bar._c1, bar._c2, S, self.gamma, self.leak, self.tau_o,
+                             self.tau_max, out.saturated, out.tau_cmd, dt,
+                             u.t >= self.start_s, self._values)
+        v = self._values
+        self._last = (float(v[0]), float(v[1]), float(v[2]), float(v[3]))
+        if not ok:
             from ..exceptions import SimulationError
 
             raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")

@@ -1,0 +1,80 @@
+"""The compiled kernels (extra ``fast``) against the numpy reference path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wholearm import _fast
+from wholearm.closed_loop import ClosedLoop
+from wholearm.controller import PIDGains
+from wholearm.robot import load_robot
+from wholearm.sensitivity import SensitivitySystem
+
+pytestmark = pytest.mark.skipif(not _fast.AVAILABLE, reason="numba is not installed")
+
+
+@pytest.fixture
+def numpy_path():
+    """Run a block with the numpy reference path, then restore."""
+    class Switch:
+        def __enter__(self):
+            _fast.enabled = False
+
+        def __exit__(self, *exc):
+            _fast.enabled = True
+
+    return Switch()
+
+
+@pytest.mark.parametrize("spec", ["planar3r", "erd:panda"])
+def test_loop_jacobians_agree(spec, numpy_path, rng):
+    robot = load_robot(spec, armature=1e-3)
+    # Small limits on the Panda too, so that some states saturate.
+    limit = robot.effort_limit * (1.0 if robot.n == 3 else 0.02)
+    loop = ClosedLoop(robot, PIDGains.make(1000, 60, 50, robot.m), limit, True)
+    seen_sat = 0
+    for _ in range(20):
+        n, m = robot.n, robot.m
+        q = rng.uniform(-1.5, 1.5, n)
+        xi = np.concatenate([q, rng.uniform(-1, 1, n), rng.uniform(-0.01, 0.01, m)])
+        xr = robot.tip_position(q) + rng.normal(0, 0.003, m)
+        xdr, to = rng.normal(0, 0.05, m), rng.normal(0, 0.2, n)
+        fast = loop.jacobians_at(xi, to, xr, xdr)
+        A1, B1, int1 = fast.A.copy(), fast.B.copy(), fast.integrating
+        seen_sat += int(not fast.unsaturated.all())
+        with numpy_path:
+            ref = loop.jacobians_at(xi, to, xr, xdr)
+        assert int1 == ref.integrating
+        assert np.allclose(A1, ref.A, rtol=1e-12, atol=1e-9)
+        assert np.allclose(B1, ref.B, rtol=1e-12, atol=1e-12)
+    assert seen_sat > 0
+
+
+def test_sensitivity_step_agrees(numpy_path, rng):
+    k, n = 8, 3
+    fast, ref = SensitivitySystem(k, n, 2.0), SensitivitySystem(k, n, 2.0)
+    for _ in range(50):
+        A = rng.normal(size=(k, k)) * 50
+        B = rng.normal(size=(k, n))
+        fast.step(A, B, 0.002)
+        with numpy_path:
+            ref.step(A, B, 0.002)
+        assert np.allclose(fast.S, ref.S, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("distance", ["whole-arm", "link-ends"])
+def test_runs_agree(distance, numpy_path):
+    from wholearm.paper import paper_runs
+    from wholearm.scenario import build, resolve
+
+    raw = paper_runs()["obstacle-recommended"]
+    raw["duration"] = 14.0  # through the avoidance manoeuvre
+    raw["controller"]["gradient_flow"] = {"distance": distance}
+    fast = build(resolve(raw)).run(progress=False)
+    with numpy_path:
+        ref = build(resolve(raw)).run(progress=False)
+    assert np.max(np.abs(fast.arrays["tau_o"])) > 0.05
+    assert np.allclose(fast.arrays["tau_o"], ref.arrays["tau_o"], rtol=1e-6, atol=1e-9)
+    assert np.allclose(fast.arrays["q"], ref.arrays["q"], rtol=1e-6, atol=1e-9)
+    assert np.allclose(fast.diagnostics["I"], ref.diagnostics["I"], rtol=1e-6, equal_nan=True)

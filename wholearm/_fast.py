@@ -1,0 +1,190 @@
+"""Optional compiled kernels for the avoiding controller's hot loop (extra ``fast``: numba).
+
+The numpy code in :mod:`wholearm.closed_loop`, :mod:`wholearm.sensitivity` and
+:mod:`wholearm.avoidance.gradient_flow` is the reference implementation. When numba is
+installed, these kernels do the same arithmetic in one compiled call each, which removes
+the Python overhead of some sixty small numpy operations per control step. The Pinocchio
+and coal calls are the same either way. ``tests/test_fast.py`` checks that both paths agree
+to round-off. Set ``WHOLEARM_NO_NUMBA=1`` to use the numpy path.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+try:
+    if os.environ.get("WHOLEARM_NO_NUMBA"):
+        raise ImportError("disabled by WHOLEARM_NO_NUMBA")
+    from numba import njit
+
+    AVAILABLE = True
+except ImportError:  # pragma: no cover - exercised when numba is absent
+    AVAILABLE = False
+
+    def njit(*args, **kwargs):  # noqa: D103 - a no-op stand-in
+        def wrap(f):
+            return f
+
+        return wrap if not args or not callable(args[0]) else args[0]
+
+#: Switch used by the classes (tests flip it to compare both paths).
+enabled = AVAILABLE
+
+
+@njit(cache=True)
+def loop_jacobians(J, T, F, v, Kp, Kd, Ki, dG, use_dG, ddq_dq, ddq_dv, Minv, unsat, fric,
+                   anti_windup, A, B):  # pragma: no cover - compiled
+    """Fill A (k, k) and B (k, n) of (13); returns whether q_I integrates. See ClosedLoop."""
+    m, n = J.shape
+    C = np.zeros((n, 2 * n + m))
+    dJv = np.zeros((m, n))
+    for a in range(m):
+        for j in range(n):
+            vj = v[j]
+            for l in range(n):
+                dJv[a, l] += vj * T[a, j, l]
+    for j in range(n):
+        for l in range(n):
+            acc = 0.0
+            accv = 0.0
+            for a in range(m):
+                acc += F[a] * T[a, j, l] - J[a, j] * (Kp[a] * J[a, l] + Kd[a] * dJv[a, l])
+                accv -= J[a, j] * Kd[a] * J[a, l]
+            if use_dG:
+                acc += dG[j, l]
+            C[j, l] = acc
+            C[j, n + l] = accv
+        for a in range(m):
+            C[j, 2 * n + a] = J[a, j] * Ki[a]
+    allun = True
+    for j in range(n):
+        if not unsat[j]:
+            allun = False
+    k = 2 * n + m
+    for i in range(n):
+        for c in range(k):
+            acc = 0.0
+            for j in range(n):
+                if unsat[j]:
+                    acc += Minv[i, j] * C[j, c]
+            A[n + i, c] = acc
+        for c in range(n):
+            A[n + i, c] += ddq_dq[i, c]
+            A[n + i, n + c] += ddq_dv[i, c] - Minv[i, c] * fric[c]
+            B[n + i, c] = Minv[i, c] if unsat[c] else 0.0
+    integrating = (not anti_windup) or allun
+    for a in range(m):
+        for l in range(n):
+            A[2 * n + a, l] = -J[a, l] if integrating else 0.0
+    return integrating
+
+
+@njit(cache=True)
+def sensitivity_step(A, B, S, dt, lam):  # pragma: no cover - compiled
+    """Implicit Euler of (14) with forgetting, in place on S; returns False if singular."""
+    k, n = S.shape
+    M = np.empty((k, k))
+    R = np.empty((k, n))
+    c = 1.0 + dt * lam
+    for i in range(k):
+        for j in range(k):
+            M[i, j] = -dt * A[i, j]
+        M[i, i] += c
+        for j in range(n):
+            R[i, j] = S[i, j] + dt * B[i, j]
+    # Gaussian elimination with partial pivoting.
+    for col in range(k):
+        p = col
+        best = abs(M[col, col])
+        for r in range(col + 1, k):
+            if abs(M[r, col]) > best:
+                best = abs(M[r, col])
+                p = r
+        if best == 0.0 or not np.isfinite(best):
+            return False
+        if p != col:
+            for j in range(k):
+                M[col, j], M[p, j] = M[p, j], M[col, j]
+            for j in range(n):
+                R[col, j], R[p, j] = R[p, j], R[col, j]
+        inv = 1.0 / M[col, col]
+        for r in range(col + 1, k):
+            f = M[r, col] * inv
+            if f != 0.0:
+                for j in range(col, k):
+                    M[r, j] -= f * M[col, j]
+                for j in range(n):
+                    R[r, j] -= f * R[col, j]
+    for r in range(k - 1, -1, -1):
+        for j in range(n):
+            acc = R[r, j]
+            for c2 in range(r + 1, k):
+                acc -= M[r, c2] * S[c2, j]
+            S[r, j] = acc / M[r, r]
+    return True
+
+
+@njit(cache=True)
+def flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, S, gamma,
+              leak, tau_o, tau_max, saturated, tau_cmd, dt, active, values):  # pragma: no cover
+    """The full gradient (11) of (20) and one step of (10), in place on tau_o.
+
+    ``values`` receives [I, I_track, I_obstacle, I_barrier]; returns False if non-finite.
+    """
+    m, n = J.shape
+    gq = np.zeros(n)
+    it = 0.0
+    for a in range(m):
+        it += e[a] * e[a]
+        for j in range(n):
+            gq[j] -= w * e[a] * J[a, j]
+    it *= 0.5 * w
+    io = 0.0
+    K, L = eo.shape
+    for o in range(K):
+        for i in range(L):
+            x = eo[o, i]
+            if linear_inside and x < 0.0:
+                den = rho[i]
+                io += alpha[i] / rho[i] - alpha[i] / (rho[i] * rho[i]) * x
+            else:
+                den = x + rho[i]
+                io += alpha[i] / den
+            coef = -alpha[i] / (den * den)
+            for j in range(n):
+                gq[j] += coef * de[o, i, j]
+    ib = 0.0
+    for j in range(n):
+        qj = q[j]
+        if qj > q_in[j]:
+            qj = q_in[j]
+        elif qj < -q_in[j]:
+            qj = -q_in[j]
+        den = qs2[j] - qj * qj
+        ib += c1[j] / den
+        gq[j] += c2[j] * qj / (den * den)
+    values[0] = it + io + ib
+    values[1] = it
+    values[2] = io
+    values[3] = ib
+    if not active:
+        return True
+    ok = True
+    for j in range(n):
+        g = 0.0
+        for i in range(n):
+            g += gq[i] * S[i, j]
+        step = -dt * (gamma[j] * g + leak * tau_o[j])
+        if saturated[j] and step * tau_cmd[j] > 0.0:
+            step = 0.0
+        t = tau_o[j] + step
+        if t > tau_max[j]:
+            t = tau_max[j]
+        elif t < -tau_max[j]:
+            t = -tau_max[j]
+        if not np.isfinite(t):
+            ok = False
+        tau_o[j] = t
+    return ok
