@@ -12,7 +12,7 @@ from wholearm.paper import paper_runs
 from wholearm.scenario import build, resolve
 
 HERE = Path(__file__).parent / "scenarios"
-SCENARIOS = ["link1", "link3", "fast", "stop"]
+SCENARIOS = ["link1", "link3", "fast", "stop", "circle", "faulty-camera"]
 
 
 def with_avoidance(raw: dict, **options) -> dict:

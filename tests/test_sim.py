@@ -98,3 +98,46 @@ def test_cli_simulate_writes_a_run_folder(tmp_path):
         assert k in m, k
     assert len(m["min_clearance_per_link_m"]) == 3
     assert (out / "scenario.toml").read_text().count("[controller]") == 1
+
+
+def test_non_finite_measurement_stops_the_run_and_keeps_the_data(monkeypatch):
+    import wholearm.sim as simmod
+
+    orig = simmod.CameraStream.step
+
+    def step(self, t, centers, radii):
+        held = orig(self, t, centers, radii)
+        return held * np.nan if t >= 1.0 else held
+
+    monkeypatch.setattr(simmod.CameraStream, "step", step)
+    sim = build(resolve({"duration": 3.0, "controller": {"avoidance": "gradient-flow"},
+                         "obstacle": [{"radius": 0.02, "waypoints": [[0.0, -0.2, -0.24]]}]}))
+    res = sim.run(progress=False)
+    assert not res.completed and "not finite" in res.error
+    assert len(res.arrays["t"]) == 500  # the steps before t = 1 s
+    assert np.all(np.isfinite(res.arrays["q"]))
+    assert res.metrics["completed"] is False
+
+
+def test_camera_ignores_an_obstacle_it_cannot_see():
+    from wholearm.camera import Camera
+
+    cam = Camera()
+    img = cam.render(np.array([[np.nan, 0.0, 0.0], [0.0, -0.25, 0.0]]), np.array([0.02, 0.02]))
+    assert 0 < img.sum() < 1000
+
+
+def test_gradient_flow_refuses_a_non_finite_measurement(planar):
+    from wholearm.controller import ControlInput
+    from wholearm.exceptions import MeasurementError
+
+    sim = build(resolve({"duration": 3.0, "controller": {"avoidance": "gradient-flow"},
+                         "obstacle": [{"radius": 0.02, "waypoints": [[0.0, -0.2, -0.24]]}]}))
+    av = sim.avoidance
+    av.reset(sim)
+    kin = sim.robot.kinematics(np.zeros(3), np.zeros(3))
+    u = ControlInput(0.5, kin, np.array([0.0, -0.452]), np.zeros(2), np.zeros(2),
+                     np.array([[np.inf, 0.0, 0.0]]), np.array([0.02]))
+    out = sim.controller.compute(u, av.command(u))
+    with pytest.raises(MeasurementError, match="not finite"):
+        av.advance(u, out, 0.002)

@@ -117,7 +117,11 @@ class Camera:
     def _sphere_mask(self, center, radius, shape) -> np.ndarray:
         H, W = shape
         mask = np.zeros(shape, bool)
+        if not (np.all(np.isfinite(center)) and np.isfinite(radius)):
+            return mask  # nothing the camera could see
         uv = self.project(center)[0]
+        if not np.all(np.isfinite(uv)):
+            return mask
         depth = self.eye[2] - center[2]
         rpx = self.config.focal_px * radius / max(depth - radius, 1e-9) + 2
         u0, u1 = int(max(0, math.floor(uv[0] - rpx))), int(min(W - 1, math.ceil(uv[0] + rpx)))

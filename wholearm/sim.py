@@ -23,7 +23,7 @@ import numpy as np
 from .avoidance.base import Avoidance, NoAvoidance
 from .camera import Camera, CameraStream
 from .controller import ControlInput, SlaveController
-from .exceptions import SimulationError
+from .exceptions import MeasurementError, SimulationError
 from .mapping import WorkspaceMap
 from .master import MasterDevice
 from .metrics import compute_metrics
@@ -160,6 +160,8 @@ class Simulation:
                 x_prev = x_ref
                 true = np.array([o.position(t) for o in self.obstacles]).reshape(K, 3)
                 meas = stream.step(t, true, radii)
+                if not np.isfinite(meas).all():
+                    raise MeasurementError(f"obstacle measurement is not finite at t = {t:.3f} s")
                 kin = robot.kinematics(q, v)
                 u = ControlInput(t, kin, x_ref, xd_ref, q_int, meas, radii)
                 tau_o = self.avoidance.command(u)
@@ -183,7 +185,7 @@ class Simulation:
                 bar.update(k)
         except KeyboardInterrupt:
             error = "interrupted"
-        except SimulationError as exc:
+        except (SimulationError, MeasurementError) as exc:
             error = str(exc)
         finally:
             bar.close()

@@ -172,6 +172,10 @@ class GradientFlow(Avoidance):
 
     def advance(self, u, out, dt: float) -> None:
         """Integrate (14) and (10) over one control period (implicit / explicit Euler)."""
+        if not np.isfinite(u.obstacles).all():
+            from ..exceptions import MeasurementError
+
+            raise MeasurementError(f"obstacle measurement is not finite at t = {u.t:.3f} s")
         lj = self.loop.jacobians(u.kin, out.e, out.ed, out.force, out.tau, out.tau_cmd)
         S = self.sens.step(lj.A, lj.B, dt)
         ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii)
