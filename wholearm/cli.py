@@ -33,13 +33,23 @@ def _simulate(args) -> int:
 
 
 def _stopped_early(error: str | None, metrics: dict, duration, out) -> int:
-    """Say on one line that a run stopped early; the exit code (130 when interrupted)."""
+    """Say on one line that a run stopped early, where its data went; return the exit code.
+
+    130 for Ctrl-C (``wholearm: interrupted ...``), 1 for a run that failed half way
+    (``wholearm: error: ...``); the folder holds the samples up to that point.
+    """
     t = metrics.get("sim_time_s")
-    at = f" at t = {t:.2f} s" if isinstance(t, int | float) else ""
-    at += f" of {duration:g} s" if at and isinstance(duration, int | float) else ""
-    print(f"wholearm: run stopped early ({error}){at}; partial results in {out}",
-          file=sys.stderr)
-    return 130 if error == "interrupted" else 1
+    at = "early"
+    if isinstance(t, int | float):
+        of = f" of {duration:g} s" if isinstance(duration, int | float) else ""
+        at = f"at t = {t:.2f} s{of}"
+    where = f"partial results (completed: false) in {out}"
+    if error == "interrupted":
+        print(f"wholearm: interrupted {at}; {where}", file=sys.stderr)
+        return 130
+    msg = " ".join(str(error).split())
+    print(f"wholearm: error: the run stopped {at}: {msg}; {where}", file=sys.stderr)
+    return 1
 
 
 def _print_metrics(m: dict, out) -> None:

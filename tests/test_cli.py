@@ -1,0 +1,350 @@
+"""The command line end to end: run folders, figures, bench, Ctrl-C and bad input.
+
+Every command runs in a subprocess (``python -m wholearm.cli``), as a user would run it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+FIGURES = ("fig2_trajectories.png", "fig3_errors.png", "fig4_configurations.png")
+
+
+def run_cli(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "wholearm.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def one_line_error(r, *needles) -> str:
+    """Assert exit code 2 and a single ``wholearm: error:`` line naming ``needles``."""
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("wholearm: error: "), r.stderr
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def paper_dir(tmp_path_factory):
+    """A small reproduce-paper folder: two 6 s runs."""
+    out = tmp_path_factory.mktemp("paper") / "results"
+    r = run_cli("reproduce-paper", "--out", out, "--only", "no-obstacle",
+                "obstacle-no-avoidance", "--duration", 6, "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture
+def run_copy(paper_dir, tmp_path):
+    """A private copy of one run folder, free to corrupt."""
+    d = tmp_path / "run"
+    d.mkdir()
+    for f in ("scenario.toml", "run.npz", "metrics.json"):
+        (d / f).write_bytes((paper_dir / "obstacle-no-avoidance" / f).read_bytes())
+    return d
+
+
+def _assert_figure(path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(path)
+    assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 200, img.shape
+    rgb = img[..., :3].reshape(-1, 3)
+    background = np.median(rgb, axis=0)
+    drawn = np.mean(np.abs(rgb - background).max(axis=1) > 0.1)
+    assert 0.01 < drawn < 0.9, f"{path.name}: {drawn:.4f} of the pixels drawn"
+    assert len(np.unique((rgb * 255).round(), axis=0)) > 20, f"{path.name} has few colours"
+
+
+# -- plot -----------------------------------------------------------------------------------
+def test_plot_writes_three_non_blank_figures(paper_dir, tmp_path):
+    r = run_cli("plot", paper_dir / "obstacle-no-avoidance", "--out", tmp_path / "figs")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == [str(tmp_path / "figs" / f) for f in FIGURES]
+    for f in FIGURES:
+        _assert_figure(tmp_path / "figs" / f)
+
+
+def test_plot_of_a_folder_of_runs_draws_them_together(paper_dir, tmp_path):
+    r = run_cli("plot", paper_dir, "--out", tmp_path)
+    assert r.returncode == 0, r.stderr
+    for f in FIGURES:
+        _assert_figure(tmp_path / f)
+    # Fig. 3 overlays both runs' errors: its legend names them, so it differs from one run's.
+    run_cli("plot", paper_dir / "no-obstacle", "--out", tmp_path / "one")
+    import matplotlib.image as mpimg
+
+    assert not np.array_equal(mpimg.imread(tmp_path / "fig3_errors.png"),
+                              mpimg.imread(tmp_path / "one" / "fig3_errors.png"))
+
+
+def _garbage_npz(d):
+    (d / "run.npz").write_text("not an archive\n")
+
+
+def _truncated_npz(d):
+    data = (d / "run.npz").read_bytes()
+    (d / "run.npz").write_bytes(data[: len(data) // 2])
+
+
+def _npz_without_q(d):
+    z = dict(np.load(d / "run.npz"))
+    z.pop("q")
+    np.savez(d / "run.npz", **z)
+
+
+def _npz_other_robot(d):
+    z = dict(np.load(d / "run.npz"))
+    z["q"] = np.zeros((len(z["t"]), 7))
+    np.savez(d / "run.npz", **z)
+
+
+def _bad_metrics(d):
+    (d / "metrics.json").write_text('{"collided": fal')
+
+
+def _bad_toml(d):
+    (d / "scenario.toml").write_text('name = "unterminated\n')
+
+
+def _unknown_robot(d):
+    text = (d / "scenario.toml").read_text()
+    assert 'model = "planar3r"' in text
+    (d / "scenario.toml").write_text(text.replace('model = "planar3r"', 'model = "nosuchbot"'))
+
+
+def _no_metrics(d):
+    (d / "metrics.json").unlink()
+
+
+@pytest.mark.parametrize("breaker, needles", [
+    (_garbage_npz, ["run.npz", "not a .npz archive"]),
+    (_truncated_npz, ["run.npz"]),
+    (_npz_without_q, ["run.npz", "q"]),
+    (_npz_other_robot, ["7 columns", "3 joints"]),
+    (_bad_metrics, ["metrics.json", "not valid JSON"]),
+    (_bad_toml, ["scenario.toml", "not valid TOML"]),
+    (_unknown_robot, ["scenario.toml", "unknown robot 'nosuchbot'", "planar3r"]),
+    (_no_metrics, ["not a run folder", "metrics.json is missing"]),
+])
+def test_plot_refuses_a_broken_run_folder(run_copy, breaker, needles):
+    breaker(run_copy)
+    one_line_error(run_cli("plot", run_copy), *needles)
+    assert not any((run_copy / f).exists() for f in FIGURES)
+
+
+def test_plot_refuses_folders_that_hold_no_run(tmp_path):
+    one_line_error(run_cli("plot", tmp_path), "not a run folder", "scenario.toml is missing")
+    one_line_error(run_cli("plot", tmp_path / "missing"), "run folder not found")
+
+
+def test_plot_refuses_an_out_that_is_a_file(paper_dir, tmp_path):
+    f = tmp_path / "taken"
+    f.write_text("keep me")
+    one_line_error(run_cli("plot", paper_dir / "no-obstacle", "--out", f), "existing file")
+    one_line_error(run_cli("plot", paper_dir / "no-obstacle", "--out", f / "sub"),
+                   "cannot write to", "Not a directory")
+    assert f.read_text() == "keep me"
+
+
+# -- simulate and reproduce-paper: bad parameters -------------------------------------------
+SHORT = ('name = "short"\nduration = 60.0\n[[obstacle]]\nradius = 0.02\n'
+         "waypoints = [[0.0, -0.25, -0.24], [20.0, -0.02, -0.24]]\n")
+
+
+@pytest.fixture
+def scenario(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(SHORT)
+    return p
+
+
+@pytest.mark.parametrize("value", ["-1", "0", "nan", "inf", "abc"])
+def test_bad_duration_is_refused_before_anything_runs(scenario, tmp_path, value):
+    out = tmp_path / "o"
+    for cmd in (["simulate", scenario], ["reproduce-paper", "--only", "no-obstacle"]):
+        r = run_cli(*cmd, "--out", out, "--duration", value, "--no-progress")
+        one_line_error(r, "--duration", f"'{value}'", "positive")
+        assert not out.exists()
+
+
+def test_duration_shorter_than_the_settling_time_is_refused(scenario, tmp_path):
+    r = run_cli("simulate", scenario, "--out", tmp_path / "o", "--duration", 1.5)
+    one_line_error(r, "settle_s", "shorter than duration")
+    assert not (tmp_path / "o").exists()
+
+
+def test_duration_override_is_the_one_simulated_and_written(scenario, tmp_path):
+    import tomllib
+
+    out = tmp_path / "o"
+    r = run_cli("simulate", scenario, "--out", out, "--duration", 3, "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert len(np.load(out / "run.npz")["t"]) == 1501  # 3 s at 500 Hz, both ends
+    assert tomllib.loads((out / "scenario.toml").read_text())["duration"] == 3.0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["completed"] is True and m["sim_time_s"] == pytest.approx(3.0)
+    printed = json.loads(r.stdout.splitlines()[0])
+    assert printed["tracking_rms_m"] == pytest.approx(m["tracking_rms_m"])
+    assert not list(out.glob(".*.tmp")), "temporary files left behind"
+
+
+def test_out_that_is_a_file_is_refused_before_the_run(scenario, tmp_path):
+    f = tmp_path / "taken"
+    f.write_text("keep me")
+    t0 = time.monotonic()
+    one_line_error(run_cli("simulate", scenario, "--out", f, "--no-progress"),
+                   str(f), "existing file")
+    assert time.monotonic() - t0 < 20  # refused up front, not after the 60 s run
+    one_line_error(run_cli("reproduce-paper", "--out", f, "--only", "no-obstacle",
+                           "--no-progress"), "existing file")
+    assert f.read_text() == "keep me"
+
+
+def test_unwritable_out_is_refused(scenario, tmp_path):
+    f = tmp_path / "file"
+    f.write_text("")
+    one_line_error(run_cli("simulate", scenario, "--out", f / "run", "--no-progress"),
+                   "cannot write to", "Not a directory")
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0,
+                    reason="permissions do not bind root")
+def test_read_only_out_is_refused(scenario, tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o500)
+    try:
+        one_line_error(run_cli("simulate", scenario, "--out", ro / "run", "--no-progress"),
+                       "cannot write to", "Permission denied")
+    finally:
+        ro.chmod(0o700)
+
+
+def test_unknown_run_name_is_refused_with_the_valid_names(tmp_path):
+    from wholearm.paper import paper_runs
+
+    out = tmp_path / "o"
+    line = one_line_error(run_cli("reproduce-paper", "--out", out, "--only", "no-obstacle",
+                                  "bogus-run", "--no-progress"), "--only", "'bogus-run'")
+    for name in paper_runs():
+        assert name in line
+    assert not out.exists()
+    one_line_error(run_cli("reproduce-paper", "--out", out, "--only", "--no-progress"),
+                   "--only", "at least one")
+    assert not out.exists()
+
+
+def test_usage_errors_are_one_line():
+    one_line_error(run_cli("simulate"), "required", "scenario", "--out")
+    one_line_error(run_cli("no-such-command"), "invalid choice", "simulate")
+
+
+# -- bench ----------------------------------------------------------------------------------
+def test_bench_json_quick_prints_one_object_of_positive_numbers():
+    r = run_cli("bench", "--json", "--quick", timeout=300)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert len(lines) == 1, r.stdout
+    res = json.loads(lines[0])
+    assert isinstance(res, dict)
+    for k in ("plant_step_us", "controller_step_us", "realtime_factor",
+              "jacobians_analytic_us", "jacobians_fd_us", "jacobians_speedup",
+              "pinocchio_floor_us", "step_over_floor"):
+        v = res[k]
+        assert isinstance(v, int | float) and not isinstance(v, bool), (k, v)
+        assert math.isfinite(v) and v > 0, (k, v)
+    assert res["quick"] is True
+
+
+# -- Ctrl-C ---------------------------------------------------------------------------------
+SLOW = SHORT + ('[controller]\navoidance = "gradient-flow"\n'
+                "[simulation]\nplant_substeps = 16\n")
+
+
+def test_ctrl_c_half_way_keeps_the_partial_run(tmp_path):
+    sc = tmp_path / "slow.toml"
+    sc.write_text(SLOW)
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "wholearm.cli", "simulate", str(sc),
+                             "--out", str(out), "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(3.0)
+        assert proc.poll() is None, "the 60 s run ended before Ctrl-C"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "interrupted" in lines[0] and str(out) in lines[0], err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["completed"] is False and m["error"] == "interrupted"
+    with np.load(out / "run.npz") as z:
+        n = len(z["t"])
+        assert 0 < n < 30001
+        assert z["q"].shape == (n, 3) and np.all(np.isfinite(z["q"]))
+    assert m["control_steps"] == n and 0 < m["sim_time_s"] < 60.0
+    r = run_cli("plot", out)  # the partial run is a run folder like any other
+    assert r.returncode == 0, r.stderr
+
+
+# -- run folders in process -----------------------------------------------------------------
+def test_write_run_writes_strict_json_and_read_run_checks_shapes(tmp_path):
+    from types import SimpleNamespace
+
+    from wholearm.io import RunFolderError, read_run, write_run
+
+    n = 5
+    arrays = {"t": np.arange(n) * 0.002, "q": np.zeros((n, 3)), "x_master": np.zeros((n, 2)),
+              "x_slave": np.ones((n, 2))}
+    res = SimpleNamespace(arrays=arrays, diagnostics={"cost": np.arange(n)},
+                          metrics={"a": math.nan, "b": np.float64(2.5), "c": [math.inf, 1]})
+    d = write_run(tmp_path / "r", {"name": "x", "robot": {"model": "planar3r"}}, res)
+    text = (d / "metrics.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    sc, a, m = read_run(d)
+    assert m == {"a": None, "b": 2.5, "c": [None, 1]} and sc["name"] == "x"
+    assert np.array_equal(a["diag_cost"], np.arange(n)) and np.all(a["x_slave"] == 1)
+    np.savez(d / "run.npz", **{**arrays, "q": np.zeros((n + 1, 3))})
+    with pytest.raises(RunFolderError, match="'q' must be numbers with one row per sample"):
+        read_run(d)
+
+
+def test_a_run_that_fails_half_way_says_so_and_keeps_its_data(tmp_path, monkeypatch, capsys):
+    import wholearm.sim as simmod
+    from wholearm.cli import main
+
+    orig = simmod.CameraStream.step
+
+    def blind_after_1s(self, t, centers, radii):
+        held = orig(self, t, centers, radii)
+        return held * np.nan if t >= 1.0 else held
+
+    monkeypatch.setattr(simmod.CameraStream, "step", blind_after_1s)
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT)
+    out = tmp_path / "run"
+    assert main(["simulate", str(sc), "--out", str(out), "--duration", "3",
+                 "--no-progress"]) == 1
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("wholearm: error: "), lines
+    assert "not finite" in lines[0] and str(out) in lines[0]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["completed"] is False and "not finite" in m["error"]
+    assert len(np.load(out / "run.npz")["t"]) == 500  # the samples before t = 1 s
