@@ -56,8 +56,8 @@ def variants() -> list[tuple[str, str, dict]]:
         gf("no forgetting in (14) (forgetting = 0)", forgetting=0.0)
         gf("no leak on tau_o (tau_o_leak = 0)", tau_o_leak=0.0)
         gf("tracking weight 1 (tracking_weight = 1)", tracking_weight=1.0)
-        gf("gamma = 10", gamma=10.0)
-        gf("gamma = 30", gamma=30.0)
+        for g in (15.0, 20.0, 30.0, 40.0):
+            gf(f"gamma = {g:g}", gamma=g)
     return out
 
 

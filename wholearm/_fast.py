@@ -17,17 +17,26 @@ import numpy as np
 try:
     if os.environ.get("WHOLEARM_NO_NUMBA"):
         raise ImportError("disabled by WHOLEARM_NO_NUMBA")
-    from numba import njit
+    import numba
 
     AVAILABLE = True
 except ImportError:  # pragma: no cover - exercised when numba is absent
+    numba = None
     AVAILABLE = False
 
-    def njit(*args, **kwargs):  # noqa: D103 - a no-op stand-in
-        def wrap(f):
-            return f
 
-        return wrap if not args or not callable(args[0]) else args[0]
+def njit(cache: bool = True):
+    """numba.njit with an on-disk cache, without it where the package folder is read-only."""
+
+    def wrap(f):
+        if not AVAILABLE:
+            return f
+        try:
+            return numba.njit(cache=cache)(f)
+        except RuntimeError:  # "cannot cache function": no writable __pycache__
+            return numba.njit(cache=False)(f)
+
+    return wrap
 
 #: Switch used by the classes (tests flip it to compare both paths).
 enabled = AVAILABLE

@@ -45,3 +45,7 @@ class MeasurementError(WholearmError):
 
 class SimulationError(WholearmError):
     """The simulation became non-finite or otherwise failed half way."""
+
+
+class RunFolderError(WholearmError):
+    """A run folder cannot be read or written (missing, corrupt, not writable)."""

@@ -19,17 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .exceptions import WholearmError
+from .exceptions import RunFolderError, WholearmError  # noqa: F401  (re-exported)
 
 #: The files of a run folder.
 RUN_FILES = ("scenario.toml", "run.npz", "metrics.json")
 
 #: Arrays every run.npz holds, one row per control instant.
 REQUIRED_ARRAYS = ("t", "q", "x_master", "x_slave")
-
-
-class RunFolderError(WholearmError):
-    """A run folder cannot be read or written (missing, corrupt, or not writable)."""
 
 
 def _clean(obj):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import json
 from importlib import resources
 from pathlib import Path
 
@@ -11,6 +10,7 @@ from .scenario import build, resolve
 
 #: Claims of the paper checked for every run (metric, test, wording).
 CLAIMS = (
+    ("run completed", lambda m: m.get("completed", True)),
     ("no collision", lambda m: not m["collided"]),
     ("tracking rms <= 3 mm", lambda m: m["tracking_rms_m"] is not None
      and m["tracking_rms_m"] <= 3e-3),
@@ -92,21 +92,35 @@ def summary_table(results: dict[str, dict]) -> str:
 
 def reproduce(out: str | Path, progress: bool | None = None, only: list[str] | None = None,
               duration: float | None = None) -> dict[str, dict]:
-    """Run the reproduction into ``out``; returns name -> metrics."""
-    from .io import write_run
+    """Run the reproduction into ``out``; returns name -> metrics.
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    A run interrupted with Ctrl-C or failing half way keeps its folder; the summary and the
+    figures are still written for the runs done.
+    """
+    from .exceptions import ScenarioError
+    from .io import prepare_out, to_json, write_run
+
+    runs = paper_runs()
+    if only is not None:
+        if not only:
+            raise ScenarioError("only", f"give at least one run; runs: {', '.join(runs)}")
+        for name in only:
+            if name not in runs:
+                raise ScenarioError("only", f"unknown run '{name}'; runs: {', '.join(runs)}")
+    out = prepare_out(out)
     results: dict[str, dict] = {}
     arrays: dict[str, dict] = {}
     robot = None
-    for name, raw in paper_runs().items():
+    for name, raw in runs.items():
         if only and name not in only:
             continue
         if duration is not None:
             raw["duration"] = duration
-        sc = resolve(raw)
-        sim = build(sc)
+        try:
+            sc = resolve(raw)
+            sim = build(sc)
+        except KeyboardInterrupt:
+            break
         robot = sim.robot
         res = sim.run(progress=progress, label=f"{name:>26s}")
         write_run(out / name, sc, res)
@@ -115,9 +129,9 @@ def reproduce(out: str | Path, progress: bool | None = None, only: list[str] | N
         (out / "summary.md").write_text(_summary_md(results), encoding="utf-8")
         if not res.completed:
             break
-    (out / "metrics.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    (out / "metrics.json").write_text(to_json(results, indent=2) + "\n", encoding="utf-8")
     try:
-        _figures(robot, arrays, out)
+        figures(robot, arrays, out)
     except Exception as exc:  # plotting is optional; the numbers are already written
         (out / "figures-error.txt").write_text(str(exc) + "\n", encoding="utf-8")
     return results
@@ -135,7 +149,8 @@ def _summary_md(results: dict[str, dict]) -> str:
     return head + summary_table(results)
 
 
-def _figures(robot, arrays: dict[str, dict], out: Path) -> None:
+def figures(robot, arrays: dict[str, dict], out: Path) -> None:
+    """Fig. 2-4 of the reproduction from its runs' arrays (name -> arrays)."""
     from .plots import fig2_trajectories, fig3_errors, fig4_configurations
 
     pick = {k: v for k, v in arrays.items() if k in (

@@ -53,13 +53,20 @@ def fig3_errors(runs: dict[str, dict], path: Path) -> Path:
         e = a["x_master"] - a["x_slave"]
         for i in range(m):
             axes[i, 0].plot(a["t"], 1000 * e[:, i], lw=0.8, label=label)
+    # Limits from the errors after the 2 s start-up (the start itself is clipped).
+    peak = 1.0
+    for a in runs.values():
+        after = a["t"] >= 2.0
+        if after.any():
+            peak = max(peak, 1000 * float(np.max(np.abs((a["x_master"] - a["x_slave"])[after]))))
+    lim = 1.25 * peak
     for i in range(m):
         axes[i, 0].set_ylabel(f"e_{names[i]} [mm]")
         axes[i, 0].grid(alpha=0.3)
-        axes[i, 0].set_ylim(-15, 15)
+        axes[i, 0].set_ylim(-lim, lim)
     axes[-1, 0].set_xlabel("t [s]")
     axes[0, 0].legend(fontsize=7, loc="upper right")
-    fig.suptitle("Fig. 3: slave Cartesian errors (first 2 s: initial transient, clipped)")
+    fig.suptitle("Fig. 3: slave Cartesian errors (the start-up transient is clipped)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -138,9 +145,9 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> list[Path]:
     out = prepare_out(out if out else d)
     names = ("fig2_trajectories.png", "fig3_errors.png", "fig4_configurations.png")
     if many and set(runs) & set(PAPER_FIGURE_RUNS):
-        from .paper import _figures
+        from .paper import figures
 
-        _figures(robot, runs, out)
+        figures(robot, runs, out)
     else:
         fig2_trajectories(runs, out / names[0])
         fig3_errors(runs, out / names[1])

@@ -145,6 +145,8 @@ def load(path: str | Path) -> dict:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError("", f"{p}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError("", f"cannot read {p}: {exc.strerror or exc}") from None
     return resolve(raw)
 
 
@@ -159,7 +161,8 @@ def resolve(raw: dict) -> dict:
         if k in raw:
             s[k] = _str(k, raw[k])
     if "duration" in raw:
-        s["duration"] = _num("duration", raw["duration"], pos=True)
+        # At most an hour: the run keeps every control step in memory (about 0.5 GB/h).
+        s["duration"] = _num("duration", raw["duration"], pos=True, hi=3600.0)
     if "settle_s" in raw:
         s["settle_s"] = _num("settle_s", raw["settle_s"], nonneg=True)
     if "seed" in raw:

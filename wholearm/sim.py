@@ -188,13 +188,21 @@ class Simulation:
         except (SimulationError, MeasurementError) as exc:
             error = str(exc)
         finally:
-            bar.close()
+            try:
+                bar.close()
+            except KeyboardInterrupt:
+                error = error or "interrupted"
         wall = time.perf_counter() - wall0
         arrays = {k: (a[:done] if isinstance(a, np.ndarray) and a.shape[:1] == (N,) else a)
                   for k, a in rec.items()}
         diagnostics = {k: np.asarray(v) for k, v in diag.items()}
         sim_time = float(arrays["t"][-1]) if done else 0.0
-        metrics = compute_metrics(robot, arrays, radii, self.settle_s, sim_time, wall)
+        while True:  # a Ctrl-C while the metrics are computed must not lose the run
+            try:
+                metrics = compute_metrics(robot, arrays, radii, self.settle_s, sim_time, wall)
+                break
+            except KeyboardInterrupt:
+                error = error or "interrupted"
         metrics["completed"] = error is None
         if error:
             metrics["error"] = error

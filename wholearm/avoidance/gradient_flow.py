@@ -43,7 +43,7 @@ PAPER = {
 
 #: The project's recommended preset (see README: how it was chosen and what it achieves).
 RECOMMENDED = {
-    "gamma": 20.0, "alpha": 0.05, "rho": 0.08, "mu": 0.01, "q_star": 2.618,
+    "gamma": 25.0, "alpha": 0.05, "rho": 0.08, "mu": 0.01, "q_star": 2.618,
     "distance": "whole-arm", "gradient": "full", "tracking_weight": 1.0e4, "tau_o_leak": 5.0,
 }
 
