@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pinocchio as pin
 
+from . import _fast
 from .paper import paper_runs
 from .scenario import build, resolve
 
@@ -66,6 +67,17 @@ def run_bench(quick: bool = False) -> dict:
     tau_o0 = av.tau_o.copy()
     res["avoidance_controller_step_us"] = _mean_us(full_step, reps)
     av.tau_o[:] = tau_o0
+    res["fast_kernels"] = bool(_fast.enabled)
+    if _fast.enabled:  # the numpy reference path, side by side
+        _fast.enabled = False
+        try:
+            res["avoidance_controller_step_numpy_us"] = _mean_us(full_step, reps)
+            res["jacobians_analytic_numpy_us"] = _mean_us(
+                lambda: av.loop.jacobians_at(np.concatenate([q, v, q_int]), np.zeros(robot.n),
+                                             x_ref, xd_ref), reps)
+        finally:
+            _fast.enabled = True
+        av.tau_o = tau_o0.copy()
 
     # Analytic A, B against central finite differences on the same state.
     loop = av.loop
@@ -113,6 +125,11 @@ def run_bench(quick: bool = False) -> dict:
 
     res["pinocchio_floor_us"] = _mean_us(floor, reps)
     res["step_over_floor"] = res["avoidance_controller_step_us"] / res["pinocchio_floor_us"]
+    if "avoidance_controller_step_numpy_us" in res:
+        res["step_over_floor_numpy"] = (res["avoidance_controller_step_numpy_us"]
+                                        / res["pinocchio_floor_us"])
+        res["jacobians_speedup_numpy"] = (res["jacobians_fd_us"]
+                                          / res["jacobians_analytic_numpy_us"])
 
     # Whole runs: simulated seconds per wall-clock second.
     dur = 10.0 if quick else 60.0

@@ -23,6 +23,21 @@ def _plt():
     return plt
 
 
+def _plane(ax, adjustable: str) -> None:
+    """Axes of the workspace plane: x, y in metres, equal scale, light grid."""
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable=adjustable)
+    ax.grid(alpha=0.3)
+
+
+def _save(plt, fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def fig2_trajectories(runs: dict[str, dict], path: Path) -> Path:
     """Fig. 2: master and slave Cartesian trajectories, one panel per run."""
     plt = _plt()
@@ -31,16 +46,10 @@ def fig2_trajectories(runs: dict[str, dict], path: Path) -> Path:
         ax.plot(a["x_master"][:, 0], a["x_master"][:, 1], "k-", lw=1.0, label="master X_m")
         ax.plot(a["x_slave"][:, 0], a["x_slave"][:, 1], "r--", lw=0.8, label="slave X_s")
         ax.set_title(label, fontsize=9)
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(alpha=0.3)
+        _plane(ax, "datalim")
         ax.legend(fontsize=8, loc="best")
     fig.suptitle("Fig. 2: master-slave Cartesian trajectories")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def fig3_errors(runs: dict[str, dict], path: Path) -> Path:
@@ -67,10 +76,7 @@ def fig3_errors(runs: dict[str, dict], path: Path) -> Path:
     axes[-1, 0].set_xlabel("t [s]")
     axes[0, 0].legend(fontsize=7, loc="upper right")
     fig.suptitle("Fig. 3: slave Cartesian errors (the start-up transient is clipped)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def fig4_configurations(robot, runs: dict[str, dict], path: Path, n_snap: int = 8) -> Path:
@@ -103,16 +109,10 @@ def fig4_configurations(robot, runs: dict[str, dict], path: Path, n_snap: int = 
             break
     ax.plot(ref["x_master"][:, 0], ref["x_master"][:, 1], color="tab:orange", lw=0.6,
             label="master X_m")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.grid(alpha=0.3)
+    _plane(ax, "box")
     ax.legend(fontsize=8, loc="upper left")
     ax.set_title("Fig. 4: slave configurations (darker = later) and obstacle (grey)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_run(run_dir: str | Path, out: str | Path | None = None) -> list[Path]:
