@@ -41,9 +41,10 @@ def variants() -> list[tuple[str, str, dict]]:
 
     stop = tomllib.loads(STOP.read_text())
     for scen_name, base in (("paper scenario", hit), ("stops against the arm", stop)):
-        def gf(label, **opts):
+        def gf(label, controller=None, **opts):
             raw = copy.deepcopy(base)
             raw.setdefault("controller", {})["avoidance"] = "gradient-flow"
+            raw["controller"].update(controller or {})
             if opts:
                 raw["controller"]["gradient_flow"] = opts
             out.append((f"gradient flow, {scen_name}", label, raw))
@@ -56,8 +57,16 @@ def variants() -> list[tuple[str, str, dict]]:
         gf("no forgetting in (14) (forgetting = 0)", forgetting=0.0)
         gf("no leak on tau_o (tau_o_leak = 0)", tau_o_leak=0.0)
         gf("tracking weight 1 (tracking_weight = 1)", tracking_weight=1.0)
-        for g in (15.0, 20.0, 30.0, 40.0):
+        for g in (15.0, 25.0, 30.0, 40.0):
             gf(f"gamma = {g:g}", gamma=g)
+        gf("joint damping 0.3 N m s/rad (controller.joint_damping)",
+           controller={"joint_damping": 0.3})
+        gf("joint damping 0.3 and gamma = 80", controller={"joint_damping": 0.3}, gamma=80.0)
+
+        raw = copy.deepcopy(base)
+        raw.setdefault("controller", {})["avoidance"] = "potential-field"
+        out.append((f"gradient flow, {scen_name}",
+                    "classic alternative: potential field in the null space", raw))
     return out
 
 

@@ -63,3 +63,13 @@ def test_jacobian_shapes_follow_the_task_dimension(panda):
     xi = np.zeros(loop.k)
     lj = loop.jacobians_at(xi, np.zeros(7), panda.tip_position(np.zeros(7)), np.zeros(3))
     assert lj.A.shape == (17, 17) and lj.B.shape == (17, 7)
+
+
+def test_joint_damping_enters_a(planar, rng):
+    loop = ClosedLoop(planar, PIDGains.make(1000, 60, 50, 2), planar.effort_limit * 50, True,
+                      joint_damping=[0.3, 0.2, 0.1])
+    for _ in range(3):
+        xi, xr, xdr, to = random_state(planar, rng)
+        lj = loop.jacobians_at(xi, to, xr, xdr)
+        A, B = loop.jacobians_fd(xi, to, xr, xdr)
+        assert rel_err(lj.A, A) < 1e-6 and rel_err(lj.B, B) < 1e-6

@@ -64,17 +64,47 @@ def test_sensitivity_step_agrees(numpy_path, rng):
 
 
 @pytest.mark.parametrize("distance", ["whole-arm", "link-ends"])
-def test_runs_agree(distance, numpy_path):
+def test_flow_steps_agree(distance, numpy_path):
+    """One step of (10)-(14) from the same state, S and tau_o, along a run, on both paths.
+
+    (A whole run is chaotic at round-off level: saturation and anti-windup switch on exact
+    comparisons, so the two paths are compared step by step, not trajectory against
+    trajectory.)
+    """
     from wholearm.paper import paper_runs
     from wholearm.scenario import build, resolve
 
     raw = paper_runs()["obstacle-recommended"]
     raw["duration"] = 14.0  # through the avoidance manoeuvre
     raw["controller"]["gradient_flow"] = {"distance": distance}
-    fast = build(resolve(raw)).run(progress=False)
-    with numpy_path:
-        ref = build(resolve(raw)).run(progress=False)
-    assert np.max(np.abs(fast.arrays["tau_o"])) > 0.05
-    assert np.allclose(fast.arrays["tau_o"], ref.arrays["tau_o"], rtol=1e-6, atol=1e-9)
-    assert np.allclose(fast.arrays["q"], ref.arrays["q"], rtol=1e-6, atol=1e-9)
-    assert np.allclose(fast.diagnostics["I"], ref.diagnostics["I"], rtol=1e-6, equal_nan=True)
+    sim = build(resolve(raw))
+    res = sim.run(progress=False)
+    a = res.arrays
+    assert np.max(np.abs(a["tau_o"])) > 0.05
+    from wholearm.controller import ControlInput
+
+    flows = [build(resolve(raw)), build(resolve(raw))]
+    for f in flows:
+        f.avoidance.reset(f)
+    rng = np.random.default_rng(0)
+    for k in range(600, len(a["t"]) - 1, 350):
+        S = rng.normal(size=(8, 3))
+        tau_o = a["tau_o"][k].copy()
+        outs = []
+        for use_fast, f in zip((True, False), flows, strict=True):
+            av = f.avoidance
+            av.sens.S = S.copy()
+            av.tau_o = tau_o.copy()
+            kin = f.robot.kinematics(a["q"][k].copy(), a["v"][k].copy())
+            u = ControlInput(a["t"][k], kin, a["x_master"][k], np.zeros(2), a["q_int"][k],
+                             a["obstacle_measured"][k], a["obstacle_radius"])
+            out = f.controller.compute(u, av.command(u))
+            if use_fast:
+                av.advance(u, out, 0.002)
+            else:
+                with numpy_path:
+                    av.advance(u, out, 0.002)
+            outs.append((av.sens.S.copy(), av.tau_o.copy(), av.diagnostics()["I"]))
+        assert np.allclose(outs[0][0], outs[1][0], rtol=1e-9, atol=1e-12)
+        assert np.allclose(outs[0][1], outs[1][1], rtol=1e-9, atol=1e-12)
+        assert np.isclose(outs[0][2], outs[1][2], rtol=1e-9)

@@ -44,7 +44,7 @@ enabled = AVAILABLE
 
 @njit(cache=True)
 def loop_jacobians(J, T, F, v, Kp, Kd, Ki, dG, use_dG, ddq_dq, ddq_dv, Minv, unsat, fric,
-                   anti_windup, A, B):  # pragma: no cover - compiled
+                   jd, anti_windup, A, B):  # pragma: no cover - compiled
     """Fill A (k, k) and B (k, n) of (13); returns whether q_I integrates. See ClosedLoop."""
     m, n = J.shape
     C = np.zeros((n, 2 * n + m))
@@ -63,6 +63,8 @@ def loop_jacobians(J, T, F, v, Kp, Kd, Ki, dG, use_dG, ddq_dq, ddq_dv, Minv, uns
                 accv -= J[a, j] * Kd[a] * J[a, l]
             if use_dG:
                 acc += dG[j, l]
+            if j == l:
+                accv -= jd[j]
             C[j, l] = acc
             C[j, n + l] = accv
         for a in range(m):

@@ -47,7 +47,8 @@ class ClosedLoop:
     """f(xi, tau_o) of (13) for a robot under the controller (5), and its Jacobians."""
 
     def __init__(self, robot: Robot, gains: PIDGains, effort_limit: np.ndarray,
-                 gravity_compensation: bool = False, anti_windup: bool = True):
+                 gravity_compensation: bool = False, anti_windup: bool = True,
+                 joint_damping=0.0):
         self.robot = robot
         self.model = robot.model
         self.data = robot.model.createData()
@@ -57,6 +58,7 @@ class ClosedLoop:
         self.anti_windup = bool(anti_windup)
         self.friction = robot.damping
         n, m = robot.n, robot.m
+        self.jd = np.broadcast_to(np.asarray(joint_damping, float), (n,)).copy()
         self.n, self.m, self.k = n, m, 2 * n + m
         self.ax = list(robot.task_axes)
         self.tip_joint = robot.model.frames[robot.tip_id].parentJoint
@@ -67,6 +69,7 @@ class ClosedLoop:
         self._C = np.zeros((n, self.k))
         self._F_diag = np.diag(self.friction)
         self._zero_nn = np.zeros((n, n))
+        self._D_diag = np.diag(self.jd)
         self._A = np.zeros((self.k, self.k))
         self._A[:n, n : 2 * n] = np.eye(n)
         self._B = np.zeros((self.k, n))
@@ -88,7 +91,7 @@ class ClosedLoop:
         x = data.oMf[self.robot.tip_id].translation[self.ax]
         e = x_ref - x
         F = self.Kp * e + self.Kd * (xd_ref - J @ v) + self.Ki * qI
-        cmd = J.T @ F + tau_o
+        cmd = J.T @ F + tau_o - self.jd * v
         if self.gc:
             cmd = cmd + pin.computeGeneralizedGravity(model, data, q)
         tau = np.clip(cmd, -self.limit, self.limit)
@@ -123,7 +126,7 @@ class ClosedLoop:
         if _fast.enabled:  # the same arithmetic, compiled (wholearm._fast)
             integrating = _fast.loop_jacobians(J, T, F, v, self.Kp, self.Kd, self.Ki, dG,
                                                self.gc, ddq_dq, ddq_dv, Minv, unsat,
-                                               self.friction, self.anti_windup, A, B)
+                                               self.friction, self.jd, self.anti_windup, A, B)
             return LoopJacobians(A, B, unsat, bool(integrating))
         dJv_dq = v @ T  # d(J v)/dq (m, n)
         C = self._C  # d(tau_cmd)/d(xi) (n, k)
@@ -131,7 +134,7 @@ class ClosedLoop:
         C[:, :n] = (F @ T.reshape(self.m, n * n)).reshape(n, n) - J.T @ (
             self._Kp_col * J + self._Kd_col * dJv_dq) + dG
         JTKd = J.T * self.Kd
-        C[:, n : 2 * n] = -(JTKd @ J)  # d(tau_cmd)/dv = -J^T Kd J
+        C[:, n : 2 * n] = -(JTKd @ J) - self._D_diag  # d(tau_cmd)/dv = -J^T Kd J - D
         C[:, 2 * n :] = J.T * self.Ki
         rows = A[n : 2 * n]
         if unsat.all():  # the usual case: D = I
@@ -158,7 +161,7 @@ class ClosedLoop:
         e = x_ref - kin.x
         ed = xd_ref - kin.xd
         F = self.Kp * e + self.Kd * ed + self.Ki * qI
-        cmd = kin.J.T @ F + tau_o
+        cmd = kin.J.T @ F + tau_o - self.jd * v
         if self.gc:
             cmd = cmd + pin.computeGeneralizedGravity(self.model, self.data, q)
         tau = np.clip(cmd, -self.limit, self.limit)

@@ -83,16 +83,23 @@ class CartesianPID:
 
 
 class SlaveController:
-    """tau_s = sat(J^T F_PID + G(q) + tau_o): (5), with an optional gravity feed-forward.
+    """tau_s = sat(J^T F_PID + G(q) - D q' + tau_o): (5), with two optional additions.
 
-    ``gravity_compensation=True`` adds the model's G(q) (Pinocchio's generalized gravity),
-    a deviation from (5) documented in the README; with False the torque is (5) exactly.
+    ``gravity_compensation=True`` adds the model's G(q) (Pinocchio's generalized gravity) and
+    ``joint_damping`` D adds joint damping, which gives the arm's null space (where the
+    Cartesian PID has no stiffness) some damping; both are deviations from (5) documented in
+    the README. With neither, the torque is (5) exactly.
     """
 
     def __init__(self, pid: CartesianPID, effort_limit: np.ndarray,
-                 gravity_compensation: bool = False, robot=None):
+                 gravity_compensation: bool = False, robot=None, joint_damping=0.0):
         self.pid = pid
         self.limit = np.asarray(effort_limit, float)
+        jd = np.broadcast_to(np.asarray(joint_damping, float), self.limit.shape).copy()
+        if not np.all(np.isfinite(jd)) or np.any(jd < 0):
+            raise ParameterError(f"joint_damping must be non-negative, got {joint_damping!r}")
+        self.joint_damping = jd  # (n,) [N m s/rad]
+        self._damped = bool(np.any(jd > 0))
         if np.any(self.limit <= 0) or not np.all(np.isfinite(self.limit)):
             raise ParameterError("effort limits must be positive and finite")
         self._neg_limit = -self.limit
@@ -120,6 +127,8 @@ class SlaveController:
         cmd = tau_pid + tau_o  # (5)
         if self.gravity_compensation:
             cmd += pin.computeGeneralizedGravity(self.robot.model, self._data, kin.q)
+        if self._damped:
+            cmd -= self.joint_damping * kin.v
         tau = np.minimum(np.maximum(cmd, self._neg_limit), self.limit)
         sat = tau != cmd
         return ControlOutput(tau, cmd, tau_pid, F, e, ed, sat)

@@ -107,7 +107,7 @@ OBSTACLE = ("radius", "motion", "waypoints", "start", "velocity", "t0", "t1", "c
 CAMERA = ("rate_hz", "latency_s", "noise_px", "dropout", "width_px", "height_px", "center",
           "distance", "focal_px")
 CONTROLLER = ("rate_hz", "kp", "kd", "ki", "anti_windup", "gravity_compensation",
-              "avoidance")
+              "joint_damping", "avoidance")
 SIMULATION = ("plant_substeps",)
 
 
@@ -131,7 +131,7 @@ def defaults() -> dict:
                    "distance": 1.5, "focal_px": 1000.0},
         "controller": {"rate_hz": 500.0, "kp": 1000.0, "kd": 60.0, "ki": 50.0,
                        "anti_windup": True, "gravity_compensation": True,
-                       "avoidance": "none"},
+                       "joint_damping": 0.0, "avoidance": "none"},
         "simulation": {"plant_substeps": 4},
     }
 
@@ -270,7 +270,7 @@ def resolve(raw: dict) -> dict:
     sc = s["controller"]
     if "rate_hz" in ct:
         sc["rate_hz"] = _num("controller.rate_hz", ct["rate_hz"], pos=True)
-    for k in ("kp", "kd", "ki"):
+    for k in ("kp", "kd", "ki", "joint_damping"):
         if k in ct:
             sc[k] = _scalar_or_vec(f"controller.{k}", ct[k], nonneg=True)
     for k in ("anti_windup", "gravity_compensation"):
@@ -402,8 +402,12 @@ def build(s: dict):
         gains = PIDGains.make(c["kp"], c["kd"], c["ki"], robot.m)
     except ParameterError as exc:
         raise ScenarioError("controller", str(exc)) from None
-    controller = SlaveController(CartesianPID(gains, c["anti_windup"]), robot.effort_limit,
-                                 gravity_compensation=c["gravity_compensation"], robot=robot)
+    try:
+        controller = SlaveController(CartesianPID(gains, c["anti_windup"]), robot.effort_limit,
+                                     gravity_compensation=c["gravity_compensation"], robot=robot,
+                                     joint_damping=c["joint_damping"])
+    except ParameterError as exc:
+        raise ScenarioError("controller.joint_damping", str(exc)) from None
     cls = REGISTRY[c["avoidance"]]
     opts = c.get(c["avoidance"].replace("-", "_"), {})
     avoidance = cls(robot.n, **opts)

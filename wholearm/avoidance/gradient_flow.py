@@ -43,7 +43,7 @@ PAPER = {
 
 #: The project's recommended preset (see README: how it was chosen and what it achieves).
 RECOMMENDED = {
-    "gamma": 25.0, "alpha": 0.05, "rho": 0.08, "mu": 0.01, "q_star": 2.618,
+    "gamma": 20.0, "alpha": 0.05, "rho": 0.08, "mu": 0.01, "q_star": 2.618,
     "distance": "whole-arm", "gradient": "full", "tracking_weight": 1.0e4, "tau_o_leak": 5.0,
 }
 
@@ -123,7 +123,7 @@ class GradientFlow(Avoidance):
         robot, ctl = sim.robot, sim.controller
         self.robot = robot
         self.loop = ClosedLoop(robot, ctl.pid.gains, ctl.limit, ctl.gravity_compensation,
-                               ctl.pid.anti_windup)
+                               ctl.pid.anti_windup, ctl.joint_damping)
         self.sens = SensitivitySystem(self.loop.k, robot.n, o["forgetting"], o["sensitivity"])
         try:
             self.track = TrackingTerm(o["tracking_weight"])

@@ -1,0 +1,105 @@
+"""A classic alternative for comparison: whole-arm repulsive potentials projected into the
+task's null space (Khatib 1986; the dynamically consistent null space of Khatib 1987).
+
+Each link is pushed away from each obstacle by the FIRAS potential
+
+    U_i = 1/2 eta (1/c_i - 1/c0)^2      for c_i < c0, 0 beyond,
+
+with c_i the clearance from coal (the same whole-arm distances as the gradient flow), and
+the joints are kept off their limits by the barrier of (20). The torque
+``tau = -dU/dq`` is projected with ``N^T = I - J^T Jbar^T``, ``Jbar = M^-1 J^T (J M^-1 J^T)^-1``,
+so that, to first order, it does not disturb the tip, and bounded by the effort limits. No
+sensitivities, no optimization: this is what the paper's on-line optimal controller is
+measured against (README, "Against a classic alternative").
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+
+from ..exceptions import MeasurementError, ParameterError, ScenarioError
+from ..objective import JointLimitBarrier, ObjectiveContext, ObstacleTerm
+from . import register
+from .base import Avoidance
+
+DEFAULTS = {
+    "eta": 2e-4,         # [N m^3] strength of the FIRAS potential (gradient eta / c^2 near contact)
+    "influence": 0.10,   # [m] c0: no push beyond this clearance
+    "mu": 0.01,          # joint-limit barrier of (20)
+    "q_star": 2.618,     # [rad]
+    "null_space": True,  # project into the task's dynamically consistent null space
+    "tau_max": 1.0,      # fraction of each effort limit
+}
+
+
+@register
+class PotentialField(Avoidance):
+    """Repulsive potentials on every link, mapped by J^T and projected into the null space."""
+
+    name = "potential-field"
+
+    def __init__(self, n: int, **options):
+        self.options = self.resolve_options(options, "controller.potential_field")
+        self.n = n
+        self.tau_o = np.zeros(n)
+
+    @classmethod
+    def resolve_options(cls, table: dict, key: str) -> dict:
+        """Validate a ``[controller.potential_field]`` table and fill the defaults."""
+        out = dict(DEFAULTS)
+        for k, v in table.items():
+            if k not in DEFAULTS:
+                raise ScenarioError(f"{key}.{k}",
+                                    f"unknown key; valid keys: {', '.join(sorted(DEFAULTS))}")
+            if k == "null_space":
+                if not isinstance(v, bool):
+                    raise ScenarioError(f"{key}.{k}", f"expected true or false, got {v!r}")
+            elif isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
+                    or v < 0 or (k in ("influence", "q_star") and v <= 0) \
+                    or (k == "tau_max" and v > 1):
+                raise ScenarioError(f"{key}.{k}", f"impossible value {v!r}")
+            out[k] = v if k == "null_space" else float(v)
+        return out
+
+    def reset(self, sim) -> None:
+        """Distances, barrier and a data for the mass matrix."""
+        o = self.options
+        self.robot = sim.robot
+        try:
+            self.obst = ObstacleTerm(sim.robot, 0.0, 1.0, "whole-arm")
+            self.barrier = JointLimitBarrier(sim.robot.n, o["mu"], o["q_star"])
+        except ParameterError as exc:
+            raise ScenarioError("controller.potential_field", str(exc)) from None
+        self.data = sim.robot.model.createData()
+        self.tau_max = o["tau_max"] * sim.controller.limit
+        self.tau_o = np.zeros(sim.robot.n)
+
+    def command(self, u) -> np.ndarray:
+        """tau_o at this instant (computed from the state, no internal dynamics)."""
+        if not np.isfinite(u.obstacles).all():
+            raise MeasurementError(f"obstacle measurement is not finite at t = {u.t:.3f} s")
+        o, n = self.options, self.n
+        ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii)
+        grad = np.zeros(n)  # dU/dq
+        if len(u.radii):
+            c, dc, _ = self.obst.distances(ctx)  # (K, L), (K, L, n)
+            ce = np.maximum(c, 1e-3)
+            w = np.where(c < o["influence"], o["eta"] * (1 / ce - 1 / o["influence"]) / ce**2,
+                         0.0)
+            grad -= np.einsum("kl,kln->n", w, dc)
+        grad += self.barrier.value_grad_q(ctx)[1]
+        tau = -grad
+        if o["null_space"]:
+            J = u.kin.J
+            M = pin.crba(self.robot.model, self.data, u.kin.q)
+            M = np.triu(M) + np.triu(M, 1).T
+            MiJT = np.linalg.solve(M, J.T)
+            # Damped inverse: the arm starts at a singular configuration (straight, q = 0).
+            Lam = J @ MiJT
+            Jbar = MiJT @ np.linalg.inv(Lam + 1e-6 * np.trace(Lam) * np.eye(len(Lam)))
+            tau = tau - J.T @ (Jbar.T @ tau)
+        self.tau_o = np.clip(tau, -self.tau_max, self.tau_max)
+        return self.tau_o
