@@ -67,6 +67,19 @@ def variants() -> list[tuple[str, str, dict]]:
         raw.setdefault("controller", {})["avoidance"] = "potential-field"
         out.append((f"gradient flow, {scen_name}",
                     "classic alternative: potential field in the null space", raw))
+    fast = copy.deepcopy(hit)
+    fast["duration"] = 20.0  # the same text written 3x faster, the same obstacle
+    for label, ctl, opts in (("recommended preset", {}, {}),
+                             ("gamma = 25", {}, {"gamma": 25.0}),
+                             ("joint damping 0.3 and gamma = 25", {"joint_damping": 0.3},
+                              {"gamma": 25.0}),
+                             ("joint damping 0.3 and gamma = 40", {"joint_damping": 0.3},
+                              {"gamma": 40.0})):
+        raw = copy.deepcopy(fast)
+        raw["controller"] = {**raw["controller"], "avoidance": "gradient-flow", **ctl}
+        if opts:
+            raw["controller"]["gradient_flow"] = opts
+        out.append(("gradient flow, paper scenario 3x faster (20 s)", label, raw))
     return out
 
 

@@ -82,3 +82,21 @@ def test_paper_preset_runs_and_is_reported():
     assert opts["distance"] == "link-ends" and opts["gradient"] == "paper"
     m = res.metrics
     assert m["finite"] and m["joints_inside_limits"] and m["torques_inside_limits"]
+
+
+def test_potential_field_alternative_runs_and_validates():
+    """The classic alternative: registered, validated, and it does push the arm."""
+    from wholearm.avoidance.potential_field import PotentialField
+    from wholearm.exceptions import ScenarioError
+
+    with pytest.raises(ScenarioError, match="valid keys"):
+        PotentialField.resolve_options({"etta": 1.0}, "controller.potential_field")
+    with pytest.raises(ScenarioError, match="impossible"):
+        PotentialField.resolve_options({"influence": 0.0}, "controller.potential_field")
+    raw = paper_runs()["obstacle-no-avoidance"]
+    raw["controller"] = {**raw["controller"], "avoidance": "potential-field"}
+    _, res = run(raw)
+    m = res.metrics
+    assert m["finite"] and m["joints_inside_limits"] and m["torques_inside_limits"]
+    assert max(m["max_abs_tau_o_nm"]) > 0.01
+    assert not m["collided"]  # it clears the paper's scenario (README: not all the others)
