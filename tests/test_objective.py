@@ -189,3 +189,16 @@ def test_bad_gradient_flow_options():
     paper = GradientFlow.resolve_options({"preset": "paper"}, "k")
     assert (paper["gamma"], paper["alpha"], paper["rho"], paper["mu"], paper["q_star"]) == \
         (0.1, 0.002, 0.001, 0.01, 2.618)
+
+
+def test_barrier_with_asymmetric_limits(panda, rng):
+    lo, hi = panda.lower, panda.upper
+    term = JointLimitBarrier(panda.n, 0.01, (hi - lo) / 2, (hi + lo) / 2)
+    for _ in range(3):
+        q = lo + (hi - lo) * rng.uniform(0.1, 0.9, panda.n)
+        tv = check(panda, term, q, panda.tip_position(q), np.zeros((0, 3)), [])
+        assert tv.value > 0
+    # Smallest at the middle of each range, where the gradient vanishes.
+    mid = (hi + lo) / 2
+    g = term.evaluate(context(panda, mid, panda.tip_position(mid), np.zeros((0, 3)), [])).grad
+    assert np.allclose(g, 0.0)

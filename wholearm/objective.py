@@ -279,12 +279,18 @@ class JointLimitBarrier(Term):
 
     Its gradient is ``4 mu_i q* q_i / (q*^2 - q_i^2)^2`` (checked by finite differences;
     (21) prints ``-2 mu_i q* q_i / (...)^2``, paper note 14). At or beyond +-q* the barrier
-    is evaluated at ``(1 - 1e-6) q*`` so that it stays finite.
+    is evaluated at ``(1 - 1e-6) q*`` so that it stays finite. ``center`` shifts the
+    interval to ``center +- q*`` (asymmetric limits, such as a spatial arm's), with q_i
+    measured from it; the paper's symmetric case is ``center = 0``.
     """
 
-    def __init__(self, n: int, mu, q_star):
+    def __init__(self, n: int, mu, q_star, center=0.0):
         self.mu = _per(mu, n, "mu")
         self.qs = _per(q_star, n, "q_star")
+        c = np.broadcast_to(np.asarray(center, float), (n,)).copy()
+        if not np.all(np.isfinite(c)):
+            raise ParameterError("the barrier's centre must be finite")
+        self.center = c
         if np.any(self.qs <= 0):
             raise ParameterError("q_star must be positive")
         self.owners = np.arange(n)
@@ -296,7 +302,7 @@ class JointLimitBarrier(Term):
 
     def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
         """Value and dI/dq."""
-        q = ctx.kin.q
+        q = ctx.kin.q - self.center
         den = self.qs2 - q * q
         if den.min() <= self._den_min:  # at or beyond +-q*: evaluate just inside
             q = np.clip(q, -self._q_in, self._q_in)

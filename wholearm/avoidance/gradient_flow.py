@@ -57,6 +57,7 @@ COMMON = {
     "start_s": 1.0,           # [s] the flow starts after the saturated start (note 6)
     "sensitivity": "implicit-euler",  # A-stable for the stiff loop (note 7)
     "whole_arm_form": "linear",  # e_o = c (README: the square's slope vanishes at contact)
+    "joint_limits": "q_star",  # barrier on +-q* (20), or "model": each joint's URDF limits
 }
 
 PRESETS = {"paper": PAPER, "recommended": RECOMMENDED}
@@ -64,7 +65,7 @@ _NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgett
             "tau_o_max", "tau_o_leak", "start_s")
 _CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"),
             "sensitivity": ("implicit-euler", "explicit-euler"),
-            "whole_arm_form": ("linear", "squared")}
+            "whole_arm_form": ("linear", "squared"), "joint_limits": ("q_star", "model")}
 
 
 @register
@@ -129,7 +130,11 @@ class GradientFlow(Avoidance):
             self.track = TrackingTerm(o["tracking_weight"])
             self.obst = ObstacleTerm(robot, o["alpha"], o["rho"], o["distance"],
                                      o["whole_arm_form"])
-            self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
+            if o["joint_limits"] == "model":  # asymmetric limits: centre +- half range
+                lo, hi = robot.lower, robot.upper
+                self.barrier = JointLimitBarrier(robot.n, o["mu"], (hi - lo) / 2, (hi + lo) / 2)
+            else:
+                self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
         except ParameterError as exc:
             raise ScenarioError("controller.gradient_flow", str(exc)) from None
         if o["gradient"] == "paper" and len(robot.link_ids) != robot.n:
@@ -205,7 +210,8 @@ class GradientFlow(Avoidance):
             eo, de = self._no_eo, self._no_de
             ob.last_clearance = math.nan
         ok = _fast.flow_step(u.x_ref - u.kin.x, u.kin.J, self.track.w, eo, de, ob.alpha, ob.rho,
-                             ob.distance == "whole-arm" and not ob.squared, u.kin.q, bar.qs2,
+                             ob.distance == "whole-arm" and not ob.squared,
+                             u.kin.q - bar.center, bar.qs2,
                              bar._q_in, bar._c1, bar._c2, S, self.gamma, self.leak, self.tau_o,
                              self.tau_max, out.saturated, out.tau_cmd, dt,
                              u.t >= self.start_s, self._values)
