@@ -21,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import _fast
-from .controller import PIDGains
+from .controller import CartesianPID, ControlInput, PIDGains, SlaveController
 from .robot import Robot
 
 
@@ -60,8 +60,6 @@ class ClosedLoop:
         n, m = robot.n, robot.m
         self.jd = np.broadcast_to(np.asarray(joint_damping, float), (n,)).copy()
         self.n, self.m, self.k = n, m, 2 * n + m
-        self.ax = list(robot.task_axes)
-        self.tip_joint = robot.model.frames[robot.tip_id].parentJoint
         self.Kp, self.Kd, self.Ki = gains.kp, gains.kd, gains.ki
         self.rows = robot._rows
         self._Kp_col = gains.kp[:, None]
@@ -70,6 +68,10 @@ class ClosedLoop:
         self._F_diag = np.diag(self.friction)
         self._zero_nn = np.zeros((n, n))
         self._D_diag = np.diag(self.jd)
+        # The controller (5) itself, for f and the command at a given state.
+        self.controller = SlaveController(CartesianPID(gains, self.anti_windup), self.limit,
+                                          self.gc, robot, self.jd)
+        self._no_obstacles, self._no_radii = np.zeros((0, 3)), np.zeros(0)
         self._A = np.zeros((self.k, self.k))
         self._A[:n, n : 2 * n] = np.eye(n)
         self._B = np.zeros((self.k, n))
@@ -80,25 +82,20 @@ class ClosedLoop:
         return xi[:n], xi[n : 2 * n], xi[2 * n :]
 
     # -- f, for simulation of the continuous loop and for finite differences ---------------
+    def _command(self, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray,
+                 xd_ref: np.ndarray):
+        """Kinematics at xi and the controller's output (5) there (the one implementation)."""
+        q, v, qI = self.split(xi)
+        kin = self.robot.kinematics(q.copy(), v.copy())
+        u = ControlInput(0.0, kin, x_ref, xd_ref, qI, self._no_obstacles, self._no_radii)
+        return kin, self.controller.compute(u, tau_o)
+
     def f(self, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray,
           xd_ref: np.ndarray) -> np.ndarray:
-        """xi' = f(xi, tau_o) (13), evaluated from scratch (no cached kinematics)."""
-        model, data = self.model, self.data
-        q, v, qI = self.split(xi)
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
-        J = pin.getFrameJacobian(model, data, self.robot.tip_id, pin.LOCAL_WORLD_ALIGNED)[self.ax]
-        x = data.oMf[self.robot.tip_id].translation[self.ax]
-        e = x_ref - x
-        F = self.Kp * e + self.Kd * (xd_ref - J @ v) + self.Ki * qI
-        cmd = J.T @ F + tau_o - self.jd * v
-        if self.gc:
-            cmd = cmd + pin.computeGeneralizedGravity(model, data, q)
-        tau = np.clip(cmd, -self.limit, self.limit)
-        a = pin.aba(model, data, q, v, tau - self.friction * v)
-        sat = np.any(np.abs(cmd) > self.limit)
-        qId = np.zeros_like(e) if (self.anti_windup and sat) else e
-        return np.concatenate([v, a, qId])
+        """xi' = f(xi, tau_o) (13), evaluated from scratch (kinematics recomputed)."""
+        kin, out = self._command(xi, tau_o, x_ref, xd_ref)
+        a = pin.aba(self.model, self.data, kin.q, kin.v, out.tau - self.friction * kin.v)
+        return np.concatenate([kin.v, a, self.controller.integral_rate(out)])
 
     # -- analytic Jacobians --------------------------------------------------------------
     def jacobians(self, kin, e: np.ndarray, ed: np.ndarray, F: np.ndarray,
@@ -156,16 +153,8 @@ class ClosedLoop:
     def jacobians_at(self, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray,
                      xd_ref: np.ndarray) -> LoopJacobians:
         """A and B at a state, computing the kinematics itself (tests and benchmarks)."""
-        q, v, qI = self.split(xi)
-        kin = self.robot.kinematics(q.copy(), v.copy())
-        e = x_ref - kin.x
-        ed = xd_ref - kin.xd
-        F = self.Kp * e + self.Kd * ed + self.Ki * qI
-        cmd = kin.J.T @ F + tau_o - self.jd * v
-        if self.gc:
-            cmd = cmd + pin.computeGeneralizedGravity(self.model, self.data, q)
-        tau = np.clip(cmd, -self.limit, self.limit)
-        return self.jacobians(kin, e, ed, F, tau, cmd)
+        kin, out = self._command(xi, tau_o, x_ref, xd_ref)
+        return self.jacobians(kin, out.e, out.ed, out.force, out.tau, out.tau_cmd)
 
     def jacobians_fd(self, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray,
                      xd_ref: np.ndarray, h: float = 1e-6):

@@ -121,12 +121,11 @@ class SlaveController:
         kin = u.kin
         e = u.x_ref - kin.x  # (7)
         ed = u.xd_ref - kin.xd  # (8)
-        g = self.pid.gains
-        F = g.kp * e + g.kd * ed + g.ki * u.q_int  # (6)
+        F = self.pid.force(e, ed, u.q_int)  # (6)
         tau_pid = F @ kin.J  # J^T F, (4)
         cmd = tau_pid + tau_o  # (5)
         if self.gravity_compensation:
-            cmd += pin.computeGeneralizedGravity(self.robot.model, self._data, kin.q)
+            cmd += self.gravity(kin.q)
         if self._damped:
             cmd -= self.joint_damping * kin.v
         tau = np.minimum(np.maximum(cmd, self._neg_limit), self.limit)

@@ -219,7 +219,6 @@ class ObstacleTerm(Term):
         self.gmodel, self.gdata = gm, pin.GeometryData(gm)
         for req in self.gdata.distanceRequests:
             req.enable_signed_distance = True
-        self._R = np.eye(3)
         self._radii, self._radii_obj = key, radii
         self._obs_objects = [gm.geometryObjects[i] for i in self.obs_ids]
         model = self.robot.model
