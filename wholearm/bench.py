@@ -28,6 +28,24 @@ def _mean_us(fn, reps: int) -> float:
     return 1e6 * best
 
 
+def _side_by_side_us(fns: dict, rounds: int = 7) -> dict:
+    """Mean cost [us] of each ``name: (function, reps)``, in interleaved blocks, best block.
+
+    Interleaving puts every function through the same moments of a noisy machine, so that
+    their ratios hold even when the absolute figures drift.
+    """
+    for fn, _ in fns.values():
+        fn()  # warm up
+    best = dict.fromkeys(fns, np.inf)
+    for _ in range(rounds):
+        for name, (fn, reps) in fns.items():
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                fn()
+            best[name] = min(best[name], (time.perf_counter() - t0) / reps)
+    return {k: 1e6 * v for k, v in best.items()}
+
+
 def run_bench(quick: bool = False) -> dict:
     """Measure and return the figures (see the README for each key)."""
     reps = 200 if quick else 2000
@@ -65,29 +83,19 @@ def run_bench(quick: bool = False) -> dict:
     res["plant_step_us"] = _mean_us(lambda: sim.plant.step(q, v, tau, sim.dt), reps)
     res["controller_step_us"] = _mean_us(controller_step, reps)
     tau_o0 = av.tau_o.copy()
-    res["avoidance_controller_step_us"] = _mean_us(full_step, reps)
-    av.tau_o[:] = tau_o0
-    res["fast_kernels"] = bool(_fast.enabled)
-    if _fast.enabled:  # the numpy reference path, side by side
-        _fast.enabled = False
-        try:
-            res["avoidance_controller_step_numpy_us"] = _mean_us(full_step, reps)
-            res["jacobians_analytic_numpy_us"] = _mean_us(
-                lambda: av.loop.jacobians_at(np.concatenate([q, v, q_int]), np.zeros(robot.n),
-                                             x_ref, xd_ref), reps)
-        finally:
-            _fast.enabled = True
-        av.tau_o = tau_o0.copy()
-
-    # Analytic A, B against central finite differences on the same state.
     loop = av.loop
     xi = np.concatenate([q, v, q_int])
     to = np.zeros(robot.n)
-    res["jacobians_analytic_us"] = _mean_us(lambda: loop.jacobians_at(xi, to, x_ref, xd_ref),
-                                            reps)
-    res["jacobians_fd_us"] = _mean_us(lambda: loop.jacobians_fd(xi, to, x_ref, xd_ref),
-                                      max(reps // 20, 10))
-    res["jacobians_speedup"] = res["jacobians_fd_us"] / res["jacobians_analytic_us"]
+
+    def numpy_path(fn):
+        def run():
+            enabled = _fast.enabled
+            _fast.enabled = False
+            try:
+                return fn()
+            finally:
+                _fast.enabled = enabled
+        return run
 
     # The floor: the bare Pinocchio and coal calls one avoiding controller step makes (the
     # same calls, in the same order, with the same data accessors), and nothing else.
@@ -97,7 +105,6 @@ def run_bench(quick: bool = False) -> dict:
     obst = av.obst
     obst._ensure_geometry(radii)
     gm, gd = obst.gmodel, obst.gdata
-    R = np.eye(3)
     npairs = len(gd.distanceResults)
     LWA = pin.LOCAL_WORLD_ALIGNED
 
@@ -112,18 +119,33 @@ def run_bench(quick: bool = False) -> dict:
         pin.computeGeneralizedGravityDerivatives(model, d2, q)
         pin.computeABADerivatives(model, d2, q, v, tau)
         for o in obst._obs_objects:  # whole-arm distances
-            o.placement = pin.SE3(R, obs[0])
+            o.placement.translation = obs[0]
         pin.updateGeometryPlacements(model, data, gm, gd)
         pin.computeDistances(gm, gd)
         results = gd.distanceResults
         for k in range(npairs):
-            res = results[k]
-            res.min_distance
-            res.getNearestPoint1()
-            res.normal
+            pair = results[k]
+            pair.min_distance
+            pair.getNearestPoint1()
+            pair.normal
         data.J
 
-    res["pinocchio_floor_us"] = _mean_us(floor, reps)
+    # Everything whose ratios are reported is timed side by side, in interleaved blocks.
+    fns = {
+        "avoidance_controller_step_us": (full_step, reps),
+        "pinocchio_floor_us": (floor, reps),
+        "jacobians_analytic_us": (lambda: loop.jacobians_at(xi, to, x_ref, xd_ref), reps),
+        "jacobians_fd_us": (lambda: loop.jacobians_fd(xi, to, x_ref, xd_ref),
+                            max(reps // 20, 10)),
+    }
+    if _fast.enabled:  # the numpy reference path, in the same blocks
+        fns["avoidance_controller_step_numpy_us"] = (numpy_path(full_step), reps)
+        fns["jacobians_analytic_numpy_us"] = (
+            numpy_path(lambda: loop.jacobians_at(xi, to, x_ref, xd_ref)), reps)
+    res.update(_side_by_side_us(fns))
+    av.tau_o = tau_o0.copy()
+    res["fast_kernels"] = bool(_fast.enabled)
+    res["jacobians_speedup"] = res["jacobians_fd_us"] / res["jacobians_analytic_us"]
     res["step_over_floor"] = res["avoidance_controller_step_us"] / res["pinocchio_floor_us"]
     if "avoidance_controller_step_numpy_us" in res:
         res["step_over_floor_numpy"] = (res["avoidance_controller_step_numpy_us"]

@@ -167,6 +167,7 @@ class ObstacleTerm(Term):
         pin.computeDistances(self.gmodel, gd)  # every link-obstacle pair, in C++ (coal)
         results = gd.distanceResults
         G6 = self._G6
+        cmin = np.inf
         for o in range(K):
             for i, pairs in enumerate(self.pairs[o]):
                 if len(pairs) == 1:
@@ -179,6 +180,8 @@ class ObstacleTerm(Term):
                 wx, wy, wz = res.getNearestPoint1().tolist()  # witness point on the link
                 nx, ny, nz = res.normal.tolist()  # unit normal, link -> obstacle
                 clear[o, i] = c
+                if c < cmin:
+                    cmin = c
                 # dc/dq = -n^T J_p(w), J_p = J_v - [w]x J_w, so n^T J_p = [n, w x n] . J
                 G6[o, i] = (-nx, -ny, -nz, wz * ny - wy * nz, wx * nz - wz * nx,
                             wy * nx - wx * ny)
@@ -187,6 +190,7 @@ class ObstacleTerm(Term):
         if self._multi:
             self._mask_K = self._masks[self._mask_idx]
         de = (G6 @ r.data.J) * self._mask_K
+        self.last_clearance = float(cmin)
         if self.squared:  # e = max(c, 0)^2, the form of (18), for comparison
             cp = np.maximum(clear, 0.0)
             return cp * cp, (2.0 * cp)[:, :, None] * de, clear

@@ -205,7 +205,8 @@ class GradientFlow(Avoidance):
         ob, bar = self.obst, self.barrier
         if len(u.radii):
             eo, de, clear = ob.distances(ctx)
-            ob.last_clearance = float(clear.min())
+            if ob.distance != "whole-arm":
+                ob.last_clearance = float(clear.min())
         else:
             eo, de = self._no_eo, self._no_de
             ob.last_clearance = math.nan
@@ -215,8 +216,7 @@ class GradientFlow(Avoidance):
                              bar._q_in, bar._c1, bar._c2, S, self.gamma, self.leak, self.tau_o,
                              self.tau_max, out.saturated, out.tau_cmd, dt,
                              u.t >= self.start_s, self._values)
-        v = self._values
-        self._last = (float(v[0]), float(v[1]), float(v[2]), float(v[3]))
+        self._last = self._values  # read as floats by diagnostics()
         if not ok:
             from ..exceptions import SimulationError
 
@@ -224,7 +224,7 @@ class GradientFlow(Avoidance):
 
     def diagnostics(self) -> dict[str, float]:
         """Objective terms and the sensitivity's size at the last step."""
-        value, vt, vo, vb = self._last
+        value, vt, vo, vb = (float(x) for x in self._last)
         return {"I": value, "I_track": vt, "I_obstacle": vo, "I_barrier": vb,
                 "clearance_est": self.obst.last_clearance if hasattr(self, "obst") else math.nan,
                 "S_norm": float(np.abs(self.sens.S).max()) if hasattr(self, "sens") else 0.0}
