@@ -127,7 +127,8 @@ def test_paper_gradient_is_decoupled_full_is_not(planar):
     ov = gf.obst.evaluate(ctx)
     bv = gf.barrier.evaluate(ctx)
     full = (tv.grad + ov.grad + bv.grad) @ S
-    bparts = gf.barrier.part_gradients(bv, 3)
+    bparts = np.zeros((3, 8))  # joint j's barrier depends on q_j only
+    bparts[np.arange(3), np.arange(3)] = bv.grad[:3]
     paper = np.array([(tv.grad + ov.parts[j] + bparts[j]) @ S[:, j] for j in range(3)])
     assert np.allclose(flows["full"], full)
     assert np.allclose(flows["paper"], paper)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .exceptions import RunFolderError, WholearmError  # noqa: F401  (re-exported)
+from .exceptions import RunFolderError  # noqa: F401  (re-exported: wholearm.io.RunFolderError)
 
 #: The files of a run folder.
 RUN_FILES = ("scenario.toml", "run.npz", "metrics.json")

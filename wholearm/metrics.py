@@ -23,10 +23,7 @@ class ClearanceModel:
         self.gmodel = robot.collision_model
         self.gdata = pin.GeometryData(self.gmodel)
         self.data = robot.model.createData()
-        self.link_geoms: list[list[int]] = []
-        for j in robot.link_joint:
-            ids = [k for k, g in enumerate(self.gmodel.geometryObjects) if g.parentJoint == j]
-            self.link_geoms.append(ids)
+        self.link_geoms = robot.link_geometry_ids()
         self.req = coal.DistanceRequest()
         self.req.enable_signed_distance = True
         self.res = coal.DistanceResult()

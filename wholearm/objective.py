@@ -57,12 +57,6 @@ class ObjectiveContext:
             ])
         return self._link_end_J
 
-    def point_jacobian(self, joint: int, p: np.ndarray) -> np.ndarray:
-        """Jacobian ``(3, n)`` of the material point at world position p on ``joint``."""
-        r = self.robot
-        Jw = pin.getJointJacobian(r.model, r.data, joint, pin.WORLD)
-        return Jw[:3] - np.cross(p, Jw[3:], axisa=0, axisb=0, axisc=0)
-
 
 class Term(ABC):
     """One term of (20). Terms here depend on q only, so dI/dxi = [dI/dq, 0, 0]."""
@@ -130,16 +124,13 @@ class ObstacleTerm(Term):
         self.L = L
         self.last_clearance = float("nan")
         if distance == "whole-arm":
-            self.link_geoms = []
-            for j in robot.link_joint:
-                ids = [i for i, g in enumerate(robot.collision_model.geometryObjects)
-                       if g.parentJoint == j]
+            self.link_geoms = robot.link_geometry_ids()
+            for j, ids in zip(robot.link_joint, self.link_geoms, strict=True):
                 if not ids:
                     raise ParameterError(
                         f"whole-arm distance: no collision geometry on joint "
                         f"'{robot.model.names[j]}'; use distance = 'link-ends'"
                     )
-                self.link_geoms.append(ids)
             self._radii: tuple[float, ...] | None = None
             self._radii_obj = None
         # Joint that owns link i in the decoupled gradient: the link's own joint index.
@@ -158,6 +149,7 @@ class ObstacleTerm(Term):
                 e[o] = np.einsum("ia,ia->i", d, d)
                 de[o] = -2.0 * np.einsum("ia,ian->in", d, Jl)
                 clear[o] = np.sqrt(e[o]) - ctx.radii[o]
+            self.last_clearance = float(clear.min())
             return e, de, clear
         self._ensure_geometry(ctx.radii)
         r, gd = self.robot, self.gdata
@@ -255,7 +247,6 @@ class ObstacleTerm(Term):
         else:
             den = e + rho
             pot = a / den
-        self.last_clearance = cmin
         return float(pot.sum()), -a / (den * den), de, cmin
 
     def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
@@ -317,12 +308,6 @@ class JointLimitBarrier(Term):
         tv = super().evaluate(ctx)
         tv.owners = self.owners
         return tv
-
-    def part_gradients(self, tv: TermValue, n: int) -> np.ndarray:
-        """Per-joint gradients ``(n, k)``: joint i's barrier depends on q_i only."""
-        parts = np.zeros((n, tv.grad.shape[0]))
-        parts[np.arange(n), np.arange(n)] = tv.grad[:n]
-        return parts
 
 
 def _per(value, size: int, what: str) -> np.ndarray:

@@ -189,6 +189,11 @@ class Robot:
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self.tip_id].translation[list(self.task_axes)].copy()
 
+    def link_geometry_ids(self) -> list[list[int]]:
+        """Collision objects of each link: those attached to the joint that carries it."""
+        geoms = self.collision_model.geometryObjects
+        return [[k for k, g in enumerate(geoms) if g.parentJoint == j] for j in self.link_joint]
+
     def link_points(self, q: np.ndarray) -> np.ndarray:
         """Base, then each link's end point, in the world ``(L + 1, 3)`` [m]."""
         pin.framesForwardKinematics(self.model, self.data, q)

@@ -13,7 +13,6 @@ Each control instant k (period T = 1 / rate_hz):
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -206,6 +205,4 @@ class Simulation:
         metrics["completed"] = error is None
         if error:
             metrics["error"] = error
-        if not math.isfinite(metrics.get("wall_time_s", 0.0)):
-            metrics["wall_time_s"] = None
         return RunResult(arrays, metrics, error is None, error, diagnostics)

@@ -204,9 +204,7 @@ class GradientFlow(Avoidance):
         """:meth:`gradient` (full) and the step of (10) in one compiled call (wholearm._fast)."""
         ob, bar = self.obst, self.barrier
         if len(u.radii):
-            eo, de, clear = ob.distances(ctx)
-            if ob.distance != "whole-arm":
-                ob.last_clearance = float(clear.min())
+            eo, de, _ = ob.distances(ctx)  # sets ob.last_clearance
         else:
             eo, de = self._no_eo, self._no_de
             ob.last_clearance = math.nan
