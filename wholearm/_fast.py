@@ -44,8 +44,11 @@ enabled = AVAILABLE
 
 @njit(cache=True)
 def loop_jacobians(J, T, F, v, Kp, Kd, Ki, dG, use_dG, ddq_dq, ddq_dv, Minv, unsat, fric,
-                   jd, anti_windup, A, B):  # pragma: no cover - compiled
-    """Fill A (k, k) and B (k, n) of (13); returns whether q_I integrates. See ClosedLoop."""
+                   Dv, anti_windup, A, B):  # pragma: no cover - compiled
+    """Fill A (k, k) and B (k, n) of (13); returns whether q_I integrates. See ClosedLoop.
+
+    ``Dv`` ``(n, n)`` is the damping of the command, d(tau_cmd)/dv = -J^T Kd J - Dv.
+    """
     m, n = J.shape
     C = np.zeros((n, 2 * n + m))
     dJv = np.zeros((m, n))
@@ -63,8 +66,7 @@ def loop_jacobians(J, T, F, v, Kp, Kd, Ki, dG, use_dG, ddq_dq, ddq_dv, Minv, uns
                 accv -= J[a, j] * Kd[a] * J[a, l]
             if use_dG:
                 acc += dG[j, l]
-            if j == l:
-                accv -= jd[j]
+            accv -= Dv[j, l]
             C[j, l] = acc
             C[j, n + l] = accv
         for a in range(m):
@@ -188,6 +190,192 @@ def flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, 
         for i in range(n):
             g += gq[i] * S[i, j]
         step = -dt * (gamma[j] * g + leak * tau_o[j])
+        if saturated[j] and step * tau_cmd[j] > 0.0:
+            step = 0.0
+        t = tau_o[j] + step
+        if t > tau_max[j]:
+            t = tau_max[j]
+        elif t < -tau_max[j]:
+            t = -tau_max[j]
+        if not np.isfinite(t):
+            ok = False
+        tau_o[j] = t
+    return ok
+
+
+@njit(cache=True)
+def _solve(M, R):  # pragma: no cover - compiled
+    """Solve M X = R by Gaussian elimination with partial pivoting; M, R overwritten.
+
+    Returns X ``(k, r)``, or an empty array if M is singular.
+    """
+    k = M.shape[0]
+    r = R.shape[1]
+    for col in range(k):
+        p = col
+        best = abs(M[col, col])
+        for i in range(col + 1, k):
+            if abs(M[i, col]) > best:
+                best = abs(M[i, col])
+                p = i
+        if best == 0.0 or not np.isfinite(best):
+            return np.empty((0, r))
+        if p != col:
+            for j in range(k):
+                M[col, j], M[p, j] = M[p, j], M[col, j]
+            for j in range(r):
+                R[col, j], R[p, j] = R[p, j], R[col, j]
+        inv = 1.0 / M[col, col]
+        for i in range(col + 1, k):
+            f = M[i, col] * inv
+            if f != 0.0:
+                for j in range(col, k):
+                    M[i, j] -= f * M[col, j]
+                for j in range(r):
+                    R[i, j] -= f * R[col, j]
+    X = np.empty((k, r))
+    for i in range(k - 1, -1, -1):
+        for j in range(r):
+            acc = R[i, j]
+            for c in range(i + 1, k):
+                acc -= M[i, c] * X[c, j]
+            X[i, j] = acc / M[i, i]
+    return X
+
+
+@njit(cache=True)
+def null_space_damping(Mu, J, b, eps, D):  # pragma: no cover - compiled
+    """``D = b (M - J^T Lambda J)`` in place, M from its upper triangle ``Mu`` (crba).
+
+    Lambda = (J M^-1 J^T + eps tr I)^-1. Returns False if M is singular. See
+    GradientFlow.null_space_damping_matrix.
+    """
+    m, n = J.shape
+    M = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            M[i, j] = Mu[i, j] if j >= i else Mu[j, i]
+    Mc = M.copy()
+    JT = np.empty((n, m))
+    for i in range(n):
+        for a in range(m):
+            JT[i, a] = J[a, i]
+    MiJT = _solve(Mc, JT)
+    if MiJT.shape[0] == 0:
+        return False
+    Lam = np.zeros((m, m))
+    for a in range(m):
+        for c in range(m):
+            acc = 0.0
+            for i in range(n):
+                acc += J[a, i] * MiJT[i, c]
+            Lam[a, c] = acc
+    tr = 0.0
+    for a in range(m):
+        tr += Lam[a, a]
+    for a in range(m):
+        Lam[a, a] += eps * tr
+    X = _solve(Lam, J.copy())  # Lambda J (m, n)
+    if X.shape[0] == 0:
+        return False
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for a in range(m):
+                acc += J[a, i] * X[a, j]
+            D[i, j] = b * (M[i, j] - acc)
+    return True
+
+
+@njit(cache=True)
+def lm_flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, g_x, H_x,
+                 S, mu, gamma, kappa, leak, tau_o, tau_max, saturated, tau_cmd, dt, active,
+                 values):  # pragma: no cover - compiled
+    """The Levenberg-Marquardt step of the flow and one step of it, in place on tau_o.
+
+    The same arithmetic as GradientFlow.lm_step and _advance_lm: the gradient and the
+    Gauss-Newton Hessian of (20) in q, ``dtau = -(S_q^T (H + mu I) S_q)^-1 S_q^T g``,
+    ``tau_o += dt (gamma (dtau - kappa tau_o) - leak tau_o)``, bounded, with anti-windup.
+    ``g_x`` ``(n,)`` and ``H_x`` ``(n, n)`` are the summed gradient and Hessian model of any
+    further terms, computed outside. ``values`` receives [I, I_track, I_obstacle,
+    I_barrier]; returns False if non-finite.
+    """
+    m, n = J.shape
+    gq = g_x.copy()
+    H = H_x.copy()
+    it = 0.0
+    for a in range(m):
+        it += e[a] * e[a]
+        for j in range(n):
+            gq[j] -= w * e[a] * J[a, j]
+            for l in range(n):
+                H[j, l] += w * J[a, j] * J[a, l]
+    it *= 0.5 * w
+    io = 0.0
+    K, L = eo.shape
+    for o in range(K):
+        for i in range(L):
+            x = eo[o, i]
+            if linear_inside and x < 0.0:
+                den = rho[i]
+                io += alpha[i] / rho[i] - alpha[i] / (rho[i] * rho[i]) * x
+            else:
+                den = x + rho[i]
+                io += alpha[i] / den
+            coef = -alpha[i] / (den * den)
+            curv = 2.0 * alpha[i] / (den * den * den)
+            for j in range(n):
+                gq[j] += coef * de[o, i, j]
+                dj = curv * de[o, i, j]
+                for l in range(n):
+                    H[j, l] += dj * de[o, i, l]
+    ib = 0.0
+    for j in range(n):
+        qj = q[j]
+        if qj > q_in[j]:
+            qj = q_in[j]
+        elif qj < -q_in[j]:
+            qj = -q_in[j]
+        den = qs2[j] - qj * qj
+        ib += c1[j] / den
+        gq[j] += c2[j] * qj / (den * den)
+        H[j, j] += c2[j] * (den + 4.0 * qj * qj) / (den * den * den) + mu
+    values[0] = it + io + ib
+    values[1] = it
+    values[2] = io
+    values[3] = ib
+    if not active:
+        return True
+    # Mt = S_q^T H S_q, r = S_q^T g
+    HS = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += H[i, l] * S[l, j]
+            HS[i, j] = acc
+    Mt = np.zeros((n, n))
+    r = np.zeros((n, 1))
+    tr = 0.0
+    for i in range(n):
+        acc = 0.0
+        for l in range(n):
+            acc += S[l, i] * gq[l]
+        r[i, 0] = -acc
+        for j in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += S[l, i] * HS[l, j]
+            Mt[i, j] = acc
+        tr += Mt[i, i]
+    for i in range(n):
+        Mt[i, i] += 1e-12 * tr + 1e-300
+    X = _solve(Mt, r)
+    if X.shape[0] == 0:
+        return False
+    ok = True
+    for j in range(n):
+        step = dt * (gamma[j] * (X[j, 0] - kappa * tau_o[j]) - leak[j] * tau_o[j])
         if saturated[j] and step * tau_cmd[j] > 0.0:
             step = 0.0
         t = tau_o[j] + step

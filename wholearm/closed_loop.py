@@ -99,12 +99,17 @@ class ClosedLoop:
 
     # -- analytic Jacobians --------------------------------------------------------------
     def jacobians(self, kin, e: np.ndarray, ed: np.ndarray, F: np.ndarray,
-                  tau: np.ndarray, tau_cmd: np.ndarray) -> LoopJacobians:
+                  tau: np.ndarray, tau_cmd: np.ndarray,
+                  damping: np.ndarray | None = None) -> LoopJacobians:
         """A and B at the instant described by ``kin`` and the controller's quantities.
 
         ``kin`` is the step's :class:`~wholearm.robot.Kinematics` (its Jacobians are in
         ``robot.data``, computed once); ``tau`` is the saturated torque actually applied.
         The returned arrays are this object's buffers, overwritten by the next call.
+        ``damping`` ``(n, n)`` is a velocity feedback ``-damping v`` that the avoidance part
+        adds to the command (the gradient flow's null-space damping); it enters the v
+        columns of A. Its dependence on q is not differentiated: that term is proportional
+        to v and is dropped (README, "Deviations from the paper").
         """
         model, rdata, data = self.model, self.robot.data, self.data
         n = self.n
@@ -120,10 +125,11 @@ class ClosedLoop:
         ddq_dq, ddq_dv, Minv = pin.computeABADerivatives(model, data, q, v,
                                                          tau - self.friction * v)
         A, B = self._A, self._B
+        Dv = self._D_diag if damping is None else self._D_diag + damping
         if _fast.enabled:  # the same arithmetic, compiled (wholearm._fast)
             integrating = _fast.loop_jacobians(J, T, F, v, self.Kp, self.Kd, self.Ki, dG,
                                                self.gc, ddq_dq, ddq_dv, Minv, unsat,
-                                               self.friction, self.jd, self.anti_windup, A, B)
+                                               self.friction, Dv, self.anti_windup, A, B)
             return LoopJacobians(A, B, unsat, bool(integrating))
         dJv_dq = v @ T  # d(J v)/dq (m, n)
         C = self._C  # d(tau_cmd)/d(xi) (n, k)
@@ -131,7 +137,7 @@ class ClosedLoop:
         C[:, :n] = (F @ T.reshape(self.m, n * n)).reshape(n, n) - J.T @ (
             self._Kp_col * J + self._Kd_col * dJv_dq) + dG
         JTKd = J.T * self.Kd
-        C[:, n : 2 * n] = -(JTKd @ J) - self._D_diag  # d(tau_cmd)/dv = -J^T Kd J - D
+        C[:, n : 2 * n] = -(JTKd @ J) - Dv  # d(tau_cmd)/dv = -J^T Kd J - D
         C[:, 2 * n :] = J.T * self.Ki
         rows = A[n : 2 * n]
         if unsat.all():  # the usual case: D = I

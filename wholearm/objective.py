@@ -9,8 +9,11 @@ link j's obstacle term and joint j's barrier). The gradient with respect to tau_
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+
+import math
 
 import coal
 import numpy as np
@@ -65,6 +68,12 @@ class Term(ABC):
     def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
         """Value and ``dI/dq`` ``(n,)``: the hot path of the flow."""
 
+    @abstractmethod
+    def value_grad_hess_q(self, ctx: ObjectiveContext):
+        """Value, ``dI/dq`` ``(n,)`` and a positive semi-definite Gauss-Newton model of the
+        Hessian ``d2I/dq2`` ``(n, n)``: for a term ``p(r(q))`` it is ``p'' dr/dq^T dr/dq``
+        (the curvature of ``r`` itself is left out, which keeps it positive)."""
+
     def evaluate(self, ctx: ObjectiveContext) -> TermValue:
         """Value and gradient with respect to xi ``(k,)`` at the instant ``ctx``."""
         value, gq = self.value_grad_q(ctx)
@@ -89,6 +98,12 @@ class TrackingTerm(Term):
         """Value and gradient."""
         e = ctx.x_ref - ctx.kin.x
         return 0.5 * self.w * float(e @ e), (-self.w * e) @ ctx.kin.J
+
+    def value_grad_hess_q(self, ctx: ObjectiveContext):
+        """Value, gradient and ``w J^T J``."""
+        e = ctx.x_ref - ctx.kin.x
+        J = ctx.kin.J
+        return 0.5 * self.w * float(e @ e), (-self.w * e) @ J, self.w * (J.T @ J)
 
 
 class ObstacleTerm(Term):
@@ -247,7 +262,23 @@ class ObstacleTerm(Term):
         else:
             den = e + rho
             pot = a / den
+        self._den = den  # (K, L): e + rho, or rho below contact (the Hessian model reads it)
         return float(pot.sum()), -a / (den * den), de, cmin
+
+    def value_grad_hess_q(self, ctx: ObjectiveContext):
+        """Value, gradient and ``sum p''(e) de^T de`` with ``p = alpha / (e + rho)``.
+
+        Below contact, where the potential continues linearly, the curvature at contact
+        ``2 alpha / rho^3`` is kept, so that the model does not lose the obstacle there.
+        """
+        n = ctx.n
+        if len(ctx.radii) == 0:
+            self.last_clearance = float("nan")
+            return 0.0, np.zeros(n), np.zeros((n, n))
+        value, coef, de, _ = self._potential(ctx)
+        curv = 2.0 * self.alpha / self._den**3  # (K, L)
+        D = de.reshape(-1, n)
+        return value, coef.ravel() @ D, (D.T * curv.ravel()) @ D
 
     def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
         """Value and dI/dq."""
@@ -303,6 +334,13 @@ class JointLimitBarrier(Term):
             den = self.qs2 - q * q
         return float((self._c1 / den).sum()), self._c2 * q / (den * den)
 
+    def value_grad_hess_q(self, ctx: ObjectiveContext):
+        """Value, gradient and the diagonal Hessian ``c2 (den + 4 q^2) / den^3``."""
+        value, g = self.value_grad_q(ctx)
+        q = np.clip(ctx.kin.q - self.center, -self._q_in, self._q_in)
+        den = self.qs2 - q * q
+        return value, g, np.diag(self._c2 * (den + 4 * q * q) / den**3)
+
     def evaluate(self, ctx: ObjectiveContext) -> TermValue:
         """Value, gradient and per-joint parts (joint i's barrier depends on q_i only)."""
         tv = super().evaluate(ctx)
@@ -317,3 +355,70 @@ def _per(value, size: int, what: str) -> np.ndarray:
     if a.shape != (size,) or not np.all(np.isfinite(a)) or np.any(a < 0):
         raise ParameterError(f"{what} must be non-negative, scalar or {size} values")
     return a
+
+
+class SelfMotionTerm(Term):
+    """A pull along the self-motion toward the best posture found by a scan.
+
+    Every ``period`` [s] a :class:`~wholearm.self_motion.SelfMotionScan` follows the
+    self-motion curve of the current reference both ways with the measured obstacles, and
+    returns the direction of the posture with the largest clearance reachable without
+    passing closer to an obstacle than now. Until the next scan this term adds
+    ``g = -w s n(q) min(1, d / d0)`` to dI/dq: n(q) is the null vector of J (the cross
+    product of its two rows, continuous in q), s the scan's direction and d the remaining
+    arc length [rad]. It is a direction field rather than a potential (its value is
+    reported as ``w d``), with the Gauss-Newton model ``(w / d0) n n^T``. Requires one
+    degree of redundancy (the planar 3R arm with a 2-D task).
+    """
+
+    def __init__(self, robot: Robot, weight: float, period: float = 0.1, d0: float = 0.3,
+                 q_limit=None, safe: float = 0.05):
+        from .self_motion import SelfMotionScan
+
+        if robot.m != 2 or robot.n != 3:
+            raise ParameterError(
+                "the self-motion scan needs a 3-joint arm with a 2-D task (one degree of "
+                f"redundancy); this robot has n = {robot.n}, m = {robot.m}")
+        if not (math.isfinite(weight) and weight >= 0):
+            raise ParameterError(f"self-motion weight must be non-negative, got {weight!r}")
+        if not (math.isfinite(period) and period > 0 and math.isfinite(d0) and d0 > 0):
+            raise ParameterError("self-motion period and d0 must be positive")
+        self.w, self.period, self.d0 = float(weight), float(period), float(d0)
+        self.scanner = SelfMotionScan(robot, q_limit=q_limit, safe=safe)
+        self.next_t = -math.inf
+        self.sign = 0.0  # direction along the cross-product null vector
+        self.dist = 0.0
+        self.q_scan = np.zeros(robot.n)
+        self.scans = 0
+
+    @staticmethod
+    def _null(J: np.ndarray) -> np.ndarray:
+        n = np.cross(J[0], J[1])
+        return n / max(float(np.linalg.norm(n)), 1e-12)
+
+    def update(self, ctx: ObjectiveContext, t: float) -> None:
+        """Scan again if ``period`` has passed since the last scan."""
+        if t < self.next_t:
+            return
+        self.next_t = t + self.period
+        self.scans += 1
+        r = self.scanner.scan(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii)
+        n = self._null(ctx.kin.J)
+        self.sign = float(r.direction * np.sign(n @ r.reference))
+        self.dist = r.distance
+        self.q_scan = ctx.kin.q.copy()
+
+    def value_grad_hess_q(self, ctx: ObjectiveContext):
+        """Value ``w d``, the pull and its Gauss-Newton model."""
+        nq = ctx.n
+        if self.sign == 0.0 or self.w == 0.0:
+            return 0.0, np.zeros(nq), np.zeros((nq, nq))
+        n = self._null(ctx.kin.J)
+        left = max(self.dist - abs(float(n @ (ctx.kin.q - self.q_scan))), 0.0)
+        g = (-self.w * self.sign * min(1.0, left / self.d0)) * n
+        return self.w * left, g, (self.w / self.d0) * np.outer(n, n)
+
+    def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
+        """Value and pull."""
+        v, g, _ = self.value_grad_hess_q(ctx)
+        return v, g

@@ -26,11 +26,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pinocchio as pin
 
 from .. import _fast
 from ..closed_loop import ClosedLoop
 from ..exceptions import ParameterError, ScenarioError
-from ..objective import JointLimitBarrier, ObjectiveContext, ObstacleTerm, TrackingTerm
+from ..objective import (
+    JointLimitBarrier,
+    ObjectiveContext,
+    ObstacleTerm,
+    SelfMotionTerm,
+    TrackingTerm,
+)
 from ..sensitivity import SensitivitySystem
 from . import register
 from .base import Avoidance
@@ -41,10 +48,17 @@ PAPER = {
     "distance": "link-ends", "gradient": "paper",
 }
 
-#: The project's recommended preset (see README: how it was chosen and what it achieves).
-RECOMMENDED = {
+#: The first-order flow of the project's first release, kept for comparison ("gradient").
+GRADIENT = {
     "gamma": 20.0, "alpha": 0.05, "rho": 0.08, "mu": 0.01, "q_star": 2.618,
     "distance": "whole-arm", "gradient": "full", "tracking_weight": 1.0e4, "tau_o_leak": 5.0,
+}
+
+#: The project's recommended preset: the Levenberg-Marquardt flow with null-space damping
+#: (README: why it is stable for any gain, how it was tuned, what it achieves).
+RECOMMENDED = {
+    **GRADIENT, "flow": "levenberg-marquardt", "gamma": 10.0, "tau_o_leak": 0.0,
+    "null_space_damping": 20.0, "relative_leak": 0.5, "lm_mu": 0.2, "self_motion": 0.5,
 }
 
 #: Design parameters the paper does not print: defaults and reasons.
@@ -58,12 +72,20 @@ COMMON = {
     "sensitivity": "implicit-euler",  # A-stable for the stiff loop (note 7)
     "whole_arm_form": "linear",  # e_o = c (README: the square's slope vanishes at contact)
     "joint_limits": "q_star",  # barrier on +-q* (20), or "model": each joint's URDF limits
+    "flow": "gradient",       # (10) as printed, or "levenberg-marquardt" (README)
+    "null_space_damping": 0.0,  # [1/s] b of -b M N v: damps the self-motion only
+    "relative_leak": 0.5,     # [-] kappa: the LM flow's leak is kappa * gamma
+    "lm_mu": 10.0,            # [1/rad^2] LM damping of the model, in joint space
+    "self_motion": 0.0,       # weight of the self-motion scan's pull (0: off; planar 3R)
+    "self_motion_period": 0.1,  # [s] how often the self-motion curve is scanned
 }
 
-PRESETS = {"paper": PAPER, "recommended": RECOMMENDED}
+PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED}
 _NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgetting",
-            "tau_o_max", "tau_o_leak", "start_s")
+            "tau_o_max", "tau_o_leak", "start_s", "null_space_damping", "relative_leak",
+            "lm_mu", "self_motion", "self_motion_period")
 _CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"),
+            "flow": ("gradient", "levenberg-marquardt"),
             "sensitivity": ("implicit-euler", "explicit-euler"),
             "whole_arm_form": ("linear", "squared"), "joint_limits": ("q_star", "model")}
 
@@ -146,6 +168,34 @@ class GradientFlow(Avoidance):
         self.start_s = o["start_s"]
         self.leak = o["tau_o_leak"]
         self.decoupled = o["gradient"] == "paper"
+        self.lm = o["flow"] == "levenberg-marquardt"
+        if self.lm and self.decoupled:
+            raise ScenarioError("controller.gradient_flow.gradient",
+                                "the levenberg-marquardt flow uses the full gradient (11); "
+                                "set gradient = 'full'")
+        self.kappa = float(o["relative_leak"])
+        self.lm_mu = float(o["lm_mu"])
+        self.nsd = float(o["null_space_damping"])
+        self.extra: list = []  # further terms of (20), summed outside the compiled kernel
+        if o["self_motion"] > 0:
+            if not self.lm:
+                raise ScenarioError("controller.gradient_flow.self_motion",
+                                    "needs flow = 'levenberg-marquardt'")
+            lim = (None if o["joint_limits"] == "model" else o["q_star"])
+            try:
+                self.extra.append(SelfMotionTerm(robot, float(o["self_motion"]),
+                                                 float(o["self_motion_period"]), q_limit=lim))
+            except ParameterError as exc:
+                raise ScenarioError("controller.gradient_flow.self_motion", str(exc)) from None
+        self._g_x = np.zeros(robot.n)
+        self._H_x = np.zeros((robot.n, robot.n))
+        self._mdata = robot.model.createData()
+        self._D = None  # (n, n) null-space damping matrix of this step, or None
+        self._cmd = np.zeros(robot.n)
+        self._Dbuf = np.zeros((robot.n, robot.n))
+        self._leak_n = np.broadcast_to(np.asarray(self.leak, float), (robot.n,)).copy()
+        self._eye_n = np.eye(robot.n)
+        self._eye_m = np.eye(robot.m)
         self.tau_o = np.zeros(robot.n)
         self.sens.reset()
         self._values = np.zeros(4)
@@ -153,8 +203,37 @@ class GradientFlow(Avoidance):
         self._no_de = np.zeros((0, len(robot.link_ids), robot.n))
 
     def command(self, u) -> np.ndarray:
-        """The flow's current tau_o."""
-        return self.tau_o
+        """The flow's current tau_o, plus the null-space damping ``-b M N v`` if set."""
+        if self.nsd <= 0.0:
+            return self.tau_o
+        self._D = self.null_space_damping_matrix(u.kin)
+        np.subtract(self.tau_o, self._D @ u.kin.v, out=self._cmd)
+        return self._cmd
+
+    def null_space_damping_matrix(self, kin) -> np.ndarray:
+        """``b M N = b (M - J^T Lambda J)`` ``(n, n)``: damping of the self-motion alone.
+
+        ``N = I - Jbar J`` is the task's dynamically consistent null-space projector
+        (``Jbar = M^-1 J^T Lambda``, ``Lambda = (J M^-1 J^T)^-1``, Khatib 1987). The torque
+        ``-b M N v = -N^T (b M v)`` lies in the range of ``N^T``, so it does not accelerate
+        the tip (``J M^-1 N^T = 0``), and ``v^T M N v >= 0``: it only dissipates, at the
+        same rate b [1/s] in every self-motion direction whatever the arm's inertia.
+        Lambda is damped near singularities (``1e-6 tr``), as in ``potential-field``.
+        """
+        model = self.robot.model
+        M = pin.crba(model, self._mdata, kin.q)  # upper triangle filled
+        J = kin.J
+        if _fast.enabled:
+            if not _fast.null_space_damping(M, J, self.nsd, 1e-6, self._Dbuf):
+                from ..exceptions import SimulationError
+
+                raise SimulationError("the mass matrix became singular")
+            return self._Dbuf
+        M = np.triu(M) + np.triu(M, 1).T
+        MiJT = np.linalg.solve(M, J.T)
+        Lam = J @ MiJT
+        Lam += (1e-6 * np.trace(Lam)) * self._eye_m
+        return self.nsd * (M - J.T @ np.linalg.solve(Lam, J))
 
     def gradient(self, ctx: ObjectiveContext, S: np.ndarray):
         """grad_{tau_o} I (11) ``(n,)`` and the objective's value (20)."""
@@ -181,9 +260,13 @@ class GradientFlow(Avoidance):
             from ..exceptions import MeasurementError
 
             raise MeasurementError(f"obstacle measurement is not finite at t = {u.t:.3f} s")
-        lj = self.loop.jacobians(u.kin, out.e, out.ed, out.force, out.tau, out.tau_cmd)
+        lj = self.loop.jacobians(u.kin, out.e, out.ed, out.force, out.tau, out.tau_cmd,
+                                 self._D)
         S = self.sens.step(lj.A, lj.B, dt)
         ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii)
+        if self.lm:
+            self._advance_lm(u, out, ctx, S, dt)
+            return
         if _fast.enabled and not self.decoupled:
             self._advance_fast(u, out, ctx, S, dt)
             return
@@ -196,6 +279,86 @@ class GradientFlow(Avoidance):
             step[out.saturated & (step * out.tau_cmd > 0)] = 0.0
         self.tau_o = np.minimum(np.maximum(self.tau_o + step, self._neg_tau_max), self.tau_max)
         if not np.isfinite(self.tau_o).all():
+            from ..exceptions import SimulationError
+
+            raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
+
+    def lm_step(self, ctx: ObjectiveContext, S: np.ndarray):
+        """The Levenberg-Marquardt step in tau_o ``(n,)`` and the objective's value.
+
+        With ``S_q`` the q rows of S, ``g`` = dI/dq and ``H`` the Gauss-Newton model of
+        d2I/dq2 (:meth:`~wholearm.objective.Term.value_grad_hess_q`), the step is
+
+            dtau = -(S_q^T (H + mu I) S_q)^-1 S_q^T g
+
+        the change of tau_o that minimizes the local model of I through the sensitivities,
+        with ``mu`` [1/rad^2] the LM damping in joint space: where I is curved more than mu
+        the step is Newton's (scale-free), where it is flatter it is a gradient step of
+        gain 1/mu. S_q^T g is the gradient (11) of the paper's flow.
+        """
+        vt, gt, Ht = self.track.value_grad_hess_q(ctx)
+        vo, go, Ho = self.obst.value_grad_hess_q(ctx)
+        vb, gb, Hb = self.barrier.value_grad_hess_q(ctx)
+        gx, Hx = self._extra_terms(ctx)
+        Sq = S[: self.n]
+        H = Ht + Ho + Hb + Hx
+        H += self.lm_mu * self._eye_n
+        Mt = Sq.T @ H @ Sq
+        Mt += (1e-12 * np.trace(Mt) + 1e-300) * self._eye_n
+        value = vt + vo + vb
+        self._last = (value, vt, vo, vb)
+        return -np.linalg.solve(Mt, (gt + go + gb + gx) @ Sq), value
+
+    def _extra_terms(self, ctx: ObjectiveContext):
+        """Summed gradient and Hessian model of the terms beyond (20)'s three."""
+        if not self.extra:
+            return self._g_x, self._H_x
+        g = np.zeros(self.n)
+        H = np.zeros((self.n, self.n))
+        for term in self.extra:
+            term.update(ctx, self._t)
+            _, gi, Hi = term.value_grad_hess_q(ctx)
+            g += gi
+            H += Hi
+        return g, H
+
+    def _advance_lm(self, u, out, ctx: ObjectiveContext, S: np.ndarray, dt: float) -> None:
+        """tau_o' = gamma (dtau - kappa tau_o) - leak tau_o, bounded, with anti-windup."""
+        self._t = u.t
+        if _fast.enabled:
+            self._advance_lm_fast(u, out, ctx, S, dt)
+            return
+        dtau, _ = self.lm_step(ctx, S)
+        if u.t < self.start_s:
+            return
+        step = dt * (self.gamma * (dtau - self.kappa * self.tau_o) - self.leak * self.tau_o)
+        if out.saturated.any():
+            step[out.saturated & (step * out.tau_cmd > 0)] = 0.0
+        self.tau_o = np.minimum(np.maximum(self.tau_o + step, self._neg_tau_max), self.tau_max)
+        if not np.isfinite(self.tau_o).all():
+            from ..exceptions import SimulationError
+
+            raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
+
+    def _advance_lm_fast(self, u, out, ctx: ObjectiveContext, S: np.ndarray,
+                         dt: float) -> None:
+        """:meth:`lm_step` and the step of :meth:`_advance_lm` in one compiled call."""
+        ob, bar = self.obst, self.barrier
+        if len(u.radii):
+            eo, de, _ = ob.distances(ctx)  # sets ob.last_clearance
+        else:
+            eo, de = self._no_eo, self._no_de
+            ob.last_clearance = math.nan
+        gx, Hx = self._extra_terms(ctx)
+        ok = _fast.lm_flow_step(u.x_ref - u.kin.x, u.kin.J, self.track.w, eo, de, ob.alpha,
+                                ob.rho, ob.distance == "whole-arm" and not ob.squared,
+                                u.kin.q - bar.center, bar.qs2, bar._q_in, bar._c1, bar._c2,
+                                gx, Hx, S,
+                                self.lm_mu, self.gamma, self.kappa, self._leak_n, self.tau_o,
+                                self.tau_max, out.saturated, out.tau_cmd, dt,
+                                u.t >= self.start_s, self._values)
+        self._last = self._values
+        if not ok:
             from ..exceptions import SimulationError
 
             raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
