@@ -289,8 +289,8 @@ def null_space_damping(Mu, J, b, eps, D):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def lm_flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, g_x, H_x,
-                 S, mu, gamma, kappa, leak, tau_o, tau_max, saturated, tau_cmd, dt, active,
-                 values):  # pragma: no cover - compiled
+                 S, mu, step_max, gamma, kappa, leak, tau_o, tau_max, saturated, tau_cmd, dt,
+                 active, values):  # pragma: no cover - compiled
     """The Levenberg-Marquardt step of the flow and one step of it, in place on tau_o.
 
     The same arithmetic as GradientFlow.lm_step and _advance_lm: the gradient and the
@@ -373,6 +373,16 @@ def lm_flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c
     X = _solve(Mt, r)
     if X.shape[0] == 0:
         return False
+    pred = 0.0  # the joint motion the step predicts, |S_q dtau|_inf (trust region)
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += S[i, j] * X[j, 0]
+        if abs(acc) > pred:
+            pred = abs(acc)
+    if pred > step_max:
+        for j in range(n):
+            X[j, 0] *= step_max / pred
     ok = True
     for j in range(n):
         step = dt * (gamma[j] * (X[j, 0] - kappa * tau_o[j]) - leak[j] * tau_o[j])

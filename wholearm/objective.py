@@ -372,7 +372,7 @@ class SelfMotionTerm(Term):
     """
 
     def __init__(self, robot: Robot, weight: float, period: float = 0.1, d0: float = 0.3,
-                 q_limit=None, safe: float = 0.05):
+                 q_limit=None, safe: float = 0.02):
         from .self_motion import SelfMotionScan
 
         if robot.m != 2 or robot.n != 3:
@@ -404,8 +404,9 @@ class SelfMotionTerm(Term):
         self.scans += 1
         r = self.scanner.scan(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii)
         n = self._null(ctx.kin.J)
-        self.sign = float(r.direction * np.sign(n @ r.reference))
-        self.dist = r.distance
+        align = float(np.sign(n @ r.reference))  # scan's null vector against n(q)
+        direction, self.dist = r.choose(int(self.sign * align), self.scanner.margin)
+        self.sign = direction * align
         self.q_scan = ctx.kin.q.copy()
 
     def value_grad_hess_q(self, ctx: ObjectiveContext):

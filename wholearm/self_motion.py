@@ -43,13 +43,25 @@ class ScanResult:
     clearance: float
     current: float
     reference: np.ndarray  # (n,) the null vector the direction refers to
+    options: tuple = ()  # ((sign, clearance, distance), ...): the best of each direction
+
+    def choose(self, previous: int, margin: float) -> tuple[int, float]:
+        """Direction and distance with hysteresis: keep ``previous`` while it still leads
+        to a posture at least as clear as this one, unless the other way is better by
+        ``margin`` [m]."""
+        best = {s: (v, d) for s, v, d in self.options}
+        if previous in best and best[previous][0] >= self.current - 1e-9:
+            other = best.get(-previous)
+            if other is None or other[0] <= best[previous][0] + margin:
+                return previous, best[previous][1]
+        return self.direction, self.distance
 
 
 class SelfMotionScan:
     """Continuation along the self-motion curve, both ways, with clearances from coal."""
 
     def __init__(self, robot: Robot, step: float = 0.08, max_length: float = 2 * math.pi,
-                 q_limit=None, safe: float = 0.05, cap: float = 0.12, margin: float = 0.01):
+                 q_limit=None, safe: float = 0.02, cap: float = 0.12, margin: float = 0.01):
         if robot.n - robot.m != 1:
             raise ParameterError(
                 f"the self-motion scan needs one degree of redundancy (n - m = 1); this "
@@ -143,6 +155,7 @@ class SelfMotionScan:
             return ScanResult(0, 0.0, now, now, n0)
         floor = min(now, self.safe)  # the path may not pass closer than this
         best = (0, 0.0, min(now, self.cap))
+        options = []
         for sign in (1, -1):
             cl, arc = self._follow(q, x_ref, sign * n0, obstacles, radii)
             if not len(cl):
@@ -154,7 +167,8 @@ class SelfMotionScan:
             val = np.minimum(cl[idx], self.cap)
             j = idx[int(np.argmax(val))]  # first (shortest) of the best
             v = min(cl[j], self.cap)
+            options.append((sign, float(v), float(arc[j])))
             if v > best[2] + self.margin or (best[0] and v > best[2] - 1e-9
                                               and arc[j] < best[1]):
                 best = (sign, float(arc[j]), v)
-        return ScanResult(best[0], best[1], best[2], now, n0)
+        return ScanResult(best[0], best[1], best[2], min(now, self.cap), n0, tuple(options))

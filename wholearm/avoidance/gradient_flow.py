@@ -76,6 +76,7 @@ COMMON = {
     "null_space_damping": 0.0,  # [1/s] b of -b M N v: damps the self-motion only
     "relative_leak": 0.5,     # [-] kappa: the LM flow's leak is kappa * gamma
     "lm_mu": 10.0,            # [1/rad^2] LM damping of the model, in joint space
+    "lm_step_max": 0.3,       # [rad] trust region: largest self-motion a step may predict
     "self_motion": 0.0,       # weight of the self-motion scan's pull (0: off; planar 3R)
     "self_motion_period": 0.1,  # [s] how often the self-motion curve is scanned
 }
@@ -83,7 +84,7 @@ COMMON = {
 PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED}
 _NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgetting",
             "tau_o_max", "tau_o_leak", "start_s", "null_space_damping", "relative_leak",
-            "lm_mu", "self_motion", "self_motion_period")
+            "lm_mu", "lm_step_max", "self_motion", "self_motion_period")
 _CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"),
             "flow": ("gradient", "levenberg-marquardt"),
             "sensitivity": ("implicit-euler", "explicit-euler"),
@@ -175,6 +176,9 @@ class GradientFlow(Avoidance):
                                 "set gradient = 'full'")
         self.kappa = float(o["relative_leak"])
         self.lm_mu = float(o["lm_mu"])
+        self.lm_step_max = float(o["lm_step_max"])
+        if self.lm and not self.lm_step_max > 0:
+            raise ScenarioError("controller.gradient_flow.lm_step_max", "must be positive")
         self.nsd = float(o["null_space_damping"])
         self.extra: list = []  # further terms of (20), summed outside the compiled kernel
         if o["self_motion"] > 0:
@@ -307,7 +311,11 @@ class GradientFlow(Avoidance):
         Mt += (1e-12 * np.trace(Mt) + 1e-300) * self._eye_n
         value = vt + vo + vb
         self._last = (value, vt, vo, vb)
-        return -np.linalg.solve(Mt, (gt + go + gb + gx) @ Sq), value
+        dtau = -np.linalg.solve(Mt, (gt + go + gb + gx) @ Sq)
+        pred = float(np.abs(Sq @ dtau).max())  # the joint motion the step predicts [rad]
+        if pred > self.lm_step_max:  # trust region
+            dtau *= self.lm_step_max / pred
+        return dtau, value
 
     def _extra_terms(self, ctx: ObjectiveContext):
         """Summed gradient and Hessian model of the terms beyond (20)'s three."""
@@ -354,7 +362,7 @@ class GradientFlow(Avoidance):
                                 ob.rho, ob.distance == "whole-arm" and not ob.squared,
                                 u.kin.q - bar.center, bar.qs2, bar._q_in, bar._c1, bar._c2,
                                 gx, Hx, S,
-                                self.lm_mu, self.gamma, self.kappa, self._leak_n, self.tau_o,
+                                self.lm_mu, self.lm_step_max, self.gamma, self.kappa, self._leak_n, self.tau_o,
                                 self.tau_max, out.saturated, out.tau_cmd, dt,
                                 u.t >= self.start_s, self._values)
         self._last = self._values
