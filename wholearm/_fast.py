@@ -339,7 +339,7 @@ def lm_flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c
         den = qs2[j] - qj * qj
         ib += c1[j] / den
         gq[j] += c2[j] * qj / (den * den)
-        H[j, j] += c2[j] * (den + 4.0 * qj * qj) / (den * den * den) + mu
+        H[j, j] += mu  # the barrier enters g only (GradientFlow.lm_step)
     values[0] = it + io + ib
     values[1] = it
     values[2] = io

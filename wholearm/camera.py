@@ -185,6 +185,7 @@ class CameraStream:
         self.next_exposure = 0.0
         self.pending: list[Frame] = []
         self.held = np.asarray(initial, float).copy()  # (K, 3)
+        self.stamps = np.full(len(self.held), -math.inf)  # (K,) exposure time of each held value
         self.last_update = -math.inf
 
     def step(self, t: float, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -199,5 +200,6 @@ class CameraStream:
             fr = self.pending.pop(0)
             seen = np.all(np.isfinite(fr.centroids), axis=1)
             self.held[seen] = fr.centroids[seen]
+            self.stamps[seen] = fr.t_exposure
             self.last_update = fr.t_available
         return self.held.copy()

@@ -50,6 +50,7 @@ class ControlInput:
     q_int: np.ndarray  # (m,) [m s] integral state q_I
     obstacles: np.ndarray  # (K, 3) [m] measured centres
     radii: np.ndarray  # (K,) [m]
+    stamps: np.ndarray | None = None  # (K,) [s] exposure time of each measurement
 
 
 @dataclass(slots=True)

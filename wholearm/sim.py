@@ -162,7 +162,7 @@ class Simulation:
                 if not np.isfinite(meas).all():
                     raise MeasurementError(f"obstacle measurement is not finite at t = {t:.3f} s")
                 kin = robot.kinematics(q, v)
-                u = ControlInput(t, kin, x_ref, xd_ref, q_int, meas, radii)
+                u = ControlInput(t, kin, x_ref, xd_ref, q_int, meas, radii, stream.stamps)
                 tau_o = self.avoidance.command(u)
                 out = self.controller.compute(u, tau_o)
                 rec["q"][k], rec["v"][k] = q, v

@@ -38,6 +38,7 @@ from ..objective import (
     SelfMotionTerm,
     TrackingTerm,
 )
+from ..estimation import ObstacleEstimator
 from ..sensitivity import SensitivitySystem
 from . import register
 from .base import Avoidance
@@ -79,14 +80,16 @@ COMMON = {
     "lm_step_max": 0.3,       # [rad] trust region: largest self-motion a step may predict
     "self_motion": 0.0,       # weight of the self-motion scan's pull (0: off; planar 3R)
     "self_motion_period": 0.1,  # [s] how often the self-motion curve is scanned
+    "obstacles": "held",      # the camera's held samples, or "kalman" (wholearm.estimation)
+    "lookahead_s": 0.0,       # [s] with "kalman": obstacles predicted this far ahead
 }
 
 PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED}
 _NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgetting",
             "tau_o_max", "tau_o_leak", "start_s", "null_space_damping", "relative_leak",
-            "lm_mu", "lm_step_max", "self_motion", "self_motion_period")
+            "lm_mu", "lm_step_max", "self_motion", "self_motion_period", "lookahead_s")
 _CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"),
-            "flow": ("gradient", "levenberg-marquardt"),
+            "flow": ("gradient", "levenberg-marquardt"), "obstacles": ("held", "kalman"),
             "sensitivity": ("implicit-euler", "explicit-euler"),
             "whole_arm_form": ("linear", "squared"), "joint_limits": ("q_star", "model")}
 
@@ -191,6 +194,9 @@ class GradientFlow(Avoidance):
                                                  float(o["self_motion_period"]), q_limit=lim))
             except ParameterError as exc:
                 raise ScenarioError("controller.gradient_flow.self_motion", str(exc)) from None
+        self.kalman = o["obstacles"] == "kalman"
+        self.lookahead = float(o["lookahead_s"])
+        self.estimator: ObstacleEstimator | None = None
         self._g_x = np.zeros(robot.n)
         self._H_x = np.zeros((robot.n, robot.n))
         self._mdata = robot.model.createData()
@@ -267,7 +273,7 @@ class GradientFlow(Avoidance):
         lj = self.loop.jacobians(u.kin, out.e, out.ed, out.force, out.tau, out.tau_cmd,
                                  self._D)
         S = self.sens.step(lj.A, lj.B, dt)
-        ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii)
+        ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, self.obstacle_positions(u), u.radii)
         if self.lm:
             self._advance_lm(u, out, ctx, S, dt)
             return
@@ -287,6 +293,16 @@ class GradientFlow(Avoidance):
 
             raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
 
+    def obstacle_positions(self, u) -> np.ndarray:
+        """Obstacle centres ``(K, 3)`` the objective sees: the camera's held samples, or the
+        Kalman estimate (latency compensated) predicted ``lookahead_s`` ahead."""
+        if not self.kalman or u.stamps is None or not len(u.radii):
+            return u.obstacles
+        if self.estimator is None:
+            self.estimator = ObstacleEstimator(u.obstacles)
+        self.estimator.step(u.stamps, u.obstacles)
+        return self.estimator.predict(u.t + self.lookahead)
+
     def lm_step(self, ctx: ObjectiveContext, S: np.ndarray):
         """The Levenberg-Marquardt step in tau_o ``(n,)`` and the objective's value.
 
@@ -299,13 +315,18 @@ class GradientFlow(Avoidance):
         with ``mu`` [1/rad^2] the LM damping in joint space: where I is curved more than mu
         the step is Newton's (scale-free), where it is flatter it is a gradient step of
         gain 1/mu. S_q^T g is the gradient (11) of the paper's flow.
+
+        The joint-limit barrier enters g but not H: Newton's step on a barrier stops
+        where its quadratic model has its minimum, a small fraction of the way back from
+        the limit, so near a limit its push would vanish under the normalization. As a
+        gradient term it pushes back at the trust region's rate.
         """
         vt, gt, Ht = self.track.value_grad_hess_q(ctx)
         vo, go, Ho = self.obst.value_grad_hess_q(ctx)
         vb, gb, Hb = self.barrier.value_grad_hess_q(ctx)
         gx, Hx = self._extra_terms(ctx)
         Sq = S[: self.n]
-        H = Ht + Ho + Hb + Hx
+        H = Ht + Ho + Hx  # the barrier enters through its gradient only (see the docstring)
         H += self.lm_mu * self._eye_n
         Mt = Sq.T @ H @ Sq
         Mt += (1e-12 * np.trace(Mt) + 1e-300) * self._eye_n
