@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -75,6 +76,27 @@ class RunResult:
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class StepSnapshot:
+    """What the loop holds at control instant k, before it computes that instant's torque.
+
+    With the plant, the controller and the avoidance method of the run, this is enough to
+    take the loop's step from that instant again (:mod:`wholearm.stability`): the state
+    ``z = [q, v, q_int, avoidance_state]`` and the exogenous inputs held over the period.
+    The camera stream and the master are not part of it (they are inputs, not states).
+    """
+
+    k: int
+    t: float  # [s]
+    q: np.ndarray  # (n,) [rad]
+    v: np.ndarray  # (n,) [rad/s]
+    q_int: np.ndarray  # (m,) [m s] PID integral q_I
+    avoidance_state: np.ndarray  # (s,) Avoidance.get_state()
+    obstacles: np.ndarray  # (K, 3) [m] the camera's held measurement
+    x_ref: np.ndarray  # (m,) [m]
+    xd_ref: np.ndarray  # (m,) [m/s] backward difference of x_ref
+
+
 class Simulation:
     """Everything one run needs, assembled (see :func:`wholearm.scenario.build`)."""
 
@@ -118,8 +140,13 @@ class Simulation:
         Xm = np.array([self.master.dk(qm) for qm in self.qm])
         return Xm, self.mapping(Xm)
 
-    def run(self, progress: bool | None = None, label: str = "simulate") -> RunResult:
-        """Run the loop; on an exception or Ctrl-C, keep what was computed so far."""
+    def run(self, progress: bool | None = None, label: str = "simulate",
+            on_step: Callable[[int, StepSnapshot], None] | None = None) -> RunResult:
+        """Run the loop; on an exception or Ctrl-C, keep what was computed so far.
+
+        ``on_step(k, snapshot)``, if given, is called once per control step with the
+        :class:`StepSnapshot` of instant k (copies, safe to keep).
+        """
         robot, n, m, N, dt = self.robot, self.robot.n, self.robot.m, self.steps, self.dt
         K = len(self.obstacles)
         radii = np.array([o.radius for o in self.obstacles])
@@ -161,6 +188,10 @@ class Simulation:
                 meas = stream.step(t, true, radii)
                 if not np.isfinite(meas).all():
                     raise MeasurementError(f"obstacle measurement is not finite at t = {t:.3f} s")
+                if on_step is not None:
+                    on_step(k, StepSnapshot(k, float(t), q.copy(), v.copy(), q_int.copy(),
+                                            self.avoidance.get_state(), meas.copy(),
+                                            x_ref.copy(), xd_ref.copy()))
                 kin = robot.kinematics(q, v)
                 u = ControlInput(t, kin, x_ref, xd_ref, q_int, meas, radii)
                 tau_o = self.avoidance.command(u)

@@ -7,6 +7,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from ..controller import ControlInput, ControlOutput
+from ..exceptions import ParameterError
 
 
 class Avoidance(ABC):
@@ -32,6 +33,36 @@ class Avoidance(ABC):
     def diagnostics(self) -> dict[str, float]:
         """Scalars worth recording each step (objective value, sensitivity norm, ...)."""
         return {}
+
+    # -- state, for restarting the loop at an instant and for linearizing it ------------
+    def get_state(self) -> np.ndarray:
+        """A flat copy ``(s,)`` of every internal state that evolves over control periods.
+
+        Together with the plant's (q, v) and the PID integral q_I this is what the loop
+        needs to continue from an instant (:mod:`wholearm.stability` perturbs it).
+        Subclasses with internal dynamics override this and :meth:`set_state`, and
+        document the layout. Default: no state, an empty array.
+        """
+        return np.zeros(0)
+
+    def set_state(self, x: np.ndarray) -> None:
+        """Restore a state returned by :meth:`get_state` (the array is copied).
+
+        Raises:
+            ParameterError: ``x`` has the wrong size or is not finite.
+        """
+        if np.asarray(x).size != 0:
+            raise ParameterError(
+                f"avoidance '{self.name}' has no internal state; expected an empty array, "
+                f"got {np.asarray(x).size} values")
+
+    def state_layout(self) -> tuple[tuple[str, int], ...]:
+        """Names and sizes of the consecutive blocks of :meth:`get_state` (for reports).
+
+        Default: one block named ``"avoidance"``, or none if there is no state.
+        """
+        size = self.get_state().size
+        return (("avoidance", size),) if size else ()
 
 
 class NoAvoidance(Avoidance):

@@ -220,6 +220,34 @@ class GradientFlow(Avoidance):
 
             raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
 
+    def get_state(self) -> np.ndarray:
+        """The flow's evolving state, flat ``(n + k n,)``, k = 2n + m (after :meth:`reset`).
+
+        Layout (indices into the returned vector)::
+
+            [0, n)             tau_o [N m], the state of (10)
+            [n, n + k n)       S of (14), row-major: entry n + i n + j = d xi_i / d tau_o,j,
+                               with xi = [q, q', q_I] (rows 0..n-1, n..2n-1, 2n..k-1)
+
+        States added to the flow later are appended after S, so that these indices keep
+        their meaning (:func:`wholearm.stability.state_blocks` names the blocks).
+        """
+        if not hasattr(self, "sens"):
+            raise ParameterError("gradient-flow: the state exists after reset(sim)")
+        return np.concatenate([self.tau_o, self.sens.S.ravel()])
+
+    def set_state(self, x: np.ndarray) -> None:
+        """Restore a state from :meth:`get_state` (copied; the layout is documented there)."""
+        if not hasattr(self, "sens"):
+            raise ParameterError("gradient-flow: the state exists after reset(sim)")
+        n, k = self.n, self.sens.k
+        x = np.asarray(x, dtype=float)
+        if x.shape != (n + k * n,) or not np.all(np.isfinite(x)):
+            raise ParameterError(f"gradient-flow state must be {n + k * n} finite values "
+                                 f"(tau_o, then S row-major), got shape {x.shape}")
+        self.tau_o = x[:n].copy()
+        self.sens.S = x[n:].reshape(k, n).copy()
+
     def diagnostics(self) -> dict[str, float]:
         """Objective terms and the sensitivity's size at the last step."""
         value, vt, vo, vb = (float(x) for x in self._last)
