@@ -315,7 +315,9 @@ def summary(case: Case) -> dict:
         "startup_err_max_mm": 1000 * float(np.max(case.err[(case.t >= 1.0)
                                                            & (case.t < WRITING)])),
         "v_null_max": float(np.max(case.v_null[case.t >= WRITING])),
-        "held": float(np.mean([bool(x.held) for x in win])) if win else math.nan,
+        "held": float(np.mean([bool(x.held) for x in ls if x.t >= WRITING])),
+        "kinked_unsaturated": int(sum(x.kinked > 0 and not x.saturated for x in ls)),
+        "kinked_blocks": sorted({n.split("[")[0] for x in ls for n in x.kinked_states}),
         "first_osc_clear_mm": (1000 * float(np.nanmin(case.clear[
             max(0, first_k - 5) : first_k + 6])) if first is not None and case.clear is not None
             else math.nan),
@@ -511,6 +513,14 @@ def findings(by: dict[str, tuple[Case, dict]]) -> list[str]:
     d40 = p40["designs"]
     damped = d40.get("gamma 40 + joint damping 0.3", {})
     on25 = cl("paper3x_g25").zoom[z25["onset"]].t
+    c40 = cl("stop_g40")
+    lc0, lc1 = s40["first_osc"].t + 8.0, s40["burst_s"] - 1.0
+    lcw = (c40.t >= lc0) & (c40.t < lc1)
+    lc_v = float(np.percentile(np.abs(c40.arrays["v"][lcw]).max(axis=1), 99))
+    ratio = np.abs(c40.arrays["tau_o"][lcw]) / c40.sim.avoidance.tau_max
+    lc_tau = float(np.percentile(ratio.max(axis=1), 99))
+    lc_bound = float((ratio >= 0.999).any(axis=1).mean())
+    lc_sat = float(c40.arrays["saturated"][lcw].any(axis=1).mean())
     return [
         "", "## Findings (today's flow)", "",
         f"- **The mode that bursts is the flow's self-motion oscillation.** When the bursting "
@@ -528,7 +538,7 @@ def findings(by: dict[str, tuple[Case, dict]]) -> list[str]:
         "mode is made by the coupling, the flow's feedback through the arm's undamped "
         "self-motion.",
         f"- **Paper scenario, gamma 40.** The oscillatory mode first grows at "
-        f"{p40['first_osc'].t:.1f} s, as the obstacle approaches link 2 (smallest clearance "
+        f"{p40['first_osc'].t:.1f} s, as the obstacle approaches the arm (smallest clearance "
         f"{p40['first_osc_clear_mm']:.0f} mm), at {p40['first_osc'].oscillatory.growth_rate:+.2f}"
         f" 1/s. It then grows in {_pct(p40['share_up'])} of the samples up to the burst at "
         f"{p40['burst_s']:.1f} s, and in {_pct(z40['share_up'])} of those in the last 1.5 s "
@@ -538,17 +548,23 @@ def findings(by: dict[str, tuple[Case, dict]]) -> list[str]:
         f"mode's median rate is {p20['osc_rate_median']:+.2f} 1/s there, against "
         f"{p40['osc_rate_median']:+.2f} 1/s at gamma 40.",
         f"- **Stops against the arm, gamma 40.** The mode grows from {s40['first_osc'].t:.1f} s "
-        f"on, over {_intervals(s40['intervals'], 3)} s. Over most of that "
-        "time the self-motion oscillates with a bounded amplitude, held by the bound on tau_o "
-        "and by the saturations. The frozen-time rho stays above one along it: that describes "
-        "the local stretching along a finite oscillation, not a growth of its amplitude. The "
-        f"burst comes at {s40['burst_s']:.1f} s.",
+        f"on, over {_intervals(s40['intervals'], 3)} s. From {lc0:.0f} s to {lc1:.0f} s the "
+        "self-motion oscillates with a roughly steady amplitude (figure). Over that span the "
+        f"largest joint speed is {lc_v:.0f} rad/s and abs(tau_o) is "
+        f"{100 * lc_tau:.0f} % of its bound (99th percentiles). tau_o sits at its bound in "
+        f"{_pct(lc_bound)} of the steps, and a torque saturates in {_pct(lc_sat)}. This is a "
+        "limit cycle"
+        + (", whose size is set by the loop's nonlinearity, not by the bound."
+           if lc_bound < 0.05 else ".")
+        + " The frozen-time rho stays above one "
+        "along it: that describes the local stretching along a finite oscillation, not a "
+        f"growth of its amplitude. The burst comes at {s40['burst_s']:.1f} s.",
         f"- **Stops against the arm, gamma 20, the recommended preset, clears.** Its loop also "
         f"grows, over {_intervals(s20['intervals'], 3)} s, at up to {s20['max_rate']:+.1f} 1/s, "
         f"and the self-motion reaches {s20['v_null_max']:.0f} rad/s. This is the flow swinging "
         "the arm over to its mirrored posture, which is how this scenario is cleared. The "
-        "growth stops when the obstacle's gradient fades on the other side. The scenario is "
-        "cleared through a short instability, not by a stable loop.",
+        "growth stops once the arm has swung over and the clearance has grown (figure). The "
+        "scenario is cleared through a short instability, not by a stable loop.",
         f"- **3x task, gamma 25.** Before {on25:.2f} s the loop grows only in short blips "
         f"({_intervals([iv for iv in f25['intervals'] if iv[1] < on25], 4)} s); from then "
         f"on it grows almost all the time. At {z25['first_sat']:.2f} s, where the reference "
@@ -585,10 +601,16 @@ def findings(by: dict[str, tuple[Case, dict]]) -> list[str]:
         + " %), and the tracking error stays below "
         f"{max(g(k)['startup_err_max_mm'] for k in by):.1f} mm.",
         "- **Switches.** Held states appear in "
-        f"{_pct(p40['held'])} of the samples of the paper run with gamma 40: q_I while a "
-        "torque saturates, and a tau_o component frozen by the flow's anti-windup. Each adds "
-        "an exact eigenvalue 1 and is left out of rho. A finite-difference column straddles "
-        f"a switch at {_pct(max(g(k)['kinked'] for k in by))} of the samples at most.",
+        f"{_pct(p40['held'])} of the samples after {WRITING:g} s of the paper run with gamma "
+        "40: q_I while a torque saturates, and a tau_o component frozen by the flow's "
+        "anti-windup. Each adds an exact eigenvalue 1 and is left out of rho. A "
+        "finite-difference column straddles a switch in "
+        f"{_pct(max(g(k)['kinked'] for k in by))} of the samples at most (one run). Of those "
+        f"samples, {sum(g(k)['kinked_unsaturated'] for k in by)} have no saturated torque, and "
+        "the kinked columns are those of "
+        + ", ".join(sorted({b for k in by for b in g(k)["kinked_blocks"]}) or ["none"])
+        + (": the flow's conditional integration, or its bound, at a saturated instant."
+           if {b for k in by for b in g(k)["kinked_blocks"]} == {"tau_o"} else "."),
     ]
 
 

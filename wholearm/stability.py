@@ -161,6 +161,7 @@ class LocalStability:
             feedback through the arm) make the mode.
         rho_all: spectral radius with the held states in (at least 1 if any is held).
         kinked: number of finite-difference columns that straddle a switch.
+        kinked_states: their names (``"tau_o[2]"``, ...).
         saturated: joints whose torque saturates at this state.
         eigenvalues: the spectrum, held states left out, by decreasing modulus.
     """
@@ -174,6 +175,7 @@ class LocalStability:
     block_rho: dict[str, float]
     rho_all: float
     kinked: int
+    kinked_states: tuple[str, ...]
     saturated: tuple[int, ...]
     eigenvalues: np.ndarray
 
@@ -218,13 +220,11 @@ class LoopMap:
         for key, val in sc.items():
             if not (val > 0 and math.isfinite(val)):
                 raise ParameterError(f"scale of block '{key}' must be positive, got {val}")
-        k = 2 * n + m
         s_xi = np.concatenate([np.full(n, sc["q"]), np.full(n, sc["v"]), np.full(m, sc["q_I"])])
         scale = np.ones(self.size)
         for name, sl in self.blocks:
             if name == "S":  # row i of S: d xi_i / d tau_o, scale s_xi,i / s_tau
-                scale[sl] = np.repeat(s_xi / sc["tau_o"], n)[: sl.stop - sl.start]
-                assert sl.stop - sl.start == k * n
+                scale[sl] = np.repeat(s_xi / sc["tau_o"], n)
             else:
                 scale[sl] = sc.get(name, 1.0)
         self.scale = scale
@@ -330,9 +330,10 @@ def local_stability(lin: Linearization, dt: float, held_tol: float = 1e-8,
     N = len(A)
     eye = np.eye(N)
     held = np.array([np.abs(A[i] - eye[i]).max() < held_tol for i in range(N)])
-    names = []
+    names, kinked = [], []
     for name, sl in lin.blocks:
         names += [f"{name}[{j}]" for j in np.nonzero(held[sl])[0]]
+        kinked += [f"{name}[{j}]" for j in np.nonzero(lin.kinked[sl])[0]]
     keep = np.nonzero(~held)[0]
     w, V = np.linalg.eig(A[np.ix_(keep, keep)])
     # By decreasing modulus; of a pair, the eigenvalue with positive imaginary part first.
@@ -360,6 +361,7 @@ def local_stability(lin: Linearization, dt: float, held_tol: float = 1e-8,
         t=lin.t, rho=rho, growth_rate=dominant.growth_rate, dominant=dominant,
         oscillatory=oscillatory, held=tuple(names), block_rho=block_rho,
         rho_all=max(rho, 1.0) if held.any() else rho, kinked=int(lin.kinked.sum()),
+        kinked_states=tuple(kinked),
         saturated=tuple(int(j) for j in np.nonzero(lin.saturated)[0]), eigenvalues=w)
 
 
