@@ -25,13 +25,18 @@ NEAR = {
 }
 
 
-def scenario(gamma: float | None = None, avoidance: str = "gradient-flow") -> dict:
+def scenario(gamma: float | None = None, avoidance: str = "gradient-flow",
+             preset: str = "gradient") -> dict:
+    """NEAR with a method; the gradient flow is the first-order flow ("gradient") unless
+    ``preset`` says otherwise (its state is exactly the recorded tau_o)."""
     raw = copy.deepcopy(NEAR)
     raw["controller"]["avoidance"] = avoidance
     if avoidance == "none":
         raw.pop("obstacle")
-    elif gamma is not None:
-        raw["controller"]["gradient_flow"] = {"gamma": gamma}
+    elif avoidance == "gradient-flow":
+        raw["controller"]["gradient_flow"] = {"preset": preset}
+        if gamma is not None:
+            raw["controller"]["gradient_flow"]["gamma"] = gamma
     return raw
 
 
@@ -41,7 +46,7 @@ def at(t: float) -> int:
 
 @pytest.fixture(scope="module")
 def flow_run():
-    """The recommended flow near the obstacle: snapshots at 0.5, 2.5 and 2.5 s + one step."""
+    """The first-order flow near the obstacle: snapshots at 0.5, 2.5 and 2.5 s + one step."""
     sim = build(resolve(scenario()))
     steps = [at(0.5), at(2.5), at(2.5) + 1]
     res, snaps = st.record(sim, steps)
