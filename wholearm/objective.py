@@ -372,19 +372,21 @@ class SelfMotionTerm(Term):
     """
 
     def __init__(self, robot: Robot, weight: float, period: float = 0.1, d0: float = 0.3,
-                 q_limit=None, safe: float = 0.02):
+                 q_limit=None):
+        from .exceptions import ModelError
+        from .planar import PlanarArm
         from .self_motion import SelfMotionScan
 
-        if robot.m != 2 or robot.n != 3:
-            raise ParameterError(
-                "the self-motion scan needs a 3-joint arm with a 2-D task (one degree of "
-                f"redundancy); this robot has n = {robot.n}, m = {robot.m}")
+        try:
+            arm = PlanarArm.from_robot(robot)
+        except ModelError as exc:
+            raise ParameterError(f"the self-motion scan needs a planar 3R arm: {exc}") from None
         if not (math.isfinite(weight) and weight >= 0):
             raise ParameterError(f"self-motion weight must be non-negative, got {weight!r}")
         if not (math.isfinite(period) and period > 0 and math.isfinite(d0) and d0 > 0):
             raise ParameterError("self-motion period and d0 must be positive")
         self.w, self.period, self.d0 = float(weight), float(period), float(d0)
-        self.scanner = SelfMotionScan(robot, q_limit=q_limit, safe=safe)
+        self.scanner = SelfMotionScan(arm, q_limit=q_limit)
         self.next_t = -math.inf
         self.sign = 0.0  # direction along the cross-product null vector
         self.dist = 0.0
@@ -404,7 +406,7 @@ class SelfMotionTerm(Term):
         self.scans += 1
         r = self.scanner.scan(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii)
         n = self._null(ctx.kin.J)
-        align = float(np.sign(n @ r.reference))  # scan's null vector against n(q)
+        align = float(np.sign(n @ r.tangent))  # the scan's +1 direction against n(q)
         direction, self.dist = r.choose(int(self.sign * align), self.scanner.margin)
         self.sign = direction * align
         self.q_scan = ctx.kin.q.copy()
