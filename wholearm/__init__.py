@@ -16,6 +16,7 @@ from .exceptions import (
     RunFolderError,
     ScenarioError,
     SimulationError,
+    SuiteError,
     WholearmError,
 )
 
@@ -42,6 +43,7 @@ __all__ = [
     "RunFolderError",
     "ScenarioError",
     "SimulationError",
+    "SuiteError",
     "WholearmError",
     "load_robot",
 ]

@@ -104,6 +104,46 @@ def _replay(args) -> int:
     return viz.replay_cli(args)
 
 
+def _suite_generate(args) -> int:
+    import time
+
+    from .suite.generator import generate
+    from .suite.runner import SuiteInterrupted
+
+    t0 = time.perf_counter()
+    try:
+        rows = generate(args.out, seed=args.seed, count=args.count, speed=args.speed,
+                        jobs=args.jobs, progress=args.progress,
+                        path_time_s=tuple(args.path_time))
+    except SuiteInterrupted as exc:
+        print(f"wholearm: {exc.message}", file=sys.stderr)
+        return 130
+    counted = sum(1 for r in rows if r["counted"])
+    trivial = sum(1 for r in rows if r["trivial"])
+    infeasible = sum(1 for r in rows if not r["feasible"])
+    print(f"{len(rows)} scenarios in {args.out}: {counted} counted, {trivial} trivial, "
+          f"{infeasible} infeasible ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+def _suite_run(args) -> int:
+    from .suite.runner import SuiteInterrupted, run
+
+    try:
+        rows = run(args.suite_dir, args.out, method=args.method, overrides=args.set,
+                   jobs=args.jobs, include_all=args.all, force=args.force,
+                   progress=args.progress)
+    except SuiteInterrupted as exc:
+        print(f"wholearm: {exc.message}", file=sys.stderr)
+        return 130
+    counted = [r for r in rows if r.get("counted")]
+    ok = sum(1 for r in counted if r.get("success"))
+    rate = f" ({100.0 * ok / len(counted):.1f} %)" if counted else ""
+    print(f"success: {ok} of {len(counted)} counted scenarios{rate}")
+    print(f"results in {Path(args.out) / 'suite.csv'} and {Path(args.out) / 'suite.md'}")
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """An argument parser whose usage errors are one line, ``wholearm: error: ...``."""
 
@@ -122,6 +162,30 @@ def _duration(text: str) -> float:
     if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(
             f"must be a positive, finite number of seconds, got '{text}'")
+    return v
+
+
+def _int_at_least(lo: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = lo - 1
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got '{text}'")
+        return v
+
+    return parse
+
+
+def _speed(text: str) -> float:
+    """A ``--speed`` factor: a positive, finite number, at most 10."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and 0 < v <= 10):
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 10], got '{text}'")
     return v
 
 
@@ -172,6 +236,35 @@ def parser() -> argparse.ArgumentParser:
     rp.add_argument("--fps", type=float, default=30.0, help="animation frame rate")
     rp.add_argument("--no-wait", action="store_true", help="exit right after loading")
     rp.set_defaults(func=_replay)
+
+    su = sub.add_parser("suite", help="generated scenario suites: generate, run")
+    ss = su.add_subparsers(dest="suite_command", required=True)
+    g = ss.add_parser("generate", help="write N labelled scenarios and index.csv")
+    g.add_argument("--seed", type=_int_at_least(0), required=True)
+    g.add_argument("--count", type=_int_at_least(1), required=True)
+    g.add_argument("--out", required=True, help="suite folder to write")
+    g.add_argument("--speed", type=_speed, default=1.0,
+                   help="play the master's path this many times faster (same draws)")
+    g.add_argument("--jobs", type=_int_at_least(1), default=1, help="worker processes")
+    g.add_argument("--path-time", type=_duration, nargs=2, default=(15.0, 35.0),
+                   metavar=("MIN", "MAX"), help="range of the path's duration at speed 1 [s]")
+    progress_flags(g)
+    g.set_defaults(func=_suite_generate)
+    sr = ss.add_parser("run", help="run a suite with one avoidance method")
+    sr.add_argument("suite_dir")
+    sr.add_argument("--method", required=True,
+                    help="controller.avoidance: gradient-flow, potential-field, none, ...")
+    sr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a scenario key for every run, value as TOML "
+                    "(controller.gradient_flow.gamma=5); repeatable")
+    sr.add_argument("--jobs", type=_int_at_least(1), default=1, help="worker processes")
+    sr.add_argument("--out", required=True, help="folder for runs/, suite.csv, suite.md")
+    sr.add_argument("--all", action="store_true",
+                    help="run every scenario, not only the counted ones")
+    sr.add_argument("--force", action="store_true",
+                    help="run again scenarios whose run folder is already complete")
+    progress_flags(sr)
+    sr.set_defaults(func=_suite_run)
     return p
 
 

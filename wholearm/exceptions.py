@@ -49,3 +49,7 @@ class SimulationError(WholearmError):
 
 class RunFolderError(WholearmError):
     """A run folder cannot be read or written (missing, corrupt, not writable)."""
+
+
+class SuiteError(WholearmError):
+    """A scenario suite cannot be read or run (no index, runs of another configuration)."""

@@ -346,7 +346,6 @@ def build(s: dict):
     from .controller import CartesianPID, PIDGains, SlaveController
     from .mapping import WorkspaceMap
     from .master import ParallelMaster3
-    from .obstacle import CircularMotion, ConstantVelocity, Obstacle, WaypointMotion
     from .robot import load_robot
     from .sim import Simulation
     from .task import waypoint_path, writing_path
@@ -386,16 +385,7 @@ def build(s: dict):
         raise ScenarioError("mapping", str(exc)) from None
     if len(axes) != robot.m:
         raise ScenarioError("mapping.axes", f"must have {robot.m} entries (the task dimension)")
-    obstacles = []
-    for i, o in enumerate(s["obstacle"]):
-        if o["motion"] == "waypoints":
-            mo = WaypointMotion(o["waypoints"])
-        elif o["motion"] == "constant":
-            mo = ConstantVelocity(o["start"], o["velocity"], o["t0"], o.get("t1", math.inf))
-        else:
-            mo = CircularMotion(o["center"], o["circle_radius"], o["omega"], o["phase"])
-        obstacles.append(Obstacle(o["radius"], mo))
-        _ = i
+    obstacles = build_obstacles(s)
     cam = Camera(CameraConfig(**s["camera"], seed=s["seed"]))
     c = s["controller"]
     try:
@@ -424,6 +414,22 @@ def build(s: dict):
         raise ScenarioError("master.origin", f"the master cannot follow the pen path: {exc}") from None
     _check_reach(sim, robot)
     return sim
+
+
+def build_obstacles(s: dict) -> list:
+    """The :class:`~wholearm.obstacle.Obstacle` objects of a resolved scenario."""
+    from .obstacle import CircularMotion, ConstantVelocity, Obstacle, WaypointMotion
+
+    obstacles = []
+    for o in s["obstacle"]:
+        if o["motion"] == "waypoints":
+            mo = WaypointMotion(o["waypoints"])
+        elif o["motion"] == "constant":
+            mo = ConstantVelocity(o["start"], o["velocity"], o["t0"], o.get("t1", math.inf))
+        else:
+            mo = CircularMotion(o["center"], o["circle_radius"], o["omega"], o["phase"])
+        obstacles.append(Obstacle(o["radius"], mo))
+    return obstacles
 
 
 def _check_reach(sim, robot) -> None:

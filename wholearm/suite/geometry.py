@@ -1,0 +1,232 @@
+"""The planar arm's geometry in closed form, vectorized over postures, times and obstacles.
+
+The oracle and the generator evaluate millions of postures; Pinocchio and coal, one call a
+posture, are too slow for that. :class:`PlanarArm` reads the same model once (joint
+placements, tip frame, each link's collision boxes, joint limits) and then gives, with numpy
+broadcasting:
+
+* :meth:`PlanarArm.joint_origins`: forward kinematics;
+* :meth:`PlanarArm.self_motion`: the self-motion set of a 2-D tip position, parameterized
+  by the last link's absolute angle phi, on the two elbow branches;
+* :meth:`PlanarArm.clearance`: the signed distance from obstacle spheres to each link's
+  collision boxes, equal to coal's (``wholearm.metrics``) for a sphere and a box: outside,
+  the Euclidean distance to the box less the radius; inside, minus the radius and the depth
+  to the nearest face.
+
+Conventions (those of ``urdf/planar3r.urdf``): every joint turns about the world z axis;
+joint i's frame has the absolute angle theta_i = sum_{k <= i} (rho_k + q_k), with rho_k the
+z rotation of joint k's placement; the arm hangs along -y at q = 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..exceptions import ModelError
+
+
+def _rot(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.cos(theta), np.sin(theta)
+
+
+def wrap(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-pi, pi]."""
+    a = np.asarray(a, float)
+    return a - (2 * math.pi) * np.rint(a / (2 * math.pi))
+
+
+@dataclass(frozen=True)
+class PlanarArm:
+    """A planar 3R arm with box links, read from a :class:`~wholearm.robot.Robot`.
+
+    Attributes:
+        base: origin of joint 1 in the plane ``(2,)`` [m].
+        rho: z rotation of each joint's placement ``(3,)`` [rad].
+        offsets: origin of joint 2, of joint 3, and the tip, each in the previous joint's
+            frame ``(3, 2)`` [m].
+        box_link: the link (0, 1, 2) of each collision box ``(B,)``.
+        box_center: each box's centre in its joint's frame ``(B, 3)`` [m].
+        box_angle: each box's z rotation in its joint's frame ``(B,)`` [rad].
+        box_half: each box's half sizes ``(B, 3)`` [m].
+        lower, upper: joint limits ``(3,)`` [rad].
+    """
+
+    base: np.ndarray
+    rho: np.ndarray
+    offsets: np.ndarray
+    box_link: np.ndarray
+    box_center: np.ndarray
+    box_angle: np.ndarray
+    box_half: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    n_links = 3
+
+    @classmethod
+    def from_robot(cls, robot) -> PlanarArm:
+        """Read the geometry of a planar 3R robot (``planar3r`` or one built alike).
+
+        Raises:
+            ModelError: the robot is not a 3R arm turning about z with box collision links
+                in the x-y plane and task axes (0, 1).
+        """
+        import coal
+
+        model = robot.model
+        name = robot.name
+        if model.nq != 3 or model.njoints != 4 or tuple(robot.task_axes) != (0, 1):
+            raise ModelError(f"robot '{name}': the suite's oracle needs a planar 3R arm with "
+                             "task axes (0, 1)")
+        rho, trans = [], []
+        for j in range(1, 4):
+            if model.joints[j].shortname() != "JointModelRZ":
+                raise ModelError(f"robot '{name}': joint {j} does not turn about z "
+                                 f"({model.joints[j].shortname()}); the oracle is planar")
+            M = model.jointPlacements[j]
+            rho.append(_z_angle(M.rotation, f"joint {j}'s placement", name))
+            trans.append(M.translation)
+        if int(model.frames[robot.tip_id].parentJoint) != 3:
+            raise ModelError(f"robot '{name}': the tip frame must hang on joint 3")
+        tip = model.frames[robot.tip_id].placement
+        _z_angle(tip.rotation, "the tip frame", name)
+        for t in (*trans, tip.translation):
+            if abs(t[2]) > 1e-9:
+                raise ModelError(f"robot '{name}': a joint or the tip lies out of the x-y plane")
+        box_link, box_center, box_angle, box_half = [], [], [], []
+        geoms = robot.collision_model.geometryObjects
+        for i, ids in enumerate(robot.link_geometry_ids()):
+            if not ids:
+                raise ModelError(f"robot '{name}': link {i + 1} has no collision geometry")
+            for k in ids:
+                g = geoms[k]
+                if not isinstance(g.geometry, coal.Box):
+                    raise ModelError(f"robot '{name}': collision object '{g.name}' is a "
+                                     f"{type(g.geometry).__name__}; the oracle handles boxes")
+                box_link.append(i)
+                box_center.append(np.asarray(g.placement.translation, float))
+                box_angle.append(_z_angle(g.placement.rotation, f"'{g.name}'", name))
+                box_half.append(np.asarray(g.geometry.halfSide, float))
+        return cls(
+            base=np.asarray(trans[0][:2], float),
+            rho=np.asarray(rho, float),
+            offsets=np.array([trans[1][:2], trans[2][:2], tip.translation[:2]], float),
+            box_link=np.asarray(box_link, int),
+            box_center=np.asarray(box_center, float),
+            box_angle=np.asarray(box_angle, float),
+            box_half=np.asarray(box_half, float),
+            lower=robot.lower,
+            upper=robot.upper,
+        )
+
+    # -- kinematics ---------------------------------------------------------------------
+    def angles(self, q: np.ndarray) -> np.ndarray:
+        """Absolute angle of each joint frame ``(..., 3)`` [rad] for postures ``(..., 3)``."""
+        return np.cumsum(np.asarray(q) + self.rho, axis=-1)
+
+    def joint_origins(self, q: np.ndarray) -> np.ndarray:
+        """Joint 1, 2, 3 origins and the tip ``(..., 4, 2)`` [m] for postures ``(..., 3)``."""
+        th = self.angles(q)
+        c, s = _rot(th)
+        pts = [np.broadcast_to(self.base, th.shape[:-1] + (2,))]
+        for i in range(3):
+            ox, oy = self.offsets[i]
+            step = np.stack([c[..., i] * ox - s[..., i] * oy, s[..., i] * ox + c[..., i] * oy], -1)
+            pts.append(pts[-1] + step)
+        return np.stack(pts, axis=-2)
+
+    def link_point(self, q: np.ndarray, link: int, frac: float) -> np.ndarray:
+        """Point at fraction ``frac`` from the start to the end of ``link`` (0-2) ``(..., 2)``."""
+        o = self.joint_origins(q)
+        return o[..., link, :] + frac * (o[..., link + 1, :] - o[..., link, :])
+
+    def self_motion(self, x: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Postures that put the tip at ``x``, for each last-link angle ``phi``, two elbows.
+
+        The wrist (joint 3's origin) is w = x - R(phi) p_tip; the first two links reach it
+        by the closed-form 2R inverse kinematics, elbow angle +acos (branch 0) or -acos
+        (branch 1). phi is the absolute angle of joint 3's frame (q1 + q2 + q3 when the
+        placements carry no rotation).
+
+        Args:
+            x: tip positions ``(T, 2)`` [m].
+            phi: last-link angles ``(P,)`` [rad].
+
+        Returns:
+            q ``(T, 2, P, 3)`` [rad], wrapped to [-pi, pi], and ``reached`` ``(T, 2, P)``:
+            whether the wrist lies inside the first two links' annulus (where it does not,
+            q holds the nearest stretched or folded posture and must not be used).
+        """
+        x = np.asarray(x, float)[:, None, :]  # (T, 1, 2)
+        phi = np.asarray(phi, float)  # (P,)
+        c, s = _rot(phi)
+        tx, ty = self.offsets[2]
+        wx = x[..., 0] - (c * tx - s * ty) - self.base[0]  # (T, P)
+        wy = x[..., 1] - (s * tx + c * ty) - self.base[1]
+        (l1, a2), (l2, a3) = ((math.hypot(*p), math.atan2(p[1], p[0])) for p in self.offsets[:2])
+        cd = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2 * l1 * l2)
+        reached = np.abs(cd) <= 1.0
+        cd = np.clip(cd, -1.0, 1.0)
+        d = np.arccos(cd)  # elbow angle of branch 0 (>= 0); branch 1 has -d
+        e = np.arctan2(l2 * np.sqrt(1.0 - cd * cd), l1 + l2 * cd)  # its share of the wrist angle
+        aw = np.arctan2(wy, wx)
+        T, P = cd.shape
+        q = np.empty((T, 2, P, 3))
+        for br, sg in ((0, 1.0), (1, -1.0)):
+            th1 = aw - sg * e - a2
+            th2 = th1 + a2 + sg * d - a3
+            q[:, br, :, 0] = th1 - self.rho[0]
+            q[:, br, :, 1] = th2 - th1 - self.rho[1]
+            q[:, br, :, 2] = phi - th2 - self.rho[2]
+        q -= (2 * math.pi) * np.rint(q / (2 * math.pi))
+        return q, np.broadcast_to(reached[:, None, :], (T, 2, P))
+
+    def elbow(self, q: np.ndarray) -> np.ndarray:
+        """Signed elbow angle of :meth:`self_motion` ``(...,)``: >= 0 on branch 0, <= 0 on 1."""
+        a2, a3 = (math.atan2(p[1], p[0]) for p in self.offsets[:2])
+        return wrap(np.asarray(q)[..., 1] + self.rho[1] + a3 - a2)
+
+    # -- clearance ----------------------------------------------------------------------
+    def clearance(self, q: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Signed surface distance from obstacle spheres to each link ``(..., K, 3)`` [m].
+
+        Args:
+            q: postures ``(..., 3)``.
+            centers: sphere centres ``(..., K, 3)``, broadcastable against ``q``'s batch.
+            radii: ``(K,)`` [m].
+        """
+        th = self.angles(q)  # (..., 3)
+        o = self.joint_origins(q)  # (..., 4, 2)
+        centers = np.asarray(centers, float)
+        radii = np.asarray(radii, float)
+        out = np.full(np.broadcast_shapes(th.shape[:-1], centers.shape[:-2])
+                      + (centers.shape[-2], self.n_links), np.inf)
+        for b in range(len(self.box_link)):
+            i = self.box_link[b]
+            ang = th[..., i]  # (...,)
+            c, s = _rot(ang)
+            bc, h = self.box_center[b], self.box_half[b]
+            ctr = o[..., i, :] + np.stack([c * bc[0] - s * bc[1], s * bc[0] + c * bc[1]], -1)
+            rx = centers[..., 0] - ctr[..., 0, None]  # (..., K)
+            ry = centers[..., 1] - ctr[..., 1, None]
+            ca, sa = _rot(ang + self.box_angle[b])
+            ca, sa = ca[..., None], sa[..., None]
+            ax = np.abs(ca * rx + sa * ry) - h[0]  # per box axis: distance beyond the face
+            ay = np.abs(ca * ry - sa * rx) - h[1]
+            az = np.abs(centers[..., 2] - bc[2]) - h[2]  # (..., K): planar joints, no q
+            outside = np.sqrt(np.maximum(ax, 0.0) ** 2 + np.maximum(ay, 0.0) ** 2
+                              + np.maximum(az, 0.0) ** 2)
+            inside = np.maximum(np.maximum(ax, ay), az)
+            signed = np.where(inside > 0, outside, inside)
+            out[..., i] = np.minimum(out[..., i], signed - radii)
+        return out
+
+
+def _z_angle(R: np.ndarray, what: str, name: str) -> float:
+    R = np.asarray(R, float)
+    if abs(R[2, 2] - 1.0) > 1e-9:
+        raise ModelError(f"robot '{name}': {what} is rotated out of the x-y plane")
+    return math.atan2(R[1, 0], R[0, 0])

@@ -1,0 +1,133 @@
+"""A local process pool with a progress bar, for suites of independent jobs.
+
+``jobs == 1`` runs in this process. With more, a ``spawn`` pool of ``jobs`` processes runs
+them (spawned, not forked: the parent may hold threads and Pinocchio state). Workers ignore
+Ctrl-C while idle; while a job runs, the first Ctrl-C raises :class:`KeyboardInterrupt`
+inside it (a simulation keeps its samples, as in ``wholearm simulate``). On Ctrl-C in the
+parent, no further job starts, the running ones are interrupted, their results are still
+handed to ``done``, and :class:`KeyboardInterrupt` is raised again.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import sys
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+_STOP = None  # the pool's stop event, in each worker
+
+
+def _init_worker(stop) -> None:
+    global _STOP
+    _STOP = stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _call(fn, item):
+    from ..io import held_sigint
+
+    if _STOP is not None and _STOP.is_set():
+        return _Skipped
+    with held_sigint(first_raises=True):
+        return fn(item)
+
+
+class _Skipped:
+    """Marks a job that a stopping pool did not start."""
+
+
+def progress_bar(total: int, label: str, enabled: bool | None):
+    """A tqdm bar on stderr (by default only on a terminal)."""
+    from tqdm import tqdm
+
+    on = sys.stderr.isatty() if enabled is None else enabled
+    return tqdm(total=total, desc=label, unit="scenario", disable=not on, file=sys.stderr,
+                dynamic_ncols=True, smoothing=0.1)
+
+
+def run_pool(fn: Callable, items: Iterable, jobs: int, done: Callable,
+             progress: bool | None = None, label: str = "") -> int:
+    """Run ``fn(item)`` for every item on ``jobs`` processes; ``done(result)`` in this one.
+
+    ``fn`` must be a module-level function (it is pickled). ``done`` sees each result as it
+    comes, in completion order, and may raise :class:`KeyboardInterrupt` to stop the pool.
+
+    Returns:
+        the number of results handed to ``done``.
+    """
+    items = list(items)
+    bar = progress_bar(len(items), label, progress)
+    n = 0
+    try:
+        if jobs == 1 or len(items) <= 1:
+            from ..io import held_sigint
+
+            for it in items:
+                with held_sigint(first_raises=True):  # a second Ctrl-C waits for the first
+                    res = fn(it)
+                n += 1
+                bar.update(1)
+                done(res)
+            return n
+        ctx = mp.get_context("spawn")
+        stop = ctx.Event()
+        ex = ProcessPoolExecutor(max_workers=min(jobs, len(items)), mp_context=ctx,
+                                 initializer=_init_worker, initargs=(stop,))
+        futures = [ex.submit(_call, fn, it) for it in items]
+        handed: set = set()
+        try:
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    handed.add(f)
+                    res = f.result()
+                    bar.update(1)
+                    if res is not _Skipped:
+                        n += 1
+                        done(res)
+        except KeyboardInterrupt:
+            n += _stop(ex, stop, futures, handed, done)
+            raise
+        finally:
+            ex.shutdown(wait=True, cancel_futures=True)
+        return n
+    finally:
+        bar.close()
+
+
+def _stop(ex, stop, futures, handed, done) -> int:
+    """Stop a pool on Ctrl-C: start nothing more, interrupt the running jobs, keep their
+    results. Returns the number of results handed to ``done``."""
+    from ..io import held_sigint
+
+    n = 0
+    with held_sigint():  # a second Ctrl-C waits until the finished results are kept
+        stop.set()
+        for f in futures:
+            f.cancel()
+        # The pool's workers are this process's only children while it runs.
+        for p in mp.active_children():
+            if p.pid:
+                try:
+                    os.kill(p.pid, signal.SIGINT)
+                except OSError:
+                    pass
+        for f in futures:
+            if f in handed or f.cancelled():
+                continue
+            try:
+                res = f.result()
+            except Exception:  # noqa: BLE001 - a job broken by the interrupt is dropped
+                continue
+            if res is _Skipped:
+                continue
+            try:
+                done(res)
+                n += 1
+            except KeyboardInterrupt:
+                n += 1
+    return n

@@ -1,0 +1,314 @@
+"""Running a suite: every (counted) scenario with one avoidance method, on a process pool.
+
+Each scenario's run folder goes to ``OUT/runs/<scenario>/`` (:func:`wholearm.io.write_run`);
+its row of ``OUT/suite.csv`` is computed from that folder (:func:`wholearm.io.read_run`) by
+:func:`wholearm.suite.report.classify`. ``suite.csv`` grows as runs finish and is rewritten
+in scenario order at the end, or on Ctrl-C with the rows finished so far, together with
+``suite.md``. A run folder that already holds a completed run of the same resolved scenario
+is read, not run again (unless ``force``); one that holds a run of another configuration is
+refused, so that two methods never mix in one ``OUT``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+import time
+import tomllib
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from ..exceptions import ScenarioError, SuiteError, WholearmError
+from .generator import INDEX_COLUMNS
+from .report import VERDICT_COLUMNS, classify
+
+#: Index columns repeated in suite.csv (besides the labels).
+DESCRIPTIVE = tuple(c for c in INDEX_COLUMNS if c not in ("scenario", "feasible", "trivial",
+                                                           "counted"))
+#: suite.csv columns, in order.
+SUITE_COLUMNS = (
+    "scenario", "method", "overrides", "feasible", "trivial", "counted", "completed",
+    "collided", "collision_time_s", "collided_links", "min_clearance_m", "tracking_rms_m",
+    "tracking_max_m", "min_joint_margin_rad", "joints_inside_limits",
+    "torques_inside_limits", "saturated_fraction", *VERDICT_COLUMNS, "error", "wall_time_s",
+    *DESCRIPTIVE,
+)
+_METRIC_COLUMNS = ("completed", "collided", "collision_time_s", "min_clearance_m",
+                   "tracking_rms_m", "tracking_max_m", "min_joint_margin_rad",
+                   "joints_inside_limits", "torques_inside_limits", "saturated_fraction",
+                   "wall_time_s")
+_KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]*(\.[A-Za-z_][A-Za-z0-9_-]*)*$")
+
+
+class SuiteInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a suite run, after its finished rows were written."""
+
+    def __init__(self, message: str, rows: list[dict]):
+        super().__init__(message)
+        self.message = message
+        self.rows = rows
+
+
+# -- inputs -------------------------------------------------------------------------------
+def read_index(suite_dir: str | Path) -> list[dict]:
+    """The rows of a suite's ``index.csv``.
+
+    Raises:
+        SuiteError: not a suite folder, or an index without the columns of one.
+    """
+    from .table import read_csv
+
+    d = Path(suite_dir)
+    if not d.is_dir():
+        raise SuiteError(f"suite folder not found: {d}")
+    f = d / "index.csv"
+    if not f.is_file():
+        hint = (" (index.csv.partial is there: its generation was interrupted; run it again)"
+                if (d / "index.csv.partial").is_file() else "")
+        raise SuiteError(f"{d} is not a suite folder: index.csv is missing{hint}; make one "
+                         "with `wholearm suite generate --seed S --count N --out DIR`")
+    rows = read_csv(f)
+    need = ("scenario", "feasible", "trivial", "counted")
+    if rows and any(c not in rows[0] for c in need):
+        raise SuiteError(f"{f} lacks the columns {', '.join(c for c in need if c not in rows[0])}")
+    return rows
+
+
+def parse_overrides(overrides: Sequence[str] | Mapping | None) -> dict:
+    """``["a.b=5", ...]`` (values as TOML values, else as text) or a mapping, as a dict.
+
+    Raises:
+        ScenarioError: not ``key=value``, a malformed key, or ``controller.avoidance`` (which
+            ``method`` sets).
+    """
+    if not overrides:
+        return {}
+    if isinstance(overrides, Mapping):
+        items = list(overrides.items())
+    else:
+        items = []
+        for text in overrides:
+            if not isinstance(text, str) or "=" not in text:
+                raise ScenarioError("--set", f"expected key=value, got {text!r}")
+            k, v = text.split("=", 1)
+            k, v = k.strip(), v.strip()
+            if not v:
+                raise ScenarioError("--set", f"no value given for '{k}' (expected key=value)")
+            try:
+                value = tomllib.loads(f"v = {v}")["v"]
+            except tomllib.TOMLDecodeError:
+                value = v  # a bare word: text (preset=paper)
+            items.append((k, value))
+    out = {}
+    for k, v in items:
+        if not isinstance(k, str) or not _KEY.match(k):
+            raise ScenarioError("--set", f"malformed key {k!r}; expected dotted names such as "
+                                "controller.gradient_flow.gamma")
+        if k == "controller.avoidance":
+            raise ScenarioError("--set", "controller.avoidance is set by --method")
+        out[k] = v
+    return out
+
+
+def overrides_text(ov: dict) -> str:
+    """``a.b=5;c=x`` (suite.csv's ``overrides`` column)."""
+    return ";".join(f"{k}={v}" for k, v in ov.items())
+
+
+def apply_overrides(raw: dict, method: str, ov: dict) -> dict:
+    """A copy of a raw scenario with ``controller.avoidance = method`` and the overrides."""
+    s = copy.deepcopy(raw)
+    ctl = s.setdefault("controller", {})
+    if not isinstance(ctl, dict):
+        raise ScenarioError("controller", "expected a table")
+    ctl["avoidance"] = method
+    for key, value in ov.items():
+        parts = key.split(".")
+        node = s
+        for i, p in enumerate(parts[:-1]):
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ScenarioError(key, f"'{'.'.join(parts[:i + 1])}' is not a table; "
+                                    "--set reaches keys of tables only")
+            node = nxt
+        node[parts[-1]] = value
+    return s
+
+
+def _load_raw(path: Path) -> dict:
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SuiteError(f"scenario file missing from the suite: {path}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError("", f"{path}: not valid TOML: {exc}") from None
+
+
+# -- rows ---------------------------------------------------------------------------------
+def row_from_run(run_dir: str | Path, index_row: dict, method: str, ov_text: str) -> dict:
+    """The suite.csv row of one run folder (metrics and verdicts from the folder)."""
+    from ..io import read_run
+
+    scenario, arrays, metrics = read_run(run_dir)
+    row = {c: index_row.get(c) for c in ("scenario", "feasible", "trivial", "counted",
+                                          *DESCRIPTIVE)}
+    row.update(method=method, overrides=ov_text)
+    for c in _METRIC_COLUMNS:
+        row[c] = metrics.get(c)
+    row["collided_links"] = "+".join(str(x) for x in metrics.get("collided_links") or []) or None
+    row["error"] = metrics.get("error")
+    row.update(classify(scenario, arrays, metrics))
+    return row
+
+
+def _error_row(index_row: dict, method: str, ov_text: str, message: str) -> dict:
+    row = {c: index_row.get(c) for c in ("scenario", "feasible", "trivial", "counted",
+                                          *DESCRIPTIVE)}
+    row.update(method=method, overrides=ov_text, completed=False, success=False,
+               failure="error", failures="error", error=" ".join(str(message).split()))
+    return row
+
+
+def _run_one(job) -> dict:
+    """Run one scenario, write its folder and return its row (in a worker or here)."""
+    from ..io import write_run
+    from ..scenario import build
+
+    name, s, run_dir, index_row, method, ov_text = job
+    try:
+        sim = build(s)
+        res = sim.run(progress=False, label=name)
+    except KeyboardInterrupt:
+        return {"scenario": name, "_interrupted": True}
+    except WholearmError as exc:
+        return _error_row(index_row, method, ov_text, exc)
+    except Exception as exc:  # noqa: BLE001 - a method that breaks fails its scenario only
+        return _error_row(index_row, method, ov_text, f"{type(exc).__name__}: {exc}")
+    write_run(run_dir, s, res)
+    if res.error == "interrupted":
+        return {"scenario": name, "_interrupted": True}
+    return row_from_run(run_dir, index_row, method, ov_text)
+
+
+def _same_scenario(run_dir: Path, s: dict) -> bool:
+    import tomli_w
+
+    from ..io import _clean, _drop_none
+
+    try:
+        stored = tomllib.loads((run_dir / "scenario.toml").read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return False
+    return stored == tomllib.loads(tomli_w.dumps(_drop_none(_clean(s))))
+
+
+def _completed(run_dir: Path) -> bool:
+    import json
+
+    try:
+        m = json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return False
+    return isinstance(m, dict) and m.get("completed") is True
+
+
+# -- the run ------------------------------------------------------------------------------
+def run(suite_dir: str | Path, out: str | Path, *, method: str,
+        overrides: Sequence[str] | Mapping | None = None, jobs: int = 1,
+        include_all: bool = False, force: bool = False,
+        progress: bool | None = None) -> list[dict]:
+    """Run a suite with one avoidance method; returns the rows of ``OUT/suite.csv``.
+
+    Args:
+        suite_dir: a folder made by :func:`wholearm.suite.generate`.
+        out: where ``runs/``, ``suite.csv`` and ``suite.md`` go.
+        method: ``controller.avoidance`` for every scenario (``gradient-flow``, ...).
+        overrides: ``["controller.gradient_flow.gamma=5", ...]`` or ``{key: value}``: keys
+            of the scenario schema set in every scenario (values as TOML values).
+        jobs: worker processes.
+        include_all: run every scenario, not only the counted ones.
+        force: run again scenarios whose folder already holds a completed run.
+        progress: show the progress bar (default: on a terminal).
+
+    Raises:
+        ScenarioError: a bad method or override (checked on every scenario before any run).
+        SuiteError: not a suite folder; ``out`` holds runs of another configuration.
+        SuiteInterrupted: Ctrl-C, after the finished rows and suite.md were written.
+    """
+    from ..io import prepare_out
+    from ..scenario import resolve
+    from .pool import run_pool
+    from .report import write_report
+    from .table import CsvWriter, write_csv
+
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ScenarioError("--jobs", f"must be a positive integer, got {jobs!r}")
+    if not isinstance(method, str):
+        raise ScenarioError("--method", f"expected a name, got {method!r}")
+    t_start = time.perf_counter()
+    suite_dir = Path(suite_dir)
+    index = read_index(suite_dir)
+    ov = parse_overrides(overrides)
+    ov_text = overrides_text(ov)
+    resolve(apply_overrides({}, method, ov))  # the method and keys, even with no scenario
+    selected = index if include_all else [r for r in index if r.get("counted")]
+    resolved = []
+    for r in selected:  # every scenario is checked before anything runs
+        name = str(r["scenario"])
+        raw = _load_raw(suite_dir / f"{name}.toml")
+        resolved.append((r, name, resolve(apply_overrides(raw, method, ov))))
+    out = prepare_out(out)
+    runs = out / "runs"
+    jobs_todo, done_rows = [], []
+    for r, name, s in resolved:
+        d = runs / name
+        if d.exists() and (d / "scenario.toml").is_file() and not force:
+            if not _same_scenario(d, s):
+                raise SuiteError(f"{d} holds a run of another configuration (method or "
+                                 "overrides); pass --force to replace it or choose another "
+                                 "--out")
+            if _completed(d):
+                done_rows.append(row_from_run(d, r, method, ov_text))
+                continue
+        jobs_todo.append((name, s, d, r, method, ov_text))
+    rows: dict[str, dict] = {str(x["scenario"]): x for x in done_rows}
+    interrupted: list[str] = []
+    meta = {"suite": str(suite_dir), "method": method, "overrides": ov_text,
+            "selection": "all" if include_all else "counted", "skipped": len(done_rows)}
+
+    def finish(note_interrupted: int) -> list[dict]:
+        ordered = [rows[n] for n in sorted(rows)]
+        write_csv(out / "suite.csv", ordered, SUITE_COLUMNS)
+        write_report(out / "suite.md", ordered, index,
+                     {**meta, "interrupted": note_interrupted,
+                      "wall_s": time.perf_counter() - t_start})
+        return ordered
+
+    with CsvWriter(out / "suite.csv", SUITE_COLUMNS) as w:
+        for x in done_rows:
+            w.write(x)
+
+        def done(row: dict) -> None:
+            if row.get("_interrupted"):
+                interrupted.append(row["scenario"])
+                raise KeyboardInterrupt
+            rows[str(row["scenario"])] = row
+            w.write(row)
+
+        try:
+            run_pool(_run_one, jobs_todo, jobs, done, progress=progress,
+                     label=f"suite {method}")
+        except KeyboardInterrupt:
+            missing = len(selected) - len(rows)
+            ordered = finish(missing)
+            raise SuiteInterrupted(
+                f"interrupted; {len(rows)} of {len(selected)} scenarios finished, their rows "
+                f"in {out / 'suite.csv'}", ordered) from None
+    return finish(0)
+
+
+def success_rate(rows: list[dict]) -> float:
+    """Successes over counted rows (NaN without one)."""
+    counted = [r for r in rows if r.get("counted")]
+    return sum(1 for r in counted if r.get("success")) / len(counted) if counted else math.nan

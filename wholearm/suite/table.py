@@ -1,0 +1,92 @@
+"""CSV tables of the suite (index.csv, suite.csv): typed values in, typed values out.
+
+Booleans are written ``true``/``false``, a missing value as an empty field, floats in their
+shortest exact form; :func:`read_csv` turns them back.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from pathlib import Path
+
+from ..exceptions import RunFolderError
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ""
+    return str(v)
+
+
+def _parse(text: str):
+    if text == "":
+        return None
+    if text in ("true", "false"):
+        return text == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+class CsvWriter:
+    """Rows appended to a CSV file as they come, flushed after each (a context manager)."""
+
+    def __init__(self, path: str | Path, columns: tuple[str, ...] | list[str]):
+        self.path = Path(path)
+        self.columns = list(columns)
+
+    def __enter__(self) -> CsvWriter:
+        try:
+            self._f = open(self.path, "w", newline="", encoding="utf-8")
+        except OSError as exc:
+            raise RunFolderError(f"cannot write {self.path}: {exc.strerror or exc}") from None
+        self._w = csv.writer(self._f)
+        self._w.writerow(self.columns)
+        self._f.flush()
+        return self
+
+    def write(self, row: dict) -> None:
+        """Append one row (missing columns are empty)."""
+        self._w.writerow([_cell(row.get(c)) for c in self.columns])
+        self._f.flush()
+
+    def __exit__(self, *exc) -> None:
+        self._f.close()
+
+
+def write_csv(path: str | Path, rows: list[dict], columns: tuple[str, ...] | list[str]) -> Path:
+    """Write ``rows`` to ``path`` at once (through a temporary file renamed into place)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with CsvWriter(tmp, columns) as w:
+            for r in rows:
+                w.write(r)
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise RunFolderError(f"cannot write {path}: {exc.strerror or exc}") from None
+    return path
+
+
+def read_csv(path: str | Path) -> list[dict]:
+    """Rows of a CSV file written by this module, values typed back.
+
+    Raises:
+        RunFolderError: the file is missing or not readable.
+    """
+    path = Path(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            return [{k: _parse(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        msg = getattr(exc, "strerror", None) or exc
+        raise RunFolderError(f"cannot read {path}: {msg}") from None
