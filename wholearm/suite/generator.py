@@ -715,11 +715,11 @@ def generate(out: str | Path, *, seed: int, count: int, speed: float = 1.0, jobs
                 f"(index.csv.partial lists them; generate again for a complete suite)",
                 [rows[i] for i in sorted(rows)]) from None
     ordered = [rows[i] for i in sorted(rows)]
-    from .table import write_csv
+    from .table import read_csv, write_csv
 
     write_csv(out / "index.csv", ordered, INDEX_COLUMNS)
     partial.unlink(missing_ok=True)
-    return ordered
+    return read_csv(out / "index.csv")  # the rows as the file holds them
 
 
 def _write_text(path: Path, text: str) -> None:

@@ -39,6 +39,30 @@ class _Skipped:
     """Marks a job that a stopping pool did not start."""
 
 
+class deferred_sigint:  # noqa: N801 - used as a context manager, like held_sigint
+    """Record Ctrl-C inside the block instead of raising it (``.hit`` tells); main thread.
+
+    A job uses it around the work that must finish once started (writing its folder,
+    computing its row) and then reports that it was asked to stop.
+    """
+
+    def __enter__(self) -> deferred_sigint:
+        import threading
+
+        self.hit = False
+        self._old = None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._on)
+        return self
+
+    def _on(self, signum, frame) -> None:
+        self.hit = True
+
+    def __exit__(self, *exc) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
 def progress_bar(total: int, label: str, enabled: bool | None):
     """A tqdm bar on stderr (by default only on a terminal)."""
     from tqdm import tqdm
@@ -121,7 +145,7 @@ def _stop(ex, stop, futures, handed, done) -> int:
                 continue
             try:
                 res = f.result()
-            except Exception:  # noqa: BLE001 - a job broken by the interrupt is dropped
+            except BaseException:  # noqa: BLE001 - a job broken by the interrupt is dropped
                 continue
             if res is _Skipped:
                 continue

@@ -185,10 +185,16 @@ def _run_one(job) -> dict:
         return _error_row(index_row, method, ov_text, exc)
     except Exception as exc:  # noqa: BLE001 - a method that breaks fails its scenario only
         return _error_row(index_row, method, ov_text, f"{type(exc).__name__}: {exc}")
-    write_run(run_dir, s, res)
-    if res.error == "interrupted":
-        return {"scenario": name, "_interrupted": True}
-    return row_from_run(run_dir, index_row, method, ov_text)
+    from .pool import deferred_sigint
+
+    with deferred_sigint() as stop:  # once the run is done, its folder and row are kept
+        write_run(run_dir, s, res)
+        if res.error == "interrupted":
+            return {"scenario": name, "_interrupted": True}
+        row = row_from_run(run_dir, index_row, method, ov_text)
+    if stop.hit:
+        row["_stop"] = True
+    return row
 
 
 def _same_scenario(run_dir: Path, s: dict) -> bool:
@@ -240,7 +246,7 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
     from ..scenario import resolve
     from .pool import run_pool
     from .report import write_report
-    from .table import CsvWriter, write_csv
+    from .table import CsvWriter, read_csv, write_csv
 
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ScenarioError("--jobs", f"must be a positive integer, got {jobs!r}")
@@ -280,6 +286,7 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
     def finish(note_interrupted: int) -> list[dict]:
         ordered = [rows[n] for n in sorted(rows)]
         write_csv(out / "suite.csv", ordered, SUITE_COLUMNS)
+        ordered = read_csv(out / "suite.csv")  # the rows as the file holds them
         write_report(out / "suite.md", ordered, index,
                      {**meta, "interrupted": note_interrupted,
                       "wall_s": time.perf_counter() - t_start})
@@ -293,8 +300,11 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
             if row.get("_interrupted"):
                 interrupted.append(row["scenario"])
                 raise KeyboardInterrupt
+            stop = row.pop("_stop", False)
             rows[str(row["scenario"])] = row
             w.write(row)
+            if stop:  # Ctrl-C came while this job kept its row: stop after it
+                raise KeyboardInterrupt
 
         try:
             run_pool(_run_one, jobs_todo, jobs, done, progress=progress,

@@ -24,9 +24,19 @@ def _cell(v) -> str:
     return str(v)
 
 
-def _parse(text: str):
+#: Columns always read as text (some hold a number when they list a single item).
+TEXT_COLUMNS = frozenset({
+    "scenario", "path_kind", "path_detail", "motion_kinds", "target_links", "radii_m",
+    "camera_fault", "obstacle_attempts", "method", "overrides", "collided_links", "failure",
+    "failures", "collision_class", "error",
+})
+
+
+def _parse(text: str, as_text: bool = False):
     if text == "":
         return None
+    if as_text:
+        return text
     if text in ("true", "false"):
         return text == "true"
     for kind in (int, float):
@@ -78,7 +88,8 @@ def write_csv(path: str | Path, rows: list[dict], columns: tuple[str, ...] | lis
 
 
 def read_csv(path: str | Path) -> list[dict]:
-    """Rows of a CSV file written by this module, values typed back.
+    """Rows of a CSV file written by this module, values typed back (``TEXT_COLUMNS`` as
+    text, others as bool, int or float where they read as one).
 
     Raises:
         RunFolderError: the file is missing or not readable.
@@ -86,7 +97,8 @@ def read_csv(path: str | Path) -> list[dict]:
     path = Path(path)
     try:
         with open(path, newline="", encoding="utf-8") as f:
-            return [{k: _parse(v) for k, v in r.items()} for r in csv.DictReader(f)]
+            return [{k: _parse(v, k in TEXT_COLUMNS) for k, v in r.items()}
+                    for r in csv.DictReader(f)]
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         msg = getattr(exc, "strerror", None) or exc
         raise RunFolderError(f"cannot read {path}: {msg}") from None

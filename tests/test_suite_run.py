@@ -1,0 +1,259 @@
+"""The suite runner: run folders, suite.csv and suite.md, re-runs, bad input, Ctrl-C; and the
+failure classification on synthetic runs."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+
+import numpy as np
+import pytest
+
+from wholearm.exceptions import ScenarioError, SuiteError
+from wholearm.suite import SUITE_COLUMNS, generate, run
+from wholearm.suite.report import classify, collision_class, collision_features, verdict
+from wholearm.suite.runner import parse_overrides
+from wholearm.suite.table import read_csv
+
+REQUIRED = ("scenario", "method", "feasible", "trivial", "collided", "min_clearance_m",
+            "tracking_rms_m", "tracking_max_m", "min_joint_margin_rad",
+            "torques_inside_limits", "success", "failure")
+
+
+def run_cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "wholearm.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def one_line_error(r, *needles) -> str:
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("wholearm: error: "), r.stderr
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """Three short scenarios (paths of 3-4 s, runs of about 8 s)."""
+    d = tmp_path_factory.mktemp("tiny") / "suite"
+    rows = generate(d, seed=11, count=3, path_time_s=(3.0, 4.0), progress=False)
+    return d, rows
+
+
+@pytest.fixture(scope="module")
+def none_run(tiny, tmp_path_factory):
+    """``suite run --method none --all --jobs 2`` on the tiny suite."""
+    d, _ = tiny
+    out = tmp_path_factory.mktemp("none") / "out"
+    r = run_cli("suite", "run", d, "--method", "none", "--all", "--jobs", 2, "--out", out,
+                "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return out, r
+
+
+def test_run_writes_folders_csv_and_md(tiny, none_run):
+    d, index = tiny
+    out, r = none_run
+    rows = read_csv(out / "suite.csv")
+    assert [x["scenario"] for x in rows] == [x["scenario"] for x in index]
+    header = (out / "suite.csv").read_text().splitlines()[0].split(",")
+    assert header == list(SUITE_COLUMNS) and set(REQUIRED) <= set(header)
+    for x, i in zip(rows, index, strict=True):
+        assert (out / "runs" / x["scenario"] / "metrics.json").is_file()
+        assert x["method"] == "none" and x["completed"]
+        for k in ("feasible", "trivial", "counted", "path_kind", "n_obstacles", "camera_fault"):
+            assert x[k] == i[k], k
+        # Without avoidance a non-trivial scenario collides: stuck, since tau_o is zero.
+        assert x["collided"] == (not i["trivial"])
+        if x["collided"]:
+            assert not x["success"] and x["failure"] == "collision"
+            assert x["collision_class"] == "stuck" and x["pre_drive"] == 0.0
+    md = (out / "suite.md").read_text()
+    counted = [x for x in rows if x["counted"]]
+    ok = sum(x["success"] for x in counted)
+    assert f"**Success: {ok} of {len(counted)} counted scenarios" in md
+    n_coll = sum(1 for x in counted if x["failure"] == "collision")
+    assert f"| collision | {n_coll} |" in md and f"| - stuck | {n_coll} |" in md
+    assert "| tracking burst |" in md and "| joint limit |" in md and "| error |" in md
+    assert "## Rules" in md and "*unstable*" in md
+    assert r.stdout.startswith(f"success: {ok} of {len(counted)} counted scenarios")
+
+
+def test_a_second_run_reads_the_complete_folders(tiny, none_run):
+    d, _ = tiny
+    out, _ = none_run
+    before = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/run.npz")}
+    t0 = time.perf_counter()
+    r = run_cli("suite", "run", d, "--method", "none", "--all", "--out", out, "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    assert "3 of them read from earlier complete runs" in (out / "suite.md").read_text()
+    assert time.perf_counter() - t0 < 60
+
+
+def test_another_method_into_the_same_out_is_refused(tiny, none_run):
+    d, _ = tiny
+    out, _ = none_run
+    one_line_error(run_cli("suite", "run", d, "--method", "potential-field", "--all",
+                           "--out", out), "another configuration", "--force")
+
+
+def test_overrides_reach_every_run_and_the_rows(tiny, tmp_path):
+    d, index = tiny
+    name = index[0]["scenario"]
+    rows = run(d, tmp_path / "gf", method="gradient-flow", include_all=True, jobs=1,
+               overrides=["controller.gradient_flow.preset=paper",
+                          "controller.gradient_flow.gamma=5", "duration=3.0"],
+               progress=False)
+    assert rows == read_csv(tmp_path / "gf" / "suite.csv")
+    sc = tomllib.loads((tmp_path / "gf" / "runs" / name / "scenario.toml").read_text())
+    gf = sc["controller"]["gradient_flow"]
+    assert gf["preset"] == "paper" and gf["gamma"] == 5.0 and sc["duration"] == 3.0
+    assert rows[0]["overrides"] == ("controller.gradient_flow.preset=paper;"
+                                    "controller.gradient_flow.gamma=5;duration=3.0")
+    assert all(x["method"] == "gradient-flow" for x in rows)
+
+
+def test_by_default_only_counted_scenarios_run(tiny, tmp_path):
+    d, index = tiny
+    rows = run(d, tmp_path / "c", method="none", overrides={"duration": 2.5}, progress=False)
+    assert [x["scenario"] for x in rows] == [x["scenario"] for x in index if x["counted"]]
+
+
+@pytest.mark.parametrize("args, needles", [
+    (("--set", "controller.gradient_flow.gamm=5"), ("controller.gradient_flow.gamm",
+                                                     "unknown key", "valid keys")),
+    (("--set", "gamma"), ("--set", "key=value")),
+    (("--set", "controller.gradient_flow.gamma=[1"), ("controller.gradient_flow.gamma",)),
+    (("--set", "controller.avoidance=none"), ("--method",)),
+    (("--set", "obstacle.radius=0.1"), ("obstacle",)),
+])
+def test_bad_set_is_one_line_and_runs_nothing(tiny, tmp_path, args, needles):
+    d, _ = tiny
+    r = run_cli("suite", "run", d, "--method", "gradient-flow", "--all", "--out",
+                tmp_path / "o", *args)
+    one_line_error(r, *needles)
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_method_and_folders_are_one_line(tiny, tmp_path):
+    d, _ = tiny
+    one_line_error(run_cli("suite", "run", d, "--method", "nope", "--out", tmp_path / "o"),
+                   "controller.avoidance", "gradient-flow", "potential-field")
+    one_line_error(run_cli("suite", "run", tmp_path, "--method", "none", "--out",
+                           tmp_path / "o"), "not a suite folder", "index.csv")
+    one_line_error(run_cli("suite", "run", d, "--method", "none", "--jobs", "0", "--out",
+                           tmp_path / "o"), "--jobs")
+    (tmp_path / "file").write_text("")
+    one_line_error(run_cli("suite", "run", d, "--method", "none", "--out", tmp_path / "file"),
+                   "existing file")
+
+
+def test_python_api_errors():
+    with pytest.raises(ScenarioError, match="key=value"):
+        parse_overrides(["x"])
+    assert parse_overrides(["a.b=5", "c=paper", "d=[1, 2]", "e=true"]) == {
+        "a.b": 5, "c": "paper", "d": [1, 2], "e": True}
+    with pytest.raises(SuiteError, match="not found"):
+        run("/nonexistent/suite", "/tmp/never", method="none")
+
+
+def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(tiny, tmp_path):
+    d, index = tiny
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "wholearm.cli", "suite", "run", str(d),
+                          "--method", "gradient-flow", "--all", "--jobs", "2", "--out",
+                          str(out), "--no-progress"], stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while time.time() - t0 < 120 and not list((out / "runs").glob("*/metrics.json")):
+        time.sleep(0.1)
+    os.kill(p.pid, signal.SIGINT)  # the parent only: it stops its workers itself
+    err = p.communicate(timeout=120)[1]
+    assert p.returncode == 130, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("wholearm: interrupted; "), err
+    rows = read_csv(out / "suite.csv")
+    assert f"{len(rows)} of {len(index)} scenarios finished" in lines[0]
+    assert all(x["completed"] for x in rows)
+    assert "this table is partial" in (out / "suite.md").read_text()
+    r = run_cli("suite", "run", d, "--method", "gradient-flow", "--all", "--jobs", 2,
+                "--out", out, "--no-progress")
+    assert r.returncode == 0, r.stderr
+    again = read_csv(out / "suite.csv")
+    assert len(again) == len(index)
+    assert f"{len(rows)} of them read from earlier complete runs" in (out / "suite.md").read_text()
+
+
+# -- classification on synthetic runs ------------------------------------------------------
+def _arrays(T=10.0, v=None, tau=None):
+    t = np.arange(0.0, T, 0.002)
+    return {"t": t, "v": np.zeros((len(t), 3)) if v is None else v(t),
+            "tau_o": np.zeros((len(t), 3)) if tau is None else tau(t)}
+
+
+LIM = np.array([4.0, 3.5, 3.0])
+
+
+def _clearance(t):  # falls from 0.1 m at 5 s to 0 at 8 s
+    return np.clip(0.1 - 0.1 * (t - 5.0) / 3.0, 0.0, 0.1)
+
+
+def test_no_response_is_stuck():
+    a = _arrays()
+    f = collision_features(a, 8.0, _clearance(a["t"]), LIM, 5.0)
+    assert f["pre_drive"] == 0.0 and collision_class(f) == "stuck"
+
+
+def test_a_steady_flow_at_a_local_minimum_is_stuck_through_the_leak():
+    # tau_o held where leak * tau_o = -gamma grad ... = 0: decaying as the leak makes it.
+    a = _arrays(tau=lambda t: np.outer(np.exp(-5.0 * t), [1.0, 0.5, 0.2]))
+    f = collision_features(a, 8.0, _clearance(a["t"]), LIM, 5.0)
+    assert f["pre_drive"] < 0.01 and collision_class(f) == "stuck"
+    assert collision_class(collision_features(a, 8.0, _clearance(a["t"]), LIM, 0.0)) == "stuck"
+
+
+def test_a_growing_oscillation_is_unstable():
+    def v(t):
+        amp = 0.1 * np.exp(np.clip(t - 5.0, 0, None) * 1.5)
+        return np.outer(amp * np.sin(2 * np.pi * 2.0 * t), [1.0, -1.0, 0.5])
+
+    a = _arrays(v=v)
+    f = collision_features(a, 8.0, _clearance(a["t"]), LIM, 5.0)
+    assert f["pre_v_rms_late"] > 1.0 and f["pre_v_reversals"] >= 4
+    assert collision_class(f) == "unstable"
+
+
+def test_a_steady_large_swing_is_too_slow_not_unstable():
+    # One smooth evasive swing: tau_o ramps, v rises once, no reversal.
+    def tau(t):
+        return np.outer(np.clip((t - 5.0) / 2.0, 0, 1), [2.0, -1.0, 0.5])
+
+    def v(t):
+        return np.outer(2.0 * np.exp(-((t - 7.0) ** 2)), [1.0, 0.5, 0.2])
+
+    a = _arrays(v=v, tau=tau)
+    f = collision_features(a, 8.0, _clearance(a["t"]), LIM, 0.0)
+    assert f["pre_drive"] > 0.1 and f["pre_v_reversals"] < 4
+    assert collision_class(f) == "too slow"
+
+
+def test_verdict_order_and_success():
+    good = {"completed": True, "collided": False, "tracking_rms_m": 0.001,
+            "tracking_max_m": 0.01, "joints_inside_limits": True, "torques_inside_limits": True}
+    assert verdict(good) == (True, [])
+    assert verdict({**good, "tracking_max_m": 0.016}) == (False, ["tracking burst"])
+    assert verdict({**good, "tracking_rms_m": 0.0031}) == (False, ["tracking burst"])
+    assert verdict({**good, "collided": True, "joints_inside_limits": False}) == (
+        False, ["collision", "joint limit"])
+    assert verdict({**good, "torques_inside_limits": False})[1] == ["torque limit"]
+    assert verdict({**good, "completed": False, "collided": True}) == (False, ["error"])
+    row = classify({}, {}, {**good, "completed": False})
+    assert row["failure"] == "error" and row["collision_class"] is None
