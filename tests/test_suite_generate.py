@@ -126,8 +126,8 @@ def test_labels_of_hand_made_scenarios():
     assert far.nominal_min_clearance_m > 0.1
     k = int(np.searchsorted(nom.t, 5.0))
     x, y = (float(v) for v in nom.x_ref[k])
-    on = label({**base, "obstacle": [{"radius": 0.02, "waypoints": [[0.0, 0.4, 0.1], [4.0, 0.4, 0.1],
-                                                                    [4.5, x, y]]}]}, nom)
+    wps = [[0.0, 0.4, 0.1], [4.0, 0.4, 0.1], [4.5, x, y]]
+    on = label({**base, "obstacle": [{"radius": 0.02, "waypoints": wps}]}, nom)
     assert not on.trivial and not on.feasible and not on.counted
     assert on.nominal_min_clearance_m < 0 and math.isfinite(on.oracle_min_clearance_m)
 

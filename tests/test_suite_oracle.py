@@ -1,5 +1,8 @@
-"""The planar geometry and the feasibility oracle: exact against Pinocchio and coal, and
-right on hand-made feasible and infeasible scenarios."""
+"""The planar geometry and the feasibility oracle.
+
+The geometry is exact against Pinocchio and coal; the oracle is right on hand-made feasible
+and infeasible scenarios.
+"""
 
 from __future__ import annotations
 

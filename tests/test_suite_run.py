@@ -1,5 +1,8 @@
-"""The suite runner: run folders, suite.csv and suite.md, re-runs, bad input, Ctrl-C; and the
-failure classification on synthetic runs."""
+"""The suite runner and the failure classification.
+
+Run folders, suite.csv and suite.md, re-runs, bad input and Ctrl-C through the command line;
+the classes of a collision on synthetic runs.
+"""
 
 from __future__ import annotations
 

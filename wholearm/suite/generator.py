@@ -4,38 +4,59 @@ Scenario ``i`` of seed ``S`` depends only on (S, i): its random numbers come fro
 ``numpy.random.SeedSequence(S, spawn_key=(i, ...))`` streams, so a suite is the same
 whatever the count (a smaller suite is a prefix of a larger one) and whatever ``--jobs``.
 
-One scenario is drawn in three steps:
+One scenario is drawn in these steps:
 
 1. **The task** (stream ``(i, 0)``): a word of :data:`WORDS` written in the Hershey
-   ``scripts`` font (``[master] text``), a rectangle traced 1 or more times, or a smooth
-   random closed curve (Fourier series, 1-3 harmonics) traced as waypoints
-   (``[master] waypoints``; the pen stops at each waypoint, the schema's time law). The mean
-   pen speed is one of :data:`PEN_SPEEDS`, the path lasts 15-35 s, after a 3 s rest at its
-   first point and before a 1.5 s rest at its end. Every reference point stays between
-   :data:`R_MIN` and :data:`R_MAX` from the base and below ``y =`` :data:`Y_MAX`.
+   ``scripts`` font (``[master] text``, 2.5-5 cm high, at most 22 cm wide), a rectangle
+   (sides 4-16 cm, any orientation) traced one or more times, or a smooth random closed
+   curve (a loop plus 1-3 Fourier harmonics, 3-8 cm) traced through waypoints about 2.5 cm
+   apart (``[master] waypoints``; the pen stops at each waypoint: the schema's time law).
+   The mean pen speed is one of :data:`PEN_SPEEDS`, the path lasts 15-35 s
+   (``path_time_s``), after a 3 s rest at its first point and before a 1.5 s rest at its
+   end. The path's centre is 17-34 cm from the base, within 65 degrees of the downward
+   vertical, and every reference point stays between :data:`R_MIN` and :data:`R_MAX` from
+   the base and below ``y =`` :data:`Y_MAX` (the writing task's own check only refuses
+   points beyond the reach less 1 cm). The arm starts at rest on the path's first point
+   (``[robot] q0``), in a posture drawn uniformly over the self-motion set there (both
+   elbows), every joint at least :data:`START_MARGIN_RAD` inside +-q*.
 2. **The PID-only run** of that task (avoidance "none", no obstacle): the nominal motion.
-3. **The obstacles** (stream ``(i, 1, j, attempt)`` for obstacle j): one to three, radius
-   10-35 mm, peak speed 0.01-0.4 m/s (log-uniform), each aimed at a point of one link
-   (chosen link and fraction along it) of the nominal motion at a chosen time of the path,
-   arriving there from a direction drawn uniformly over the circle. Its behaviour is one of
-   ``stop`` (comes and stays there), ``pass`` (constant velocity through the point),
-   ``circle`` (a circle through the point, radius 4-12 cm, at most 1.5 rad/s), or
-   ``return`` (comes, retreats 6-18 cm, waits, and comes back to where that link point is
-   then). An approach starts where its line leaves the camera's view or a 0.5 m disc about
-   the base, or closer when its speed leaves too little time. A candidate that comes
-   within 30 mm of the nominal arm before ``settle_s + 1`` s is replaced by the next
-   attempt of its stream (at most 25).
+3. **The obstacles** (set ``k``: stream ``(i, 1, k)`` draws how many, one to three, and
+   each one's behaviour; stream ``(i, 1, k, j, attempt)`` the rest of obstacle j): radius
+   10-35 mm, peak speed 0.01-0.4 m/s (log-uniform), aimed at a point of one link (link
+   drawn, 25-95 % along links 1 and 2, 20-75 % along link 3, away from the tip) of the
+   nominal motion at a time drawn over 10-80 % of the path, arriving there from a
+   direction drawn uniformly over the circle. The behaviours:
+
+   * ``stop``: comes and stays there (waypoints);
+   * ``pass``: constant velocity through the point, on and on;
+   * ``circle``: a circle through the point (radius 4-12 cm, at most 1.5 rad/s), from t = 0;
+   * ``return``: comes (at 10-40 % of the path), stays 0.5-3 s, retreats 6-18 cm, waits
+     1-4 s and comes back to where that link point is then, and stays.
+
+   An approach starts where its line leaves the camera's view or a 0.5 m disc about the
+   base, or closer when its speed leaves too little time. An attempt is redrawn (up to
+   :data:`ATTEMPTS`; the last is kept) unless it comes at the link from a side and not
+   through the rest of the nominal arm (its approach keeps 10 mm from the nominal posture
+   until 3 cm plus its radius from the point), a ``pass`` leaves base and tip on one side
+   of its line and a ``circle`` both outside its circle (else no posture path exists at
+   all: the arm would have to cut the obstacle's path), the point is in the camera's view,
+   and the obstacle keeps :data:`START_CLEARANCE_M` from the nominal arm until
+   ``settle_s + 1`` s. An obstacle set that the oracle finds infeasible is replaced by the
+   next set (up to :data:`OBSTACLE_SETS`; the last is kept): infeasible scenarios remain
+   in the suite, fewer than one draw would leave.
 4. **The camera** (stream ``(i, 2)``): 60 % perfect; else one fault: latency 0.03-0.2 s,
    dropout 5-30 %, centroid noise 0.5-3 px, or all three.
 
-``speed`` plays the master's path ``speed`` times faster: the same draws, the path's timing
-divided by ``speed``, the obstacles aimed at the same fractions of the new path (so at the
-new nominal motion), and the labels recomputed.
+``speed`` plays the master's path ``speed`` times faster: the same draws (the obstacle set
+and attempts that speed 1 keeps), the path's timing divided by ``speed``, the obstacles
+aimed at the same fractions of the new path (so at the new nominal motion), and the labels
+recomputed.
 
 Labels (:func:`label`): ``trivial`` when the nominal arm never touches an obstacle (its
 smallest clearance over the whole run is > 0, as ``metrics.json``'s ``collided``),
 ``feasible`` from the oracle (:mod:`wholearm.suite.oracle`), ``counted`` = feasible and not
-trivial.
+trivial. Every value is rounded for the file before the nominal run and the labels, so the
+labels are those of the file as written.
 """
 
 from __future__ import annotations
@@ -114,8 +135,9 @@ def _r(x, nd: int = 4):
 class TaskDraw:
     """The drawn task, before its timing is fixed by the speed factor.
 
-    ``legs`` are the waypoint legs ``(M, 2)`` points and their durations at speed 1;
-    for a word, ``text``, ``origin``, ``height``, ``width`` and the writing time.
+    A waypoint task has ``points`` and ``leg_times`` (at speed 1); a word has ``text`` (the
+    ``[master]`` keys text, origin, height, width). ``path_time`` is the path's duration at
+    speed 1 and ``start`` its first point, where the arm starts in posture ``q0``.
     """
 
     kind: str
@@ -274,8 +296,11 @@ def _text_duration(writing: float) -> float:
 
 
 def master_section(task: TaskDraw, speed: float) -> tuple[dict, float, tuple[float, float]]:
-    """The ``[master]`` table, the run's duration and the path's time span [s] for a task
-    played ``speed`` times faster."""
+    """The master's path played ``speed`` times faster.
+
+    Returns:
+        the ``[master]`` table, the run's duration [s] and the path's time span [s].
+    """
     if task.kind == "word":
         d = math.ceil(_text_duration(task.path_time / speed) * 100) / 100
         hs, he = _holds(d)
@@ -330,8 +355,11 @@ def _exit_distance(p: np.ndarray, d: np.ndarray, box, margin: float) -> float:
 
 def _clear_approach(arm: PlanarArm, q: np.ndarray, a: np.ndarray, b: np.ndarray,
                     radius: float, skip: float) -> bool:
-    """Whether a sphere moving from a towards b keeps APPROACH_CLEARANCE_M from the posture
-    q until it is ``skip`` from b (it comes at the link from a side, not through the arm)."""
+    """Whether a sphere moving from a to b keeps clear of the posture q until near b.
+
+    Clear means APPROACH_CLEARANCE_M, until ``skip`` from b: the obstacle comes at the link
+    from a side, not through the rest of the arm.
+    """
     d = float(np.linalg.norm(b - a))
     if d <= skip:
         return True
@@ -343,8 +371,14 @@ def _clear_approach(arm: PlanarArm, q: np.ndarray, a: np.ndarray, b: np.ndarray,
 
 def _obstacle_candidate(rng, behaviour: str, arm, nominal: Nominal,
                         t_path: tuple[float, float], box, t_end: float):
-    """One candidate obstacle: its table, link (0-2), peak speed, and whether it meets the
-    aim's conditions (module docstring). Every value is drawn whatever the behaviour."""
+    """One candidate obstacle.
+
+    Every value is drawn whatever the behaviour, so that attempts use their streams alike.
+
+    Returns:
+        its table, link (0-2), peak speed, and whether it meets the aim's conditions (module
+        docstring).
+    """
     radius = float(rng.uniform(*RADIUS_M))
     v = float(math.exp(rng.uniform(math.log(SPEED_MPS[0]), math.log(SPEED_MPS[1]))))
     link = int(rng.integers(3))
@@ -515,8 +549,7 @@ def label(scenario: dict, nominal: Nominal | None = None,
 # -- one scenario -------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Generated:
-    """One generated scenario: its name, its schema dictionary, its index row and the
-    comment heading its file."""
+    """One generated scenario: name, schema dictionary, index row, and its file's heading."""
 
     name: str
     scenario: dict

@@ -1,4 +1,4 @@
-"""Feasibility oracle for the planar arm: could any posture path do the task without collision?
+"""Feasibility oracle for the planar arm: does any collision-free posture path exist.
 
 The oracle knows the obstacles' true future. For a 3R arm and a 2-D task the postures that
 put the tip on the reference x_ref(t) form, at each instant, a one-dimensional set: the
@@ -235,6 +235,7 @@ def _best_source(q_prev: np.ndarray, V_prev: np.ndarray, q_new: np.ndarray, S: i
         V_prev: their padded bottleneck values ``(P + S - 1,)``.
         q_new: the postures of the target branch ``(P, 3)``.
         S: window length (odd).
+        step: the joint bound between layers [rad].
         rows: only these targets (default: all).
     """
     P = len(q_new)

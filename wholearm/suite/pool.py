@@ -124,8 +124,11 @@ def run_pool(fn: Callable, items: Iterable, jobs: int, done: Callable,
 
 
 def _stop(ex, stop, futures, handed, done) -> int:
-    """Stop a pool on Ctrl-C: start nothing more, interrupt the running jobs, keep their
-    results. Returns the number of results handed to ``done``."""
+    """Stop a pool on Ctrl-C: start nothing more, interrupt the running jobs, keep results.
+
+    Returns:
+        the number of results handed to ``done``.
+    """
     from ..io import held_sigint
 
     n = 0

@@ -1,5 +1,6 @@
-"""A suite run's verdicts: success, failure causes, what the flow did before a collision,
-and ``suite.md``.
+"""A suite run's verdicts and ``suite.md``.
+
+Success, the failure causes, and what the flow did before a collision.
 
 **Success** (the paper's claims as the README states them): no collision, tracking rms at
 most :data:`TRACKING_RMS_MAX_M` and maximum at most :data:`TRACKING_MAX_MAX_M` after
@@ -79,7 +80,7 @@ def verdict(metrics: dict) -> tuple[bool, list[str]]:
 
 def _window_rms(t: np.ndarray, x: np.ndarray, t0: float, t1: float, width: float = 0.5,
                 every: float = 0.1) -> np.ndarray:
-    """rms of |x| (rows) over windows of ``width`` ending in [t0, t1], ``every`` apart."""
+    """The rms of |x| (rows) over windows of ``width`` ending in [t0, t1], ``every`` apart."""
     out = []
     for te in np.arange(max(t0, t[0] + width), t1 + 1e-9, every):
         sel = (t > te - width) & (t <= te)

@@ -271,9 +271,9 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
         d = runs / name
         if d.exists() and (d / "scenario.toml").is_file() and not force:
             if not _same_scenario(d, s):
-                raise SuiteError(f"{d} holds a run of another configuration (method or "
-                                 "overrides); pass --force to replace it or choose another "
-                                 "--out")
+                raise SuiteError(f"{d} holds a run of another configuration (another method, "
+                                 "other overrides or other defaults); pass --force to replace "
+                                 "it or choose another --out")
             if _completed(d):
                 done_rows.append(row_from_run(d, r, method, ov_text))
                 continue

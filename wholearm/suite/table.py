@@ -88,8 +88,9 @@ def write_csv(path: str | Path, rows: list[dict], columns: tuple[str, ...] | lis
 
 
 def read_csv(path: str | Path) -> list[dict]:
-    """Rows of a CSV file written by this module, values typed back (``TEXT_COLUMNS`` as
-    text, others as bool, int or float where they read as one).
+    """Rows of a CSV file written by this module, values typed back.
+
+    ``TEXT_COLUMNS`` stay text; the others become bool, int or float where they read as one.
 
     Raises:
         RunFolderError: the file is missing or not readable.
