@@ -14,7 +14,7 @@ import pytest
 from wholearm.exceptions import ModelError, ParameterError
 from wholearm.metrics import ClearanceModel
 from wholearm.scenario import load, resolve
-from wholearm.suite.geometry import PlanarArm
+from wholearm.planar import PlanarArm
 from wholearm.suite.oracle import OracleOptions, check, feasibility, nominal_run
 
 ROOT = Path(__file__).resolve().parent.parent

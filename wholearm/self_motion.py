@@ -70,10 +70,13 @@ class SelfMotionScan:
         cap: scores are capped here [m]: beyond it every posture is as good.
         margin: a direction must beat staying by this much [m].
         rad_to_m: weight of a joint margin [m/rad] in the score.
+        per_rad: what a posture further along the curve must gain per radian of joint
+            travel [m/rad]: the nearer of two good postures is chosen.
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 360, q_limit=None, floor: float = 0.02,
-                 cap: float = 0.12, margin: float = 0.01, rad_to_m: float = 0.1):
+                 cap: float = 0.12, margin: float = 0.01, rad_to_m: float = 0.25,
+                 per_rad: float = 0.005):
         if int(samples) < 8:
             raise ParameterError(f"scan samples must be at least 8, got {samples!r}")
         for name, val in (("floor", floor), ("cap", cap), ("rad_to_m", rad_to_m)):
@@ -89,7 +92,10 @@ class SelfMotionScan:
         else:
             lim = float(q_limit)
             self.lower, self.upper = np.full(3, -lim), np.full(3, lim)
+        if not (math.isfinite(per_rad) and per_rad >= 0):
+            raise ParameterError(f"scan per_rad must be non-negative, got {per_rad!r}")
         self.floor, self.cap, self.margin, self.rad_to_m = floor, cap, margin, rad_to_m
+        self.per_rad = per_rad
 
     def scores(self, x_ref: np.ndarray, obstacles: np.ndarray, radii: np.ndarray):
         """Postures ``(2, P, 3)``, reached ``(2, P)`` and scores ``(2, P)`` [m] at x_ref."""
@@ -152,12 +158,13 @@ class SelfMotionScan:
             ok = np.minimum.accumulate(v) >= floor  # the path so far keeps the floor
             if not ok[0]:
                 continue
-            k = int(np.argmax(np.where(ok, v, -np.inf)))  # first (nearest) of the best
             steps = np.diff(Q[np.r_[b0, bb], np.r_[i0, ii]], axis=0)
             steps -= (2 * math.pi) * np.rint(steps / (2 * math.pi))
-            d = float(np.linalg.norm(steps[: k + 1], axis=1).sum())
+            arc = np.cumsum(np.linalg.norm(steps, axis=1))  # path length to each node
+            k = int(np.argmax(np.where(ok, v - self.per_rad * arc, -np.inf)))
+            d = float(arc[k])
             options.append((sign, float(v[k]), d))
-            if v[k] > best[2] + self.margin or (best[0] and v[k] > best[2] - 1e-9
-                                                 and d < best[1]):
+            u = v[k] - self.per_rad * d
+            if u > best[2] - self.per_rad * best[1] + (0.0 if best[0] else self.margin):
                 best = (sign, d, float(v[k]))
         return ScanResult(best[0], best[1], best[2], now, tangent, tuple(options))

@@ -68,7 +68,7 @@ from pathlib import Path
 import numpy as np
 
 from ..exceptions import ParameterError
-from .geometry import PlanarArm
+from ..planar import PlanarArm
 from .oracle import Q_STAR, Nominal, OracleOptions, check, nominal_run
 
 #: Words of the writing task (Hershey "scripts", lowercase).

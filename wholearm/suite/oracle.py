@@ -45,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..exceptions import ParameterError
-from .geometry import PlanarArm
+from ..planar import PlanarArm
 
 #: The joint limit the controller's barrier enforces (the README's ``q_star``) [rad].
 Q_STAR = 2.618

@@ -1,6 +1,6 @@
 """The planar arm's geometry in closed form, vectorized over postures, times and obstacles.
 
-The oracle and the generator evaluate millions of postures; Pinocchio and coal, one call a
+The oracle, the generator and the self-motion scan evaluate many postures; Pinocchio and coal, one call a
 posture, are too slow for that. :class:`PlanarArm` reads the same model once (joint
 placements, tip frame, each link's collision boxes, joint limits) and then gives, with numpy
 broadcasting:
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..exceptions import ModelError
+from .exceptions import ModelError
 
 
 def _rot(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
