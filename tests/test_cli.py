@@ -348,3 +348,74 @@ def test_a_run_that_fails_half_way_says_so_and_keeps_its_data(tmp_path, monkeypa
     m = json.loads((out / "metrics.json").read_text())
     assert m["completed"] is False and "not finite" in m["error"]
     assert len(np.load(out / "run.npz")["t"]) == 500  # the samples before t = 1 s
+
+
+def _fails(where: str, t_fail: float):
+    """A ``GradientFlow`` method that raises an unforeseen error from ``t_fail`` on."""
+    from wholearm.avoidance.gradient_flow import GradientFlow
+
+    orig = getattr(GradientFlow, where)
+
+    def failing(self, *args):
+        t = args[0].t if where == "advance" else 0.0  # advance(u, out, dt); reset(sim)
+        if t >= t_fail:
+            raise RuntimeError("planted failure\nover two lines")
+        return orig(self, *args)
+
+    return failing
+
+
+@pytest.mark.parametrize(("where", "t_fail", "samples"), [
+    ("advance", 1.0, 501),  # half way: the step at t = 1 s is recorded, then advance fails
+    ("reset", 0.0, 0),  # at the start of the run, after build has accepted the scenario
+])
+def test_any_failure_after_the_start_keeps_a_partial_run_folder(tmp_path, monkeypatch, capsys,
+                                                               where, t_fail, samples):
+    """Not only SimulationError and MeasurementError: every failure once the run has started
+    leaves the folder with completed: false, the one-line reason, and exit code 1."""
+    from wholearm.avoidance.gradient_flow import GradientFlow
+    from wholearm.cli import main
+    from wholearm.scenario import build as real_build
+
+    if where == "reset":  # build's own reset must pass: fail only inside the run
+        import wholearm.scenario as scmod
+
+        def build_then_break(s):
+            sim = real_build(s)
+            monkeypatch.setattr(GradientFlow, "reset", _fails("reset", 0.0))
+            return sim
+
+        monkeypatch.setattr(scmod, "build", build_then_break)
+    else:
+        monkeypatch.setattr(GradientFlow, where, _fails(where, t_fail))
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT + '[controller]\navoidance = "gradient-flow"\n')
+    out = tmp_path / "run"
+    assert main(["simulate", str(sc), "--out", str(out), "--duration", "3",
+                 "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("wholearm: error: the run stopped "), err
+    assert "RuntimeError: planted failure over two lines" in err[0] and str(out) in err[0]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["completed"] is False
+    assert m["error"] == "RuntimeError: planted failure over two lines"
+    assert m["control_steps"] == samples
+    with np.load(out / "run.npz") as z:
+        assert len(z["t"]) == samples and np.all(np.isfinite(z["q"]))
+    # An unforeseen error is a bug: where it came from is kept beside the data.
+    assert "RuntimeError: planted failure" in (out / "traceback.txt").read_text()
+    if samples:
+        from wholearm.io import read_run
+
+        read_run(out)  # a run folder like any other
+
+
+def test_a_folder_written_again_drops_an_old_traceback(tmp_path, scenario):
+    from wholearm.cli import main
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "traceback.txt").write_text("from an older run\n")
+    assert main(["simulate", str(scenario), "--out", str(out), "--duration", "2.5",
+                 "--no-progress"]) == 0
+    assert not (out / "traceback.txt").exists()

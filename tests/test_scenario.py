@@ -6,6 +6,7 @@ import subprocess
 import sys
 import tomllib
 
+import numpy as np
 import pytest
 
 from wholearm.exceptions import ScenarioError
@@ -122,3 +123,120 @@ def test_cli_refuses_bad_scenarios_with_one_line_and_exit_2(tmp_path, text):
 def test_cli_missing_file():
     r = run_cli("simulate", "/nonexistent.toml", "--out", "/tmp/x")
     assert r.returncode == 2 and "not found" in r.stderr
+
+
+# -- per-joint and per-link options: checked against the robot before the run ------------
+GF = 'duration = 0.5\nsettle_s = 0.1\n[controller]\navoidance = "gradient-flow"\n'
+
+
+@pytest.mark.parametrize(("text", "key", "want"), [
+    # Lists the schema used to accept and that then failed inside the run (issue 7).
+    ("[controller.gradient_flow]\ntau_o_leak = [1.0, 2.0]\n",
+     "controller.gradient_flow.tau_o_leak", "3 values (one per joint), got 2"),
+    ("[controller.gradient_flow]\ngamma = [1.0, 2.0]\n",
+     "controller.gradient_flow.gamma", "3 values (one per joint), got 2"),
+    ("[controller.gradient_flow]\ntau_o_max = [0.5, 0.5]\n",
+     "controller.gradient_flow.tau_o_max", "3 values (one per joint), got 2"),
+    ("[controller.gradient_flow]\nalpha = [0.1, 0.2]\n",
+     "controller.gradient_flow.alpha", "3 values (one per link frame), got 2"),
+    ("[controller.gradient_flow]\nrho = [0.1, 0.2, 0.1, 0.1]\n",
+     "controller.gradient_flow.rho", "3 values (one per link frame), got 4"),
+    ("[controller.gradient_flow]\nmu = [0.1, 0.2]\n",
+     "controller.gradient_flow.mu", "3 values (one per joint), got 2"),
+    ("[controller.gradient_flow]\nq_star = [1.0, 2.0]\n",
+     "controller.gradient_flow.q_star", "3 values (one per joint), got 2"),
+    # Scalars only: a list is refused by the schema itself.
+    ("[controller.gradient_flow]\nforgetting = [1.0, 2.0, 3.0]\n",
+     "controller.gradient_flow.forgetting", "one value, not a list"),
+    ("[controller.gradient_flow]\ntracking_weight = [1.0, 2.0, 3.0]\n",
+     "controller.gradient_flow.tracking_weight", "one value, not a list"),
+    ("[controller.gradient_flow]\nstart_s = [1.0, 2.0, 3.0]\n",
+     "controller.gradient_flow.start_s", "one value, not a list"),
+    ("joint_damping = [0.1, 0.2]\n", "controller.joint_damping",
+     "3 values (one per joint), got 2"),
+    ("kp = [1000.0, 1000.0, 1000.0]\n", "controller.kp", "2 values (one per task axis), got 3"),
+    ("[robot]\narmature = [0.1, 0.2]\n", "robot.armature", "3 values"),
+    ("[robot]\nq0 = [0.1, 0.2]\n", "robot.q0", "3 values (one per joint), got 2"),
+    ("[controller.gradient_flow]\ngradient = 'paper'\n[robot]\n"
+     "link_frames = ['link1_end', 'link3_end']\n",
+     "controller.gradient_flow.gradient", "one link per joint"),
+])
+def test_sized_options_are_checked_before_the_run(tmp_path, capsys, text, key, want):
+    from wholearm.cli import main
+
+    p = tmp_path / "s.toml"
+    p.write_text(GF + text)
+    out = tmp_path / "o"
+    assert main(["simulate", str(p), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"wholearm: error: {key}: "), err
+    assert want in err[0], err
+    assert not out.exists()  # refused before the run: no folder
+
+
+PER_JOINT_OPTIONS = [
+    {"tau_o_leak": [4.0, 5.0, 6.0]},
+    {"gamma": [15.0, 20.0, 25.0], "tau_o_max": [0.8, 0.9, 1.0]},
+    {"alpha": [0.04, 0.05, 0.06], "rho": [0.07, 0.08, 0.09]},
+    {"mu": [0.01, 0.02, 0.03], "q_star": [2.6, 2.5, 2.4]},
+    {"joint_limits": "model"},
+    {"whole_arm_form": "squared"},
+    {"distance": "link-ends", "tau_o_leak": [1.0, 2.0, 3.0]},
+    {"sensitivity": "explicit-euler"},
+    {"preset": "paper", "tau_o_leak": [1.0, 2.0, 3.0]},
+]
+
+
+@pytest.mark.parametrize("options", PER_JOINT_OPTIONS, ids=lambda o: ",".join(o))
+def test_every_accepted_option_runs_on_both_paths(options):
+    """A short avoiding run per option set, on the compiled and on the numpy path, and one
+    step of (10)-(14) from the same state on both, which must agree to round-off."""
+    from wholearm import _fast
+    from wholearm.controller import ControlInput
+
+    # The master drifts slowly; the obstacle comes to 18 mm of link 2 at 1 s (without
+    # avoidance), so every term of the objective acts.
+    raw = {"duration": 2.0, "settle_s": 0.5,
+           "master": {"waypoints": [[0.0, 0.25, -0.26], [3.0, 0.22, -0.28]]},
+           "obstacle": [{"radius": 0.02,
+                         "waypoints": [[0.0, -0.15, -0.257], [1.0, -0.001, -0.257]]}],
+           "controller": {"avoidance": "gradient-flow", "joint_damping": [0.0, 0.1, 0.05],
+                          "gradient_flow": {"start_s": 0.3, **options}}}
+    sc = resolve(raw)
+    runs = {}
+    for fast in ([True, False] if _fast.AVAILABLE else [False]):
+        _fast.enabled = fast
+        try:
+            runs[fast] = build(sc).run(progress=False)
+        finally:
+            _fast.enabled = _fast.AVAILABLE
+    for res in runs.values():
+        assert res.completed, res.error
+        assert res.metrics["finite"]
+        assert np.max(np.abs(res.arrays["tau_o"])) > 1e-4  # the flow acted
+    if not _fast.AVAILABLE:
+        return
+    a = runs[True].arrays
+    flows = [build(sc), build(sc)]
+    rng = np.random.default_rng(1)
+    for k in (200, 400, 600, 900):  # after start_s, none saturated
+        assert not a["saturated"][k].any()
+        S = rng.normal(size=(8, 3))
+        res = []
+        for fast, f in zip((True, False), flows, strict=True):
+            av = f.avoidance
+            av.sens.S = S.copy()
+            av.tau_o = a["tau_o"][k].copy()
+            kin = f.robot.kinematics(a["q"][k].copy(), a["v"][k].copy())
+            u = ControlInput(a["t"][k], kin, a["x_master"][k], np.zeros(2), a["q_int"][k],
+                             a["obstacle_measured"][k], a["obstacle_radius"])
+            out = f.controller.compute(u, av.command(u))
+            _fast.enabled = fast
+            try:
+                av.advance(u, out, 0.002)
+            finally:
+                _fast.enabled = True
+            res.append((av.sens.S.copy(), av.tau_o.copy()))
+        assert np.allclose(res[0][0], res[1][0], rtol=1e-9, atol=1e-12)
+        assert np.allclose(res[0][1], res[1][1], rtol=1e-9, atol=1e-12)
+        assert np.any(res[0][1] != a["tau_o"][k])  # the step moved tau_o

@@ -187,7 +187,7 @@ def flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, 
         g = 0.0
         for i in range(n):
             g += gq[i] * S[i, j]
-        step = -dt * (gamma[j] * g + leak * tau_o[j])
+        step = -dt * (gamma[j] * g + leak[j] * tau_o[j])
         if saturated[j] and step * tau_cmd[j] > 0.0:
             step = 0.0
         t = tau_o[j] + step

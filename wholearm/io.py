@@ -1,4 +1,4 @@
-"""Run folders: scenario.toml, run.npz and metrics.json.
+"""Run folders: scenario.toml, run.npz and metrics.json (and traceback.txt after a bug).
 
 :func:`write_run` writes a folder (also for a run that stopped early); each file is written
 to a temporary name and renamed, with Ctrl-C held until the three are in place, so a folder
@@ -120,11 +120,17 @@ def write_run(out: str | Path, scenario: dict, result) -> Path:
         arrays[f"diag_{k}"] = v
     texts = {"scenario.toml": tomli_w.dumps(sc),
              "metrics.json": to_json(result.metrics, indent=2) + "\n"}
+    trace = getattr(result, "traceback", None)
+    if trace:  # a run stopped by an unforeseen error: where it came from, for a bug report
+        texts["traceback.txt"] = trace
     try:
         with held_sigint():
             _replace(out / "run.npz", lambda f: np.savez_compressed(f, **arrays))
             for name, text in texts.items():
                 _replace(out / name, lambda f, text=text: f.write(text.encode("utf-8")))
+            if not trace:  # a folder written again must not keep an older run's traceback
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(out / "traceback.txt")
     except OSError as exc:
         raise RunFolderError(f"cannot write the run folder {out}: {exc.strerror or exc}") \
             from None

@@ -360,7 +360,11 @@ def build(s: dict):
             task_axes=r.get("task_axes"),
         )
     except WholearmError as exc:
-        raise ScenarioError("robot", str(exc)) from None
+        msg = str(exc)
+        key = next((f"robot.{k}" for k in ("armature", "gravity", "task_axes")
+                    if msg.startswith(k)), "robot")
+        raise ScenarioError(key, msg) from None
+    _check_sizes(s, robot)
     m = s["master"]
     master = ParallelMaster3(m["l2"], m["l3"], m["dk"])
     start = np.array(m["start"] + [0.0] * (3 - len(m["start"])))
@@ -412,8 +416,6 @@ def build(s: dict):
     opts = c.get(c["avoidance"].replace("-", "_"), {})
     avoidance = cls(robot.n, **opts)
     q0 = np.asarray(r["q0"], float) if "q0" in r else None
-    if q0 is not None and q0.shape != (robot.n,):
-        raise ScenarioError("robot.q0", f"expected {robot.n} values")
     try:
         sim = Simulation(
             robot, master, path, mapping, controller, obstacles, cam, avoidance,
@@ -423,7 +425,40 @@ def build(s: dict):
     except ParameterError as exc:
         raise ScenarioError("master.origin", f"the master cannot follow the pen path: {exc}") from None
     _check_reach(sim, robot)
+    # The avoidance part builds its models from the robot and the controller at reset; doing
+    # it once here refuses an option that does not fit them before any run folder exists.
+    try:
+        sim.avoidance.reset(sim)
+    except ParameterError as exc:
+        raise ScenarioError(f"controller.{c['avoidance'].replace('-', '_')}", str(exc)) from None
     return sim
+
+
+def _check_sizes(s: dict, robot) -> None:
+    """Refuse a per-joint, per-axis or per-link list whose length does not fit the robot."""
+    n, m, L = robot.n, robot.m, len(robot.link_ids)
+    joint, axis, link = (f"{n} values (one per joint)", f"{m} values (one per task axis)",
+                         f"{L} values (one per link frame)")
+    if "q0" in s["robot"] and len(s["robot"]["q0"]) != n:
+        raise ScenarioError("robot.q0", f"expected {joint}, got {len(s['robot']['q0'])}")
+
+    def check(key, v, want, size):
+        if isinstance(v, list | tuple) and len(v) != size:
+            raise ScenarioError(key, f"expected a number or {want}, got {len(v)} values")
+
+    c = s["controller"]
+    for k in ("kp", "kd", "ki"):
+        check(f"controller.{k}", c[k], axis, m)
+    check("controller.joint_damping", c["joint_damping"], joint, n)
+    from .avoidance import REGISTRY
+
+    cls = REGISTRY[c["avoidance"]]
+    sub = c["avoidance"].replace("-", "_")
+    for k, v in c.get(sub, {}).items():
+        if k in cls.per_joint:
+            check(f"controller.{sub}.{k}", v, joint, n)
+        elif k in cls.per_link:
+            check(f"controller.{sub}.{k}", v, link, L)
 
 
 def _check_reach(sim, robot) -> None:

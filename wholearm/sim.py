@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import sys
 import time
+import traceback
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,7 +23,7 @@ import numpy as np
 from .avoidance.base import Avoidance, NoAvoidance
 from .camera import Camera, CameraStream
 from .controller import ControlInput, SlaveController
-from .exceptions import MeasurementError, SimulationError
+from .exceptions import MeasurementError, SimulationError, WholearmError
 from .mapping import WorkspaceMap
 from .master import MasterDevice
 from .metrics import compute_metrics
@@ -73,6 +74,16 @@ class RunResult:
     completed: bool
     error: str | None = None
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    #: The traceback of a failure that is not a :class:`WholearmError` (a bug, not an input).
+    traceback: str | None = None
+
+
+def failure_reason(exc: BaseException) -> str:
+    """One line saying why a run stopped: the message, with the type for unforeseen errors."""
+    msg = " ".join(str(exc).split())
+    if isinstance(exc, WholearmError):
+        return msg or type(exc).__name__
+    return f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__
 
 
 class Simulation:
@@ -146,11 +157,11 @@ class Simulation:
         q, v = self.q0.copy(), np.zeros(n)
         q_int = np.zeros(m)
         x_prev = None
-        self.avoidance.reset(self)
         bar = Progress(N, label, progress)
-        done, error = 0, None
+        done, error, trace = 0, None, None
         wall0 = time.perf_counter()
         try:
+            self.avoidance.reset(self)
             for k in range(N):
                 t = self.t[k]
                 Xm = self.master.dk(self.qm[k])  # (3)
@@ -184,8 +195,10 @@ class Simulation:
                 bar.update(k)
         except KeyboardInterrupt:
             error = "interrupted"
-        except (SimulationError, MeasurementError) as exc:
-            error = str(exc)
+        except Exception as exc:  # any failure after the start: keep the samples so far
+            error = failure_reason(exc)
+            if not isinstance(exc, WholearmError):  # not foreseen: keep where it came from
+                trace = traceback.format_exc()
         finally:
             try:
                 bar.close()
@@ -205,4 +218,4 @@ class Simulation:
         metrics["completed"] = error is None
         if error:
             metrics["error"] = error
-        return RunResult(arrays, metrics, error is None, error, diagnostics)
+        return RunResult(arrays, metrics, error is None, error, diagnostics, trace)

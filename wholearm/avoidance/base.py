@@ -18,6 +18,10 @@ class Avoidance(ABC):
     """
 
     name: str = ""
+    #: Options that take a scalar or one value per joint (``per_joint``) or per link frame
+    #: (``per_link``); :func:`wholearm.scenario.build` checks their lengths before the run.
+    per_joint: tuple[str, ...] = ()
+    per_link: tuple[str, ...] = ()
 
     def reset(self, sim) -> None:  # noqa: B027 - optional hook
         """Called once before the run with the :class:`~wholearm.sim.Simulation`."""

@@ -63,6 +63,10 @@ COMMON = {
 PRESETS = {"paper": PAPER, "recommended": RECOMMENDED}
 _NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgetting",
             "tau_o_max", "tau_o_leak", "start_s")
+#: Options given as a scalar or one value per joint, or one value per link frame; the
+#: scenario checks their lengths against the robot before the run. The others are scalars.
+PER_JOINT = ("gamma", "mu", "q_star", "tau_o_max", "tau_o_leak")
+PER_LINK = ("alpha", "rho")
 _CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"),
             "sensitivity": ("implicit-euler", "explicit-euler"),
             "whole_arm_form": ("linear", "squared"), "joint_limits": ("q_star", "model")}
@@ -73,6 +77,8 @@ class GradientFlow(Avoidance):
     """Gradient flow (10) over the closed-loop sensitivities (11)-(14), minimizing (20)."""
 
     name = "gradient-flow"
+    per_joint = PER_JOINT
+    per_link = PER_LINK
 
     def __init__(self, n: int, preset: str = "recommended", **options):
         opts = self.resolve_options({"preset": preset, **options}, "controller.gradient_flow")
@@ -104,6 +110,9 @@ class GradientFlow(Avoidance):
                                         f"{', '.join(_CHOICES[k])}")
                 out[k] = v
                 continue
+            if isinstance(v, list) and k not in PER_JOINT + PER_LINK:
+                raise ScenarioError(f"{key}.{k}", f"expected a number (one value, not a list), "
+                                    f"got {v!r}")
             vals = v if isinstance(v, list) else [v]
             if not vals or any(isinstance(x, bool) or not isinstance(x, int | float)
                                or not math.isfinite(x) for x in vals):
@@ -144,7 +153,7 @@ class GradientFlow(Avoidance):
         self.tau_max = np.asarray(o["tau_o_max"], float) * ctl.limit
         self._neg_tau_max = -self.tau_max
         self.start_s = o["start_s"]
-        self.leak = o["tau_o_leak"]
+        self.leak = np.broadcast_to(np.asarray(o["tau_o_leak"], float), (robot.n,)).copy()
         self.decoupled = o["gradient"] == "paper"
         self.tau_o = np.zeros(robot.n)
         self.sens.reset()

@@ -60,7 +60,9 @@ class PotentialField(Avoidance):
             elif isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
                     or v < 0 or (k in ("influence", "q_star") and v <= 0) \
                     or (k == "tau_max" and v > 1):
-                raise ScenarioError(f"{key}.{k}", f"impossible value {v!r}")
+                want = {"influence": "> 0", "q_star": "> 0", "tau_max": "in [0, 1]"}.get(k, ">= 0")
+                raise ScenarioError(f"{key}.{k}",
+                                    f"impossible value {v!r}; expected one finite number {want}")
             out[k] = v if k == "null_space" else float(v)
         return out
 
