@@ -261,11 +261,19 @@ def test_bench_json_quick_prints_one_object_of_positive_numbers():
     assert isinstance(res, dict)
     for k in ("plant_step_us", "controller_step_us", "realtime_factor",
               "jacobians_analytic_us", "jacobians_fd_us", "jacobians_speedup",
+              "jacobians_fd_forward_us", "jacobians_speedup_forward",
               "pinocchio_floor_us", "step_over_floor"):
         v = res[k]
         assert isinstance(v, int | float) and not isinstance(v, bool), (k, v)
         assert math.isfinite(v) and v > 0, (k, v)
     assert res["quick"] is True
+    # Central differences take 2 (k + n) = 22 evaluations of f, forward ones k + n + 1 = 12:
+    # the two speed-ups differ by about that ratio, 1.83.
+    ratio = res["jacobians_fd_us"] / res["jacobians_fd_forward_us"]
+    assert 1.4 < ratio < 2.3, ratio
+    assert res["jacobians_speedup_forward"] == pytest.approx(
+        res["jacobians_fd_forward_us"] / res["jacobians_analytic_us"], rel=1e-3)
+    assert res["jacobians_speedup_forward"] < res["jacobians_speedup"]
 
 
 # -- Ctrl-C ---------------------------------------------------------------------------------

@@ -1,8 +1,8 @@
 """``wholearm bench``: the loop's costs, measured side by side in one process.
 
 Every figure is a mean over repeated calls on the paper's scenario. Ratios (speed-up of the
-analytic Jacobians over finite differences, controller step over the bare Pinocchio floor)
-come from the same run, so machine noise largely cancels.
+analytic Jacobians over central and over forward finite differences, controller step over
+the bare Pinocchio floor) come from the same run, so machine noise largely cancels.
 """
 
 from __future__ import annotations
@@ -44,6 +44,28 @@ def _side_by_side_us(fns: dict, rounds: int = 7) -> dict:
                 fn()
             best[name] = min(best[name], (time.perf_counter() - t0) / reps)
     return {k: 1e6 * v for k, v in best.items()}
+
+
+def jacobians_forward(loop, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray,
+                      xd_ref: np.ndarray, h: float = 1e-7):
+    """A and B by forward differences of ``loop.f``: n + k + 1 evaluations of f.
+
+    The cheapest finite-difference Jacobian a user would write, the other reference of the
+    speed-up (``ClosedLoop.jacobians_fd``, central differences, takes 2 (k + n)).
+    """
+    k, n = loop.k, loop.n
+    f0 = loop.f(xi, tau_o, x_ref, xd_ref)
+    A = np.empty((k, k))
+    B = np.empty((k, n))
+    for i in range(k):
+        d = np.zeros(k)
+        d[i] = h
+        A[:, i] = (loop.f(xi + d, tau_o, x_ref, xd_ref) - f0) / h
+    for i in range(n):
+        d = np.zeros(n)
+        d[i] = h
+        B[:, i] = (loop.f(xi, tau_o + d, x_ref, xd_ref) - f0) / h
+    return A, B
 
 
 def run_bench(quick: bool = False) -> dict:
@@ -137,6 +159,8 @@ def run_bench(quick: bool = False) -> dict:
         "jacobians_analytic_us": (lambda: loop.jacobians_at(xi, to, x_ref, xd_ref), reps),
         "jacobians_fd_us": (lambda: loop.jacobians_fd(xi, to, x_ref, xd_ref),
                             max(reps // 20, 10)),
+        "jacobians_fd_forward_us": (lambda: jacobians_forward(loop, xi, to, x_ref, xd_ref),
+                                    max(reps // 10, 10)),
     }
     if _fast.enabled:  # the numpy reference path, in the same blocks
         fns["avoidance_controller_step_numpy_us"] = (numpy_path(full_step), reps)
@@ -146,12 +170,16 @@ def run_bench(quick: bool = False) -> dict:
     av.tau_o = tau_o0.copy()
     res["fast_kernels"] = bool(_fast.enabled)
     res["jacobians_speedup"] = res["jacobians_fd_us"] / res["jacobians_analytic_us"]
+    res["jacobians_speedup_forward"] = (res["jacobians_fd_forward_us"]
+                                        / res["jacobians_analytic_us"])
     res["step_over_floor"] = res["avoidance_controller_step_us"] / res["pinocchio_floor_us"]
     if "avoidance_controller_step_numpy_us" in res:
         res["step_over_floor_numpy"] = (res["avoidance_controller_step_numpy_us"]
                                         / res["pinocchio_floor_us"])
         res["jacobians_speedup_numpy"] = (res["jacobians_fd_us"]
                                           / res["jacobians_analytic_numpy_us"])
+        res["jacobians_speedup_forward_numpy"] = (res["jacobians_fd_forward_us"]
+                                                  / res["jacobians_analytic_numpy_us"])
 
     # Whole runs: simulated seconds per wall-clock second.
     dur = 10.0 if quick else 60.0
