@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from wholearm.closed_loop import ClosedLoop
 from wholearm.controller import PIDGains
@@ -22,7 +23,7 @@ def loop_at_rest(planar):
 def test_the_loop_is_stiff_and_has_a_null_space_mode(planar):
     _, lj = loop_at_rest(planar)
     ev = np.linalg.eigvals(lj.A)
-    # Fast closed-loop pole: -856 1/s with the 1e-3 kg m^2 armature, about -1900 1/s with
+    # Fast closed-loop pole: -856 1/s with the 1e-3 kg m^2 armature, -2055 1/s with
     # Table I alone (paper note 7).
     assert ev.real.min() < -500.0
     _, lj0 = loop_at_rest(load_robot("planar3r", armature=0.0))
@@ -31,9 +32,19 @@ def test_the_loop_is_stiff_and_has_a_null_space_mode(planar):
     assert np.min(np.abs(ev)) < 1.0
 
 
+def explicit_step_radius(lj, dt=0.002, lam=2.0) -> float:
+    """Spectral radius of explicit Euler's step matrix I + dt (A - lambda I) for (14)."""
+    return float(np.max(np.abs(np.linalg.eigvals(np.eye(len(lj.A)) + dt * (lj.A - lam * np.eye(
+        len(lj.A)))))))
+
+
 def test_explicit_euler_at_2ms_diverges_implicit_does_not():
-    # Table I alone: the fast pole times 2 ms is beyond explicit Euler's stability limit 2.
+    # Table I alone (armature 0): the fast pole, -2055 1/s at this state, times 2 ms is
+    # beyond explicit Euler's stability limit 2 (README, "Sensitivities (14)").
     _, lj = loop_at_rest(load_robot("planar3r", armature=0.0))
+    pole = np.linalg.eigvals(lj.A).real.min()
+    assert -2150.0 < pole < -1950.0 and -pole * 0.002 > 2.0
+    assert explicit_step_radius(lj) > 3.0
     exp = SensitivitySystem(8, 3, forgetting=2.0, method="explicit-euler")
     imp = SensitivitySystem(8, 3, forgetting=2.0)
     for _ in range(500):  # 1 s
@@ -41,6 +52,46 @@ def test_explicit_euler_at_2ms_diverges_implicit_does_not():
         imp.step(lj.A, lj.B, 0.002)
     assert not np.all(np.isfinite(exp.S)) or np.abs(exp.S).max() > 1e6
     assert np.abs(imp.S).max() < 100.0
+
+
+def test_with_the_default_armature_explicit_euler_is_stable_at_that_state(planar):
+    """With the 1e-3 kg m^2 armature of every scenario the fast pole is -856 1/s: 2 ms times
+    it is 1.71, inside explicit Euler's limit 2, and explicit Euler converges at the state
+    where it diverges with armature 0, to the same S as implicit Euler."""
+    _, lj = loop_at_rest(planar)
+    pole = np.linalg.eigvals(lj.A).real.min()
+    assert -900.0 < pole < -800.0 and 1.6 < -pole * 0.002 < 1.8
+    # The step's spectral radius is set by the forgetting factor: 1 - 2 ms x 2 1/s.
+    assert explicit_step_radius(lj) == pytest.approx(0.996, abs=1e-6)
+    exp = SensitivitySystem(8, 3, forgetting=2.0, method="explicit-euler")
+    imp = SensitivitySystem(8, 3, forgetting=2.0)
+    for _ in range(5000):  # 10 s
+        exp.step(lj.A, lj.B, 0.002)
+        imp.step(lj.A, lj.B, 0.002)
+    S_inf = np.linalg.solve(2.0 * np.eye(8) - lj.A, lj.B)
+    assert np.allclose(exp.S, S_inf, rtol=1e-6, atol=1e-6 * np.abs(S_inf).max())
+    assert np.allclose(imp.S, S_inf, rtol=1e-6, atol=1e-6 * np.abs(S_inf).max())
+
+
+def test_explicit_euler_with_the_default_armature_runs_the_paper_scenario():
+    """The README's claim: explicit Euler also holds the paper's 60 s run at the default
+    armature, and meets the same claims as implicit Euler there."""
+    from wholearm.paper import paper_runs
+    from wholearm.scenario import build, resolve
+
+    raw = paper_runs()["obstacle-recommended"]
+    assert "armature" not in raw["robot"] or raw["robot"]["armature"] == 1e-3
+    raw["controller"]["gradient_flow"] = {"sensitivity": "explicit-euler"}
+    sim = build(resolve(raw))
+    assert sim.avoidance.sens.method == "explicit-euler"
+    assert np.all(sim.robot.model.armature == 1e-3)
+    res = sim.run(progress=False)
+    m = res.metrics
+    assert m["completed"] and m["finite"] and not m["collided"]
+    assert min(m["min_clearance_per_link_m"]) >= 0.010
+    assert m["tracking_rms_m"] <= 3e-3 and m["tracking_max_m"] <= 15e-3
+    assert np.all(np.isfinite(res.diagnostics["S_norm"]))
+    assert res.diagnostics["S_norm"].max() < 50.0
 
 
 def test_forgetting_keeps_s_bounded_without_it_s_grows(planar):

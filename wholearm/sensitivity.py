@@ -6,8 +6,9 @@ with A = df/dxi and B = df/dtau_o from :class:`~wholearm.closed_loop.ClosedLoop`
 
 Two facts of the paper's setting shape the discretization (paper notes 7 and 8):
 
-* (14) is stiff: A has the closed loop's fast poles (about -1900 1/s), so explicit Euler at
-  the 2 ms control period diverges. Implicit (backward) Euler is A-stable:
+* (14) is stiff: A has the closed loop's fast poles (about -2050 1/s with Table I alone, so
+  explicit Euler at the 2 ms control period diverges; -856 1/s with the default 1e-3 kg m^2
+  armature, inside explicit Euler's limit). Implicit (backward) Euler is A-stable:
   ``S+ = (I - T A)^-1 (S + T B)``.
 * Proposition 1 does not hold for a redundant arm: the Cartesian PID gives no stiffness in
   the n - m null-space directions, so A has eigenvalues at or near zero and S would grow
