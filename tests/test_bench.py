@@ -1,4 +1,4 @@
-"""The benchmark's references: the finite-difference Jacobians it times the analytic ones against."""
+"""The benchmark's references: the finite-difference A, B the analytic ones are timed against."""
 
 from __future__ import annotations
 
