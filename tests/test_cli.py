@@ -5,12 +5,14 @@ Every command runs in a subprocess (``python -m wholearm.cli``), as a user would
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -220,16 +222,42 @@ def test_unwritable_out_is_refused(scenario, tmp_path):
                    "cannot write to", "Not a directory")
 
 
-@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0,
-                    reason="permissions do not bind root")
+@contextlib.contextmanager
+def read_only_folder(tmp_path):
+    """A folder in which this process may not create anything, also as root (as in CI).
+
+    Permissions do not bind root, so root gets ``/sys``: sysfs lets nobody create a file
+    there. Anyone else gets a folder of mode 0o500.
+    """
+    if os.geteuid() != 0:
+        ro = tmp_path / "ro"
+        ro.mkdir(mode=0o500)
+        try:
+            yield ro
+        finally:
+            ro.chmod(0o700)
+        return
+    sysfs = Path("/sys")
+    assert sysfs.is_dir(), "no /sys: a root test run needs a folder root cannot write"
+    with pytest.raises(PermissionError):
+        with tempfile.TemporaryFile(dir=sysfs):
+            pass
+    yield sysfs
+
+
 def test_read_only_out_is_refused(scenario, tmp_path):
-    ro = tmp_path / "ro"
-    ro.mkdir(mode=0o500)
-    try:
+    with read_only_folder(tmp_path) as ro:
+        t0 = time.monotonic()
+        one_line_error(run_cli("simulate", scenario, "--out", ro, "--no-progress"),
+                       "cannot write to", str(ro), "Permission denied")
+        one_line_error(run_cli("reproduce-paper", "--out", ro, "--only", "no-obstacle",
+                               "--no-progress"), "cannot write to", "Permission denied")
+        assert time.monotonic() - t0 < 30  # refused up front, not after the 60 s runs
+        # A folder to create inside it: refused the same way (sysfs says EPERM to root).
+        why = "Permission denied" if os.geteuid() != 0 else "Operation not permitted"
         one_line_error(run_cli("simulate", scenario, "--out", ro / "run", "--no-progress"),
-                       "cannot write to", "Permission denied")
-    finally:
-        ro.chmod(0o700)
+                       "cannot write to", why)
+        assert not (ro / "run").exists()
 
 
 def test_unknown_run_name_is_refused_with_the_valid_names(tmp_path):
