@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from wholearm.robot import load_robot
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="session")
@@ -24,3 +30,35 @@ def panda():
 def rng():
     """A seeded generator."""
     return np.random.default_rng(12345)
+
+
+class Cli:
+    """The installed ``wholearm`` command, run as a user runs it.
+
+    It is the console script beside this interpreter (``python -m wholearm.cli`` where there
+    is none), started in an empty folder outside the checkout: what it imports is the
+    installed package, never the source tree by way of the current folder. Every path
+    given to it must be absolute.
+    """
+
+    def __init__(self, cwd: Path):
+        exe = Path(sys.executable).parent / "wholearm"
+        self.cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "wholearm.cli"]
+        self.cwd = cwd
+        assert REPO not in cwd.resolve().parents and cwd.resolve() != REPO
+
+    def __call__(self, *args, timeout: float = 120) -> subprocess.CompletedProcess:
+        """Run ``wholearm ARGS`` and wait; stdout and stderr are captured as text."""
+        return subprocess.run([*self.cmd, *map(str, args)], capture_output=True, text=True,
+                              timeout=timeout, cwd=self.cwd)
+
+    def popen(self, *args) -> subprocess.Popen:
+        """Start ``wholearm ARGS`` with piped stdout and stderr."""
+        return subprocess.Popen([*self.cmd, *map(str, args)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, cwd=self.cwd)
+
+
+@pytest.fixture(scope="session")
+def cli(tmp_path_factory) -> Cli:
+    """The installed command line, run from an empty folder outside the checkout."""
+    return Cli(tmp_path_factory.mktemp("cwd"))

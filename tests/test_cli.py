@@ -1,6 +1,8 @@
 """The command line end to end: run folders, figures, bench, Ctrl-C and bad input.
 
-Every command runs in a subprocess (``python -m wholearm.cli``), as a user would run it.
+Every command runs in a subprocess, the installed ``wholearm`` started from an empty folder
+outside the checkout (the ``cli`` fixture), as a user would run it; the in-process tests call
+``wholearm.cli.main``.
 """
 
 from __future__ import annotations
@@ -22,11 +24,6 @@ import pytest
 FIGURES = ("fig2_trajectories.png", "fig3_errors.png", "fig4_configurations.png")
 
 
-def run_cli(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "wholearm.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout)
-
-
 def one_line_error(r, *needles) -> str:
     """Assert exit code 2 and a single ``wholearm: error:`` line naming ``needles``."""
     assert r.returncode == 2, (r.returncode, r.stderr)
@@ -39,10 +36,10 @@ def one_line_error(r, *needles) -> str:
 
 
 @pytest.fixture(scope="module")
-def paper_dir(tmp_path_factory):
+def paper_dir(cli, tmp_path_factory):
     """A small reproduce-paper folder: two 6 s runs."""
     out = tmp_path_factory.mktemp("paper") / "results"
-    r = run_cli("reproduce-paper", "--out", out, "--only", "no-obstacle",
+    r = cli("reproduce-paper", "--out", out, "--only", "no-obstacle",
                 "obstacle-no-avoidance", "--duration", 6, "--no-progress")
     assert r.returncode == 0, r.stderr
     return out
@@ -71,21 +68,21 @@ def _assert_figure(path: Path) -> None:
 
 
 # -- plot -----------------------------------------------------------------------------------
-def test_plot_writes_three_non_blank_figures(paper_dir, tmp_path):
-    r = run_cli("plot", paper_dir / "obstacle-no-avoidance", "--out", tmp_path / "figs")
+def test_plot_writes_three_non_blank_figures(cli, paper_dir, tmp_path):
+    r = cli("plot", paper_dir / "obstacle-no-avoidance", "--out", tmp_path / "figs")
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == [str(tmp_path / "figs" / f) for f in FIGURES]
     for f in FIGURES:
         _assert_figure(tmp_path / "figs" / f)
 
 
-def test_plot_of_a_folder_of_runs_draws_them_together(paper_dir, tmp_path):
-    r = run_cli("plot", paper_dir, "--out", tmp_path)
+def test_plot_of_a_folder_of_runs_draws_them_together(cli, paper_dir, tmp_path):
+    r = cli("plot", paper_dir, "--out", tmp_path)
     assert r.returncode == 0, r.stderr
     for f in FIGURES:
         _assert_figure(tmp_path / f)
     # Fig. 3 overlays both runs' errors: its legend names them, so it differs from one run's.
-    run_cli("plot", paper_dir / "no-obstacle", "--out", tmp_path / "one")
+    cli("plot", paper_dir / "no-obstacle", "--out", tmp_path / "one")
     import matplotlib.image as mpimg
 
     assert not np.array_equal(mpimg.imread(tmp_path / "fig3_errors.png"),
@@ -141,22 +138,22 @@ def _no_metrics(d):
     (_unknown_robot, ["scenario.toml", "unknown robot 'nosuchbot'", "planar3r"]),
     (_no_metrics, ["not a run folder", "metrics.json is missing"]),
 ])
-def test_plot_refuses_a_broken_run_folder(run_copy, breaker, needles):
+def test_plot_refuses_a_broken_run_folder(cli, run_copy, breaker, needles):
     breaker(run_copy)
-    one_line_error(run_cli("plot", run_copy), *needles)
+    one_line_error(cli("plot", run_copy), *needles)
     assert not any((run_copy / f).exists() for f in FIGURES)
 
 
-def test_plot_refuses_folders_that_hold_no_run(tmp_path):
-    one_line_error(run_cli("plot", tmp_path), "not a run folder", "scenario.toml is missing")
-    one_line_error(run_cli("plot", tmp_path / "missing"), "run folder not found")
+def test_plot_refuses_folders_that_hold_no_run(cli, tmp_path):
+    one_line_error(cli("plot", tmp_path), "not a run folder", "scenario.toml is missing")
+    one_line_error(cli("plot", tmp_path / "missing"), "run folder not found")
 
 
-def test_plot_refuses_an_out_that_is_a_file(paper_dir, tmp_path):
+def test_plot_refuses_an_out_that_is_a_file(cli, paper_dir, tmp_path):
     f = tmp_path / "taken"
     f.write_text("keep me")
-    one_line_error(run_cli("plot", paper_dir / "no-obstacle", "--out", f), "existing file")
-    one_line_error(run_cli("plot", paper_dir / "no-obstacle", "--out", f / "sub"),
+    one_line_error(cli("plot", paper_dir / "no-obstacle", "--out", f), "existing file")
+    one_line_error(cli("plot", paper_dir / "no-obstacle", "--out", f / "sub"),
                    "cannot write to", "Not a directory")
     assert f.read_text() == "keep me"
 
@@ -174,25 +171,25 @@ def scenario(tmp_path):
 
 
 @pytest.mark.parametrize("value", ["-1", "0", "nan", "inf", "abc"])
-def test_bad_duration_is_refused_before_anything_runs(scenario, tmp_path, value):
+def test_bad_duration_is_refused_before_anything_runs(cli, scenario, tmp_path, value):
     out = tmp_path / "o"
     for cmd in (["simulate", scenario], ["reproduce-paper", "--only", "no-obstacle"]):
-        r = run_cli(*cmd, "--out", out, "--duration", value, "--no-progress")
+        r = cli(*cmd, "--out", out, "--duration", value, "--no-progress")
         one_line_error(r, "--duration", f"'{value}'", "positive")
         assert not out.exists()
 
 
-def test_duration_shorter_than_the_settling_time_is_refused(scenario, tmp_path):
-    r = run_cli("simulate", scenario, "--out", tmp_path / "o", "--duration", 1.5)
+def test_duration_shorter_than_the_settling_time_is_refused(cli, scenario, tmp_path):
+    r = cli("simulate", scenario, "--out", tmp_path / "o", "--duration", 1.5)
     one_line_error(r, "settle_s", "shorter than duration")
     assert not (tmp_path / "o").exists()
 
 
-def test_duration_override_is_the_one_simulated_and_written(scenario, tmp_path):
+def test_duration_override_is_the_one_simulated_and_written(cli, scenario, tmp_path):
     import tomllib
 
     out = tmp_path / "o"
-    r = run_cli("simulate", scenario, "--out", out, "--duration", 3, "--no-progress")
+    r = cli("simulate", scenario, "--out", out, "--duration", 3, "--no-progress")
     assert r.returncode == 0, r.stderr
     assert len(np.load(out / "run.npz")["t"]) == 1501  # 3 s at 500 Hz, both ends
     assert tomllib.loads((out / "scenario.toml").read_text())["duration"] == 3.0
@@ -203,22 +200,22 @@ def test_duration_override_is_the_one_simulated_and_written(scenario, tmp_path):
     assert not list(out.glob(".*.tmp")), "temporary files left behind"
 
 
-def test_out_that_is_a_file_is_refused_before_the_run(scenario, tmp_path):
+def test_out_that_is_a_file_is_refused_before_the_run(cli, scenario, tmp_path):
     f = tmp_path / "taken"
     f.write_text("keep me")
     t0 = time.monotonic()
-    one_line_error(run_cli("simulate", scenario, "--out", f, "--no-progress"),
+    one_line_error(cli("simulate", scenario, "--out", f, "--no-progress"),
                    str(f), "existing file")
     assert time.monotonic() - t0 < 20  # refused up front, not after the 60 s run
-    one_line_error(run_cli("reproduce-paper", "--out", f, "--only", "no-obstacle",
+    one_line_error(cli("reproduce-paper", "--out", f, "--only", "no-obstacle",
                            "--no-progress"), "existing file")
     assert f.read_text() == "keep me"
 
 
-def test_unwritable_out_is_refused(scenario, tmp_path):
+def test_unwritable_out_is_refused(cli, scenario, tmp_path):
     f = tmp_path / "file"
     f.write_text("")
-    one_line_error(run_cli("simulate", scenario, "--out", f / "run", "--no-progress"),
+    one_line_error(cli("simulate", scenario, "--out", f / "run", "--no-progress"),
                    "cannot write to", "Not a directory")
 
 
@@ -245,43 +242,43 @@ def read_only_folder(tmp_path):
     yield sysfs
 
 
-def test_read_only_out_is_refused(scenario, tmp_path):
+def test_read_only_out_is_refused(cli, scenario, tmp_path):
     with read_only_folder(tmp_path) as ro:
         t0 = time.monotonic()
-        one_line_error(run_cli("simulate", scenario, "--out", ro, "--no-progress"),
+        one_line_error(cli("simulate", scenario, "--out", ro, "--no-progress"),
                        "cannot write to", str(ro), "Permission denied")
-        one_line_error(run_cli("reproduce-paper", "--out", ro, "--only", "no-obstacle",
+        one_line_error(cli("reproduce-paper", "--out", ro, "--only", "no-obstacle",
                                "--no-progress"), "cannot write to", "Permission denied")
         assert time.monotonic() - t0 < 30  # refused up front, not after the 60 s runs
         # A folder to create inside it: refused the same way (sysfs says EPERM to root).
         why = "Permission denied" if os.geteuid() != 0 else "Operation not permitted"
-        one_line_error(run_cli("simulate", scenario, "--out", ro / "run", "--no-progress"),
+        one_line_error(cli("simulate", scenario, "--out", ro / "run", "--no-progress"),
                        "cannot write to", why)
         assert not (ro / "run").exists()
 
 
-def test_unknown_run_name_is_refused_with_the_valid_names(tmp_path):
+def test_unknown_run_name_is_refused_with_the_valid_names(cli, tmp_path):
     from wholearm.paper import paper_runs
 
     out = tmp_path / "o"
-    line = one_line_error(run_cli("reproduce-paper", "--out", out, "--only", "no-obstacle",
+    line = one_line_error(cli("reproduce-paper", "--out", out, "--only", "no-obstacle",
                                   "bogus-run", "--no-progress"), "--only", "'bogus-run'")
     for name in paper_runs():
         assert name in line
     assert not out.exists()
-    one_line_error(run_cli("reproduce-paper", "--out", out, "--only", "--no-progress"),
+    one_line_error(cli("reproduce-paper", "--out", out, "--only", "--no-progress"),
                    "--only", "at least one")
     assert not out.exists()
 
 
-def test_usage_errors_are_one_line():
-    one_line_error(run_cli("simulate"), "required", "scenario", "--out")
-    one_line_error(run_cli("no-such-command"), "invalid choice", "simulate")
+def test_usage_errors_are_one_line(cli):
+    one_line_error(cli("simulate"), "required", "scenario", "--out")
+    one_line_error(cli("no-such-command"), "invalid choice", "simulate")
 
 
 # -- bench ----------------------------------------------------------------------------------
-def test_bench_json_quick_prints_one_object_of_positive_numbers():
-    r = run_cli("bench", "--json", "--quick", timeout=300)
+def test_bench_json_quick_prints_one_object_of_positive_numbers(cli):
+    r = cli("bench", "--json", "--quick", timeout=300)
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert len(lines) == 1, r.stdout
@@ -309,13 +306,11 @@ SLOW = SHORT + ('[controller]\navoidance = "gradient-flow"\n'
                 "[simulation]\nplant_substeps = 16\n")
 
 
-def test_ctrl_c_half_way_keeps_the_partial_run(tmp_path):
+def test_ctrl_c_half_way_keeps_the_partial_run(cli, tmp_path):
     sc = tmp_path / "slow.toml"
     sc.write_text(SLOW)
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "wholearm.cli", "simulate", str(sc),
-                             "--out", str(out), "--no-progress"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = cli.popen("simulate", sc, "--out", out, "--no-progress")
     try:
         time.sleep(3.0)
         assert proc.poll() is None, "the 60 s run ended before Ctrl-C"
@@ -336,7 +331,7 @@ def test_ctrl_c_half_way_keeps_the_partial_run(tmp_path):
         assert 0 < n < 30001
         assert z["q"].shape == (n, 3) and np.all(np.isfinite(z["q"]))
     assert m["control_steps"] == n and 0 < m["sim_time_s"] < 60.0
-    r = run_cli("plot", out)  # the partial run is a run folder like any other
+    r = cli("plot", out)  # the partial run is a run folder like any other
     assert r.returncode == 0, r.stderr
 
 
@@ -455,3 +450,97 @@ def test_a_folder_written_again_drops_an_old_traceback(tmp_path, scenario):
     assert main(["simulate", str(scenario), "--out", str(out), "--duration", "2.5",
                  "--no-progress"]) == 0
     assert not (out / "traceback.txt").exists()
+
+
+# -- the installed package ------------------------------------------------------------------
+def _installed_editable() -> bool:
+    """Whether wholearm is installed in editable mode (then it *is* the source tree)."""
+    from importlib import metadata
+
+    text = metadata.distribution("wholearm").read_text("direct_url.json")
+    return bool(text) and bool(json.loads(text).get("dir_info", {}).get("editable"))
+
+
+def _python_in(cwd: Path, code: str, env: dict | None = None) -> str:
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, cwd=cwd, env=env)
+    assert r.returncode == 0, r.stderr
+    return r.stdout.strip()
+
+
+PACKAGED = """
+import json, sys
+from importlib import resources
+import wholearm
+from wholearm.paper import paper_scenario
+from wholearm.robot import load_robot, urdf_dir
+robot = load_robot("planar3r")
+print(json.dumps({"module": wholearm.__file__, "urdf": str(urdf_dir()),
+                  "scenario": str(resources.files("wholearm") / "scenarios" / "paper-meca.toml"),
+                  "n": robot.n, "name": paper_scenario()["name"]}))
+"""
+
+
+def test_the_command_runs_the_installed_package(cli):
+    """The command line imports what is installed: site-packages for a wheel (as CI installs
+    it), the checkout only for an editable install, never the current folder."""
+    import sysconfig
+
+    import wholearm
+
+    where = Path(_python_in(cli.cwd, "import wholearm; print(wholearm.__file__)")).resolve()
+    assert where == Path(wholearm.__file__).resolve()  # the tests check what the CLI runs
+    repo = Path(__file__).resolve().parent.parent
+    if _installed_editable():
+        assert where == repo / "wholearm" / "__init__.py"
+    else:
+        site = Path(sysconfig.get_paths()["purelib"]).resolve()
+        assert site in where.parents and repo not in where.parents, where
+
+
+@pytest.mark.skipif(_installed_editable(),
+                    reason="editable install: the package is the source tree (CI installs a "
+                           "wheel; test_the_wheel_holds_what_the_package_loads covers it here)")
+def test_packaged_files_load_from_the_installed_package(cli, tmp_path):
+    import sysconfig
+
+    site = Path(sysconfig.get_paths()["purelib"]).resolve()
+    got = json.loads(_python_in(cli.cwd, PACKAGED))
+    for k in ("module", "urdf", "scenario"):
+        assert site in Path(got[k]).resolve().parents, (k, got[k])
+    assert (Path(got["urdf"]) / "planar3r.urdf").is_file()
+    assert got["n"] == 3 and got["name"] == "paper-meca"
+    r = cli("simulate", got["scenario"], "--duration", 6, "--out", tmp_path / "o",
+            "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "o" / "metrics.json").read_text())["completed"] is True
+
+
+def test_the_wheel_holds_what_the_package_loads(tmp_path):
+    """Build the wheel, unpack it, and run from it alone: a file the package loads but the
+    wheel lacks (the URDF, the packaged scenario) fails here, editable install or not."""
+    import zipfile
+
+    repo = Path(__file__).resolve().parent.parent
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", str(repo),
+                        "-w", str(tmp_path / "dist")], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    (wheel,) = (tmp_path / "dist").glob("wholearm-*.whl")
+    site = tmp_path / "site"
+    with zipfile.ZipFile(wheel) as z:
+        names = z.namelist()
+        z.extractall(site)
+    assert "wholearm/urdf/planar3r.urdf" in names
+    assert "wholearm/scenarios/paper-meca.toml" in names
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(site)}  # ahead of the installed package
+    got = json.loads(_python_in(cwd, PACKAGED, env))
+    for k in ("module", "urdf", "scenario"):
+        assert site in Path(got[k]).parents, (k, got[k])
+    out = tmp_path / "o"
+    code = ("import sys; from wholearm.cli import main; sys.exit(main(['simulate', "
+            f"{got['scenario']!r}, '--duration', '6', '--out', {str(out)!r}, '--no-progress']))")
+    _python_in(cwd, code, env)
+    assert json.loads((out / "metrics.json").read_text())["completed"] is True

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import tomllib
 
 import numpy as np
@@ -93,11 +91,6 @@ def test_unknown_robot_and_frame_and_unreachable_text():
     assert err.value.key == "master.origin"
 
 
-def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "wholearm.cli", *args], capture_output=True,
-                          text=True)
-
-
 @pytest.mark.parametrize(
     "text",
     [
@@ -109,10 +102,10 @@ def run_cli(*args):
         '[robot]\nmodel = "planar3r"\ntip_frame = "hand"\n',
     ],
 )
-def test_cli_refuses_bad_scenarios_with_one_line_and_exit_2(tmp_path, text):
+def test_cli_refuses_bad_scenarios_with_one_line_and_exit_2(cli, tmp_path, text):
     p = tmp_path / "bad.toml"
     p.write_text(text)
-    r = run_cli("simulate", str(p), "--out", str(tmp_path / "o"))
+    r = cli("simulate", str(p), "--out", str(tmp_path / "o"))
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("wholearm: error:"), r.stderr
@@ -120,8 +113,8 @@ def test_cli_refuses_bad_scenarios_with_one_line_and_exit_2(tmp_path, text):
     assert not (tmp_path / "o").exists()
 
 
-def test_cli_missing_file():
-    r = run_cli("simulate", "/nonexistent.toml", "--out", "/tmp/x")
+def test_cli_missing_file(cli):
+    r = cli("simulate", "/nonexistent.toml", "--out", "/tmp/x")
     assert r.returncode == 2 and "not found" in r.stderr
 
 

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -73,15 +71,14 @@ def test_interrupted_run_keeps_what_it_computed(monkeypatch):
     assert np.all(np.isfinite(res.arrays["q"]))
 
 
-def test_cli_simulate_writes_a_run_folder(tmp_path):
+def test_cli_simulate_writes_a_run_folder(cli, tmp_path):
     sc = tmp_path / "s.toml"
     sc.write_text(
         'name = "short"\nduration = 3.0\n[[obstacle]]\nradius = 0.02\n'
         "waypoints = [[0.0, -0.25, -0.24], [20.0, -0.02, -0.24]]\n"
     )
     out = tmp_path / "run"
-    p = subprocess.run([sys.executable, "-m", "wholearm.cli", "simulate", str(sc), "--out",
-                        str(out)], capture_output=True, text=True)
+    p = cli("simulate", sc, "--out", out)
     assert p.returncode == 0, p.stderr
     z = np.load(out / "run.npz")
     N = 1501

@@ -31,13 +31,6 @@ SHOT_T = 4.0  # [s] run time shown in the screenshot: arm and obstacle well apar
 SIZE = (800, 600)
 
 
-def _wholearm() -> list[str]:
-    exe = Path(sys.executable).parent / "wholearm"
-    if exe.is_file():
-        return [str(exe)]
-    return [sys.executable, "-m", "wholearm.cli"]
-
-
 def _chromium() -> str | None:
     found = shutil.which("chromium")
     if found:
@@ -46,21 +39,19 @@ def _chromium() -> str | None:
 
 
 @pytest.fixture(scope="session")
-def runs(tmp_path_factory) -> Path:
+def runs(cli, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("paper")
-    r = subprocess.run(
-        [*_wholearm(), "reproduce-paper", "--only", "no-obstacle", "obstacle-no-avoidance",
-         "--duration", str(DURATION), "--no-progress", "--out", str(out)],
-        capture_output=True, text=True, timeout=300,
-    )
+    r = cli("reproduce-paper", "--only", "no-obstacle", "obstacle-no-avoidance",
+            "--duration", DURATION, "--no-progress", "--out", out, timeout=300)
     assert r.returncode == 0, r.stderr
     return out
 
 
 # -- the Python API -------------------------------------------------------------------------
-def test_import_does_not_load_meshcat():
+def test_import_does_not_load_meshcat(cli):
     code = "import sys, wholearm, wholearm.cli, wholearm.viz; print('meshcat' in sys.modules)"
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       cwd=cli.cwd)  # the installed package, not the checkout
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "False"
 
@@ -128,7 +119,7 @@ def _window(mask: np.ndarray, uv, half: int = 2) -> np.ndarray:
 
 
 @pytest.mark.browser
-def test_html_export_draws_arm_and_obstacle_where_they_are(runs, tmp_path):
+def test_html_export_draws_arm_and_obstacle_where_they_are(cli, runs, tmp_path):
     """The exported page, paused at SHOT_T, draws the arm and the obstacle in place.
 
     The blue arm and the red obstacle are at the pixels their world positions project to.
@@ -141,8 +132,7 @@ def test_html_export_draws_arm_and_obstacle_where_they_are(runs, tmp_path):
         pytest.skip("no chromium: neither `chromium` on PATH nor /usr/bin/chromium")
     run = runs / "obstacle-no-avoidance"
     page = tmp_path / "replay.html"
-    r = subprocess.run([*_wholearm(), "replay", str(run), "--html", str(page)],
-                       capture_output=True, text=True, timeout=120)
+    r = cli("replay", run, "--html", page)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == str(page) and page.stat().st_size > 100_000
     png = tmp_path / "shot.png"
@@ -254,12 +244,9 @@ async def _scene_messages(port: int, limit: int = 5000) -> list[str]:
     return types
 
 
-def test_replay_server_is_local_only_and_stops_on_ctrl_c(runs):
+def test_replay_server_is_local_only_and_stops_on_ctrl_c(cli, runs):
     port = _free_port()
-    proc = subprocess.Popen(
-        [*_wholearm(), "replay", str(runs / "obstacle-no-avoidance"), "--port", str(port)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
+    proc = cli.popen("replay", runs / "obstacle-no-avoidance", "--port", port)
     try:
         url = _read_line(proc, 60).strip()
         assert url == f"http://127.0.0.1:{port}/static/"
@@ -291,18 +278,17 @@ def test_replay_server_is_local_only_and_stops_on_ctrl_c(runs):
     assert "viewer stopped" in err
 
 
-def test_no_wait_exits_at_once(runs):
-    r = subprocess.run([*_wholearm(), "replay", str(runs / "no-obstacle"), "--port",
-                        str(_free_port()), "--no-wait"], capture_output=True, text=True,
-                       timeout=60)
+def test_no_wait_exits_at_once(cli, runs):
+    r = cli("replay", runs / "no-obstacle", "--port", _free_port(), "--no-wait", timeout=60)
     assert r.returncode == 0, r.stderr
     assert re.fullmatch(r"http://127\.0\.0\.1:\d+/static/", r.stdout.strip())
 
 
 # -- bad input ------------------------------------------------------------------------------
 @pytest.mark.parametrize("extra", [[], ["--html", "out.html"]])
-def test_missing_run_folder_is_a_one_line_error(tmp_path, extra):
-    r = subprocess.run([*_wholearm(), "replay", str(tmp_path / "no-such-run"), *extra],
+def test_missing_run_folder_is_a_one_line_error(cli, tmp_path, extra):
+    # Started in tmp_path itself: the relative out.html would land there.
+    r = subprocess.run([*cli.cmd, "replay", str(tmp_path / "no-such-run"), *extra],
                        capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
@@ -311,9 +297,8 @@ def test_missing_run_folder_is_a_one_line_error(tmp_path, extra):
     assert not (tmp_path / "out.html").exists()
 
 
-def test_empty_time_range_is_a_one_line_error(runs):
-    r = subprocess.run([*_wholearm(), "replay", str(runs / "no-obstacle"), "--start", "50",
-                        "--html", os.devnull], capture_output=True, text=True, timeout=60)
+def test_empty_time_range_is_a_one_line_error(cli, runs):
+    r = cli("replay", runs / "no-obstacle", "--start", 50, "--html", os.devnull, timeout=60)
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [r.stderr.strip()]
     assert "empty time range" in r.stderr
