@@ -70,6 +70,13 @@ BAD = [
     ({"obstacle": [{"radius": 0.02}]}, "obstacle[0]", "exactly one motion"),
     ({"bogus": 1}, "bogus", "valid keys"),
     ({"settle_s": 100.0}, "settle_s", "shorter"),
+    # Found by the mutation test (test_scenario_mutations.py): they gave tracebacks.
+    ({"obstacle": [{"radius": 0.02, "waypoints": [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]]}]},
+     "obstacle[0].waypoints[1]", "row 0 has 3"),
+    ({"master": {"waypoints": [[0.0, 0.25, -0.26], [1.0, 0.2, -0.3, 0.0]]}},
+     "master.waypoints[1]", "row 0 has 3"),
+    ({"controller": {"avoidance": "gradient-flow", "gradient_flow": {"preset": ["paper"]}}},
+     "controller.gradient_flow.preset", "choices: paper, recommended"),
 ]
 
 
@@ -177,6 +184,9 @@ PER_JOINT_OPTIONS = [
     {"distance": "link-ends", "tau_o_leak": [1.0, 2.0, 3.0]},
     {"sensitivity": "explicit-euler"},
     {"preset": "paper", "tau_o_leak": [1.0, 2.0, 3.0]},
+    # [controller] options enter A and B (the compiled loop_jacobians) too.
+    {"controller": {"kp": [900.0, 1100.0], "kd": [50.0, 70.0], "ki": [40.0, 60.0]}},
+    {"controller": {"anti_windup": False, "gravity_compensation": False}},
 ]
 
 
@@ -189,12 +199,14 @@ def test_every_accepted_option_runs_on_both_paths(options):
 
     # The master drifts slowly; the obstacle comes to 18 mm of link 2 at 1 s (without
     # avoidance), so every term of the objective acts.
+    options = dict(options)
+    controller = options.pop("controller", {})
     raw = {"duration": 2.0, "settle_s": 0.5,
            "master": {"waypoints": [[0.0, 0.25, -0.26], [3.0, 0.22, -0.28]]},
            "obstacle": [{"radius": 0.02,
                          "waypoints": [[0.0, -0.15, -0.257], [1.0, -0.001, -0.257]]}],
            "controller": {"avoidance": "gradient-flow", "joint_damping": [0.0, 0.1, 0.05],
-                          "gradient_flow": {"start_s": 0.3, **options}}}
+                          **controller, "gradient_flow": {"start_s": 0.3, **options}}}
     sc = resolve(raw)
     runs = {}
     for fast in ([True, False] if _fast.AVAILABLE else [False]):

@@ -89,6 +89,9 @@ def _rows(key, v, widths):
     out = []
     for i, row in enumerate(v):
         out.append(_vec(f"{key}[{i}]", row, sizes=widths))
+        if len(out[i]) != len(out[0]):
+            raise ScenarioError(f"{key}[{i}]", f"has {len(out[i])} numbers, row 0 has "
+                                f"{len(out[0])}; every row is [t, x, y] or every row [t, x, y, z]")
     t = [r[0] for r in out]
     if any(b <= a for a, b in zip(t[:-1], t[1:], strict=True)) or t[0] < 0:
         raise ScenarioError(key, "row times must be non-negative and increasing")

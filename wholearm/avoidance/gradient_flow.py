@@ -97,7 +97,7 @@ class GradientFlow(Avoidance):
                 raise ScenarioError(f"{key}.{k}",
                                     f"unknown key; valid keys: {', '.join(sorted(valid))}")
         preset = table.get("preset", "recommended")
-        if preset not in PRESETS:
+        if not isinstance(preset, str) or preset not in PRESETS:
             raise ScenarioError(f"{key}.preset",
                                 f"unknown preset '{preset}'; choices: {', '.join(PRESETS)}")
         out = {"preset": preset, **COMMON, **PRESETS[preset]}
