@@ -440,14 +440,18 @@ def build(s: dict):
 def _check_sizes(s: dict, robot) -> None:
     """Refuse a per-joint, per-axis or per-link list whose length does not fit the robot."""
     n, m, L = robot.n, robot.m, len(robot.link_ids)
-    joint, axis, link = (f"{n} values (one per joint)", f"{m} values (one per task axis)",
-                         f"{L} values (one per link frame)")
+
+    def values(k):
+        return f"{k} value" if k == 1 else f"{k} values"
+
+    joint, axis, link = (f"{values(n)} (one per joint)", f"{values(m)} (one per task axis)",
+                         f"{values(L)} (one per link frame)")
     if "q0" in s["robot"] and len(s["robot"]["q0"]) != n:
         raise ScenarioError("robot.q0", f"expected {joint}, got {len(s['robot']['q0'])}")
 
     def check(key, v, want, size):
         if isinstance(v, list | tuple) and len(v) != size:
-            raise ScenarioError(key, f"expected a number or {want}, got {len(v)} values")
+            raise ScenarioError(key, f"expected a number or {want}, got {values(len(v))}")
 
     c = s["controller"]
     for k in ("kp", "kd", "ki"):
