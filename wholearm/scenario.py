@@ -89,6 +89,9 @@ def _rows(key, v, widths):
     out = []
     for i, row in enumerate(v):
         out.append(_vec(f"{key}[{i}]", row, sizes=widths))
+        if len(out[i]) != len(out[0]):
+            raise ScenarioError(f"{key}[{i}]", f"has {len(out[i])} numbers, row 0 has "
+                                f"{len(out[0])}; every row is [t, x, y] or every row [t, x, y, z]")
     t = [r[0] for r in out]
     if any(b <= a for a, b in zip(t[:-1], t[1:], strict=True)) or t[0] < 0:
         raise ScenarioError(key, "row times must be non-negative and increasing")
@@ -359,7 +362,11 @@ def build(s: dict):
             task_axes=r.get("task_axes"),
         )
     except WholearmError as exc:
-        raise ScenarioError("robot", str(exc)) from None
+        msg = str(exc)
+        key = next((f"robot.{k}" for k in ("armature", "gravity", "task_axes")
+                    if msg.startswith(k)), "robot")
+        raise ScenarioError(key, msg) from None
+    _check_sizes(s, robot)
     m = s["master"]
     master = ParallelMaster3(m["l2"], m["l3"], m["dk"])
     start = np.array(m["start"] + [0.0] * (3 - len(m["start"])))
@@ -402,8 +409,6 @@ def build(s: dict):
     opts = c.get(c["avoidance"].replace("-", "_"), {})
     avoidance = cls(robot.n, **opts)
     q0 = np.asarray(r["q0"], float) if "q0" in r else None
-    if q0 is not None and q0.shape != (robot.n,):
-        raise ScenarioError("robot.q0", f"expected {robot.n} values")
     try:
         sim = Simulation(
             robot, master, path, mapping, controller, obstacles, cam, avoidance,
@@ -413,6 +418,12 @@ def build(s: dict):
     except ParameterError as exc:
         raise ScenarioError("master.origin", f"the master cannot follow the pen path: {exc}") from None
     _check_reach(sim, robot)
+    # The avoidance part builds its models from the robot and the controller at reset; doing
+    # it once here refuses an option that does not fit them before any run folder exists.
+    try:
+        sim.avoidance.reset(sim)
+    except ParameterError as exc:
+        raise ScenarioError(f"controller.{c['avoidance'].replace('-', '_')}", str(exc)) from None
     return sim
 
 
@@ -430,6 +441,37 @@ def build_obstacles(s: dict) -> list:
             mo = CircularMotion(o["center"], o["circle_radius"], o["omega"], o["phase"])
         obstacles.append(Obstacle(o["radius"], mo))
     return obstacles
+
+
+def _check_sizes(s: dict, robot) -> None:
+    """Refuse a per-joint, per-axis or per-link list whose length does not fit the robot."""
+    n, m, L = robot.n, robot.m, len(robot.link_ids)
+
+    def values(k):
+        return f"{k} value" if k == 1 else f"{k} values"
+
+    joint, axis, link = (f"{values(n)} (one per joint)", f"{values(m)} (one per task axis)",
+                         f"{values(L)} (one per link frame)")
+    if "q0" in s["robot"] and len(s["robot"]["q0"]) != n:
+        raise ScenarioError("robot.q0", f"expected {joint}, got {len(s['robot']['q0'])}")
+
+    def check(key, v, want, size):
+        if isinstance(v, list | tuple) and len(v) != size:
+            raise ScenarioError(key, f"expected a number or {want}, got {values(len(v))}")
+
+    c = s["controller"]
+    for k in ("kp", "kd", "ki"):
+        check(f"controller.{k}", c[k], axis, m)
+    check("controller.joint_damping", c["joint_damping"], joint, n)
+    from .avoidance import REGISTRY
+
+    cls = REGISTRY[c["avoidance"]]
+    sub = c["avoidance"].replace("-", "_")
+    for k, v in c.get(sub, {}).items():
+        if k in cls.per_joint:
+            check(f"controller.{sub}.{k}", v, joint, n)
+        elif k in cls.per_link:
+            check(f"controller.{sub}.{k}", v, link, L)
 
 
 def _check_reach(sim, robot) -> None:
