@@ -179,7 +179,7 @@ def test_theorem_1_objective_non_increasing_with_frozen_state(planar):
 
 
 def test_bad_gradient_flow_options():
-    with pytest.raises(ScenarioError, match="choices: paper, recommended"):
+    with pytest.raises(ScenarioError, match="choices: paper, gradient, recommended"):
         GradientFlow.resolve_options({"preset": "fast"}, "controller.gradient_flow")
     with pytest.raises(ScenarioError, match="valid keys"):
         GradientFlow.resolve_options({"gama": 1.0}, "controller.gradient_flow")

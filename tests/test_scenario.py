@@ -76,7 +76,7 @@ BAD = [
     ({"master": {"waypoints": [[0.0, 0.25, -0.26], [1.0, 0.2, -0.3, 0.0]]}},
      "master.waypoints[1]", "row 0 has 3"),
     ({"controller": {"avoidance": "gradient-flow", "gradient_flow": {"preset": ["paper"]}}},
-     "controller.gradient_flow.preset", "choices: paper, recommended"),
+     "controller.gradient_flow.preset", "choices: paper, gradient, recommended"),
 ]
 
 

@@ -64,8 +64,8 @@ class SelfMotionScan:
     Args:
         arm: the planar arm's closed-form geometry.
         samples: number of phi samples on each branch.
-        q_limit: joint limits the scan respects: a scalar (+-q_limit, the paper's q*) or
-            None for the model's own limits.
+        q_limit: joint limits the scan respects: +-q_limit (the paper's q*, a scalar or
+            one per joint), or None for the model's own limits.
         floor: a path may pass no closer than min(current score, floor) [m].
         cap: scores are capped here [m]: beyond it every posture is as good.
         margin: a direction must beat staying by this much [m].
@@ -90,8 +90,8 @@ class SelfMotionScan:
         if q_limit is None:
             self.lower, self.upper = arm.lower, arm.upper
         else:
-            lim = float(q_limit)
-            self.lower, self.upper = np.full(3, -lim), np.full(3, lim)
+            lim = np.broadcast_to(np.asarray(q_limit, float), (3,))
+            self.lower, self.upper = -lim, lim.copy()
         if not (math.isfinite(per_rad) and per_rad >= 0):
             raise ParameterError(f"scan per_rad must be non-negative, got {per_rad!r}")
         self.floor, self.cap, self.margin, self.rad_to_m = floor, cap, margin, rad_to_m
