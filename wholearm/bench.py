@@ -7,6 +7,7 @@ the bare Pinocchio floor) come from the same run, so machine noise largely cance
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -101,6 +102,24 @@ def run_bench(quick: bool = False) -> dict:
         av.advance(uu, o, sim.dt)
 
     tau = out.tau
+    # The first-order flow of the first release ("gradient" preset), timed in the same blocks.
+    old = build(resolve({**raw, "controller": {**raw["controller"],
+                                               "gradient_flow": {"preset": "gradient"}}}))
+    old_av = old.avoidance
+
+    def old_step():
+        kin = robot.kinematics(q, v)
+        uu = ControlInput(10.0, kin, x_ref, xd_ref, q_int, obs, radii)
+        o = old.controller.compute(uu, old_av.command(uu))
+        old_av.advance(uu, o, sim.dt)
+
+    # The self-motion scan runs once every self_motion_period, not every step: its cost is
+    # measured alone and spread over the steps of one period.
+    scans = [t for t in getattr(av, "extra", []) if hasattr(t, "scanner")]
+
+    def scan():
+        scans[0].scanner.scan(q, x_ref, obs, radii)
+
     res = {}
     res["plant_step_us"] = _mean_us(lambda: sim.plant.step(q, v, tau, sim.dt), reps)
     res["controller_step_us"] = _mean_us(controller_step, reps)
@@ -130,6 +149,8 @@ def run_bench(quick: bool = False) -> dict:
     npairs = len(gd.distanceResults)
     LWA = pin.LOCAL_WORLD_ALIGNED
 
+    mdata = getattr(av, "_mdata", None)
+
     def floor():
         pin.computeJointJacobians(model, data, q)  # kinematics
         pin.updateFramePlacements(model, data)
@@ -140,6 +161,8 @@ def run_bench(quick: bool = False) -> dict:
         pin.getFrameKinematicHessian(model, data, tip, LWA)
         pin.computeGeneralizedGravityDerivatives(model, d2, q)
         pin.computeABADerivatives(model, d2, q, v, tau)
+        if mdata is not None and av.nsd > 0:
+            pin.crba(model, mdata, q)  # the null-space damping's mass matrix
         for o in obst._obs_objects:  # whole-arm distances
             o.placement.translation = obs[0]
         pin.updateGeometryPlacements(model, data, gm, gd)
@@ -155,6 +178,7 @@ def run_bench(quick: bool = False) -> dict:
     # Everything whose ratios are reported is timed side by side, in interleaved blocks.
     fns = {
         "avoidance_controller_step_us": (full_step, reps),
+        "first_order_flow_step_us": (old_step, reps),
         "pinocchio_floor_us": (floor, reps),
         "jacobians_analytic_us": (lambda: loop.jacobians_at(xi, to, x_ref, xd_ref), reps),
         "jacobians_fd_us": (lambda: loop.jacobians_fd(xi, to, x_ref, xd_ref),
@@ -162,6 +186,8 @@ def run_bench(quick: bool = False) -> dict:
         "jacobians_fd_forward_us": (lambda: jacobians_forward(loop, xi, to, x_ref, xd_ref),
                                     max(reps // 10, 10)),
     }
+    if scans:
+        fns["self_motion_scan_us"] = (scan, max(reps // 20, 10))
     if _fast.enabled:  # the numpy reference path, in the same blocks
         fns["avoidance_controller_step_numpy_us"] = (numpy_path(full_step), reps)
         fns["jacobians_analytic_numpy_us"] = (
@@ -173,6 +199,11 @@ def run_bench(quick: bool = False) -> dict:
     res["jacobians_speedup_forward"] = (res["jacobians_fd_forward_us"]
                                         / res["jacobians_analytic_us"])
     res["step_over_floor"] = res["avoidance_controller_step_us"] / res["pinocchio_floor_us"]
+    per = (scans[0].period * sim.rate_hz) if scans else math.inf  # steps between scans
+    res["avoidance_controller_step_amortized_us"] = (
+        res["avoidance_controller_step_us"] + res.get("self_motion_scan_us", 0.0) / per)
+    res["step_amortized_over_first_order"] = (res["avoidance_controller_step_amortized_us"]
+                                              / res["first_order_flow_step_us"])
     if "avoidance_controller_step_numpy_us" in res:
         res["step_over_floor_numpy"] = (res["avoidance_controller_step_numpy_us"]
                                         / res["pinocchio_floor_us"])

@@ -202,7 +202,8 @@ class GradientFlow(Avoidance):
                 self.extra.append(SelfMotionTerm(robot, float(o["self_motion"]),
                                                  float(o["self_motion_period"]), q_limit=lim))
             except ParameterError as exc:
-                raise ScenarioError("controller.gradient_flow.self_motion", str(exc)) from None
+                raise ScenarioError("controller.gradient_flow.self_motion",
+                                    f"{exc}; set self_motion = 0 for this robot") from None
         self.kalman = o["obstacles"] == "kalman"
         self.lookahead = float(o["lookahead_s"])
         self.estimator: ObstacleEstimator | None = None

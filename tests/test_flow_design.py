@@ -1,0 +1,239 @@
+"""The recommended flow's parts: null-space damping, the LM step, the self-motion scan,
+and the obstacle estimator (docs/flow-design.md)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from wholearm import _fast
+from wholearm.controller import ControlInput
+from wholearm.estimation import ObstacleEstimator
+from wholearm.exceptions import ParameterError, ScenarioError
+from wholearm.objective import ObjectiveContext
+from wholearm.planar import PlanarArm
+from wholearm.robot import load_robot
+from wholearm.scenario import build, resolve
+from wholearm.self_motion import SelfMotionScan
+
+NEAR = {
+    "duration": 2.0, "settle_s": 1.0,
+    "master": {"waypoints": [[0.0, 0.25, -0.26], [2.0, 0.22, -0.28]]},
+    "obstacle": [{"radius": 0.02, "waypoints": [[0.0, -0.06, -0.24]]}],
+    "controller": {"avoidance": "gradient-flow"},
+}
+
+
+@pytest.fixture(scope="module")
+def flow():
+    sim = build(resolve(NEAR))
+    return sim, sim.avoidance
+
+
+def _state(rng, n):
+    return rng.uniform(-1.5, 1.5, n), rng.uniform(-1.0, 1.0, n)
+
+
+def test_null_space_damping_leaves_the_tip_alone_and_only_dissipates(flow, rng):
+    sim, av = flow
+    robot = sim.robot
+    for _ in range(20):
+        q, v = _state(rng, robot.n)
+        kin = robot.kinematics(q, v)
+        D = av.null_space_damping_matrix(kin).copy()
+        tau = -D @ v
+        M = pin.crba(robot.model, robot.model.createData(), q)
+        M = np.triu(M) + np.triu(M, 1).T
+        tip_acc = kin.J @ np.linalg.solve(M, tau)  # J M^-1 tau: no tip acceleration
+        # (up to the 1e-6 tr damping of Lambda, which matters near singular postures)
+        assert np.abs(tip_acc).max() <= 1e-3 * np.abs(np.linalg.solve(M, tau)).max() + 1e-12
+        assert v @ D @ v >= -1e-12  # dissipative
+        # b M N v: the self-motion part of v decays at the rate b
+        Jbar = np.linalg.solve(M, kin.J.T) @ np.linalg.inv(kin.J @ np.linalg.solve(M, kin.J.T))
+        vn = v - Jbar @ (kin.J @ v)
+        assert np.allclose(np.linalg.solve(M, D @ vn), av.nsd * vn,
+                           atol=1e-3 * av.nsd * np.abs(vn).max())
+
+
+def test_null_space_damping_enters_the_v_columns_of_A(flow, rng):
+    """A's v columns match finite differences of f with the damping held as a feedback."""
+    sim, av = flow
+    robot, loop = sim.robot, av.loop
+    n, m = robot.n, robot.m
+    checked = 0
+    for _ in range(8):
+        q = rng.uniform(-1.5, 1.5, n)
+        v = rng.uniform(-0.05, 0.05, n)  # slow enough that the PID does not saturate
+        qI = rng.uniform(-1e-3, 1e-3, m)
+        x_ref = robot.tip_position(q) + rng.uniform(-1e-3, 1e-3, m)
+        xd = np.zeros(m)
+        kin = robot.kinematics(q, v)
+        D = av.null_space_damping_matrix(kin).copy()
+
+        def f(xi, _D=D):
+            qq, vv = xi[:n], xi[n:2 * n]
+            return loop.f(xi, -_D @ vv, x_ref, xd)
+
+        xi = np.concatenate([q, v, qI])
+        out = loop.controller.compute(ControlInput(0.0, robot.kinematics(q, v), x_ref, xd, qI,
+                                                   np.zeros((0, 3)), np.zeros(0)), -D @ v)
+        if out.saturated.any():
+            continue
+        lj = loop.jacobians(robot.kinematics(q, v), out.e, out.ed, out.force, out.tau,
+                            out.tau_cmd, D)
+        h = 1e-6
+        for i in range(n, 2 * n):  # the v columns: exact, the damping held at D
+            d = np.zeros(len(xi))
+            d[i] = h
+            col = (f(xi + d) - f(xi - d)) / (2 * h)
+            scale = np.abs(lj.A[n:2 * n, n:2 * n]).max()
+            assert np.abs(col - lj.A[:, i]).max() <= 1e-5 * scale
+        checked += 1
+    assert checked >= 4
+
+
+def test_lm_step_numpy_and_compiled_agree(flow):
+    if not _fast.AVAILABLE:
+        pytest.skip("numba is not installed")
+    sim, _ = flow
+    runs = {}
+    for enabled in (True, False):
+        _fast.enabled = enabled
+        try:
+            runs[enabled] = build(resolve(NEAR)).run(progress=False).arrays
+        finally:
+            _fast.enabled = _fast.AVAILABLE
+    for k in ("q", "v", "tau_o"):
+        assert np.abs(runs[True][k] - runs[False][k]).max() <= 1e-9
+
+
+def test_trust_region_bounds_the_predicted_self_motion(flow):
+    sim, av = flow
+    robot = sim.robot
+    q = np.array([0.3, 0.8, 1.0])
+    kin = robot.kinematics(q, np.zeros(3))
+    obs = np.array([[kin.p[0] - 0.05, kin.p[1], 0.0]])
+    ctx = ObjectiveContext(robot, kin, kin.x.copy(), obs, np.array([0.02]))
+    S = np.zeros((av.loop.k, robot.n))
+    S[:3] = np.eye(3) * 2.0
+    av._t = 10.0
+    dtau, _ = av.lm_step(ctx, S)
+    assert np.abs(S[:3] @ dtau).max() <= av.lm_step_max + 1e-12
+    assert np.abs(S[:3] @ dtau).max() > 0.0
+
+
+def test_flow_is_stable_for_any_gain_at_a_state_near_the_obstacle():
+    """The loop's one-period map (wholearm.stability) near the obstacle: with the LM flow
+    the spectral radius stays at the PID loop's own floor from gamma 2.5 to 640, while the
+    first-order flow grows for a large gamma at the same kind of state."""
+    from wholearm import stability as st
+
+    def rho(gf: dict | None) -> float:
+        c = ({"avoidance": "none"} if gf is None
+             else {"avoidance": "gradient-flow", "gradient_flow": gf})
+        sim = build(resolve({**NEAR, "controller": c}))
+        _, snaps = st.record(sim, [int(1.8 * 500)])
+        lin = st.LoopMap(sim).linearize(snaps[0])
+        return st.local_stability(lin, sim.dt).rho
+
+    floor = rho(None)  # the PID loop alone: its self-motion has no stiffness (rho ~ 1)
+    lm = [rho({"gamma": g}) for g in (2.5, 40.0, 640.0)]
+    assert max(lm) < max(floor, 1.0) + 5e-4
+    assert rho({"preset": "gradient", "gamma": 2000.0}) > max(floor, 1.0) + 1e-3
+
+
+def test_scenario_refuses_the_lm_flow_with_the_decoupled_gradient():
+    raw = {**NEAR, "controller": {"avoidance": "gradient-flow",
+                                  "gradient_flow": {"gradient": "paper"}}}
+    with pytest.raises(ScenarioError, match="levenberg-marquardt"):
+        build(resolve(raw))
+
+
+# -- the self-motion scan ------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def arm():
+    return PlanarArm.from_robot(load_robot("planar3r"))
+
+
+def test_scan_postures_reach_the_reference(arm):
+    sc = SelfMotionScan(arm, q_limit=2.618)
+    x = np.array([0.1, -0.3])
+    Q, reached, V = sc.scores(x, np.zeros((0, 3)), np.zeros(0))
+    tips = arm.joint_origins(Q[reached])[:, -1]
+    assert np.abs(tips - x).max() < 1e-9
+    assert np.all(V[reached] <= sc.cap + 1e-12)
+
+
+def test_scan_points_away_from_an_obstacle_in_the_elbow(arm):
+    """An obstacle next to the elbow: the scan picks a direction whose posture is clearer,
+    and that posture is on the self-motion of the reference."""
+    sc = SelfMotionScan(arm, q_limit=2.618)
+    x = np.array([0.05, -0.30])
+    Q, reached, _ = sc.scores(x, np.zeros((0, 3)), np.zeros(0))
+    q = Q[0][reached[0]][len(Q[0][reached[0]]) // 2]
+    elbow = arm.joint_origins(q)[2]
+    obs = np.array([[elbow[0] + 0.04, elbow[1], 0.0]])
+    r = sc.scan(q, x, obs, np.array([0.02]))
+    assert r.current < sc.cap
+    assert r.direction in (1, -1)
+    assert r.score > r.current + sc.margin
+    assert 0.0 < r.distance < 4 * math.pi
+    # hysteresis: the previous direction is kept while it still improves
+    assert r.choose(r.direction, sc.margin)[0] == r.direction
+
+
+def test_scan_has_nothing_to_do_when_clear(arm):
+    sc = SelfMotionScan(arm, q_limit=2.618)
+    x = np.array([0.05, -0.30])
+    Q, reached, _ = sc.scores(x, np.zeros((0, 3)), np.zeros(0))
+    q = Q[0][reached[0]][0]
+    r = sc.scan(q, x, np.array([[1.0, 1.0, 0.0]]), np.array([0.02]))
+    assert r.direction == 0
+
+
+def test_scan_refuses_bad_parameters(arm):
+    with pytest.raises(ParameterError):
+        SelfMotionScan(arm, samples=2)
+    with pytest.raises(ParameterError):
+        SelfMotionScan(arm, floor=-1.0)
+
+
+def test_self_motion_option_needs_a_planar_arm():
+    raw = {"duration": 0.1, "settle_s": 0.05, "robot": {"model": "erd:panda", "gravity": [0, 0, -9.81]},
+           "master": {"waypoints": [[0.0, 0.4, 0.0], [0.1, 0.4, 0.0]]},
+           "controller": {"avoidance": "gradient-flow"}}
+    with pytest.raises(ScenarioError, match="self_motion"):
+        build(resolve(raw))
+
+
+# -- the obstacle estimator ----------------------------------------------------------------
+def test_estimator_recovers_a_constant_velocity_and_compensates_latency():
+    rng = np.random.default_rng(3)
+    p0, vel = np.array([0.1, -0.2, 0.0]), np.array([0.2, -0.1, 0.0])
+    est = ObstacleEstimator(p0[None])
+    latency = 0.2
+    for k in range(40):  # 10 Hz frames, each seen 0.2 s late, 2 mm noise
+        t_exp = 0.1 * k
+        z = p0 + vel * t_exp + rng.normal(0, 0.002, 3)
+        est.step(np.array([t_exp]), z[None])
+        now = t_exp + latency
+    assert np.allclose(est.v[0], vel, atol=0.05)
+    assert np.allclose(est.predict(now)[0], p0 + vel * now, atol=0.01)
+    # a held sample would be latency * |v| = 45 mm behind
+    assert np.linalg.norm(est.predict(now)[0] - (p0 + vel * now)) < 0.3 * latency * np.linalg.norm(vel)
+
+
+def test_estimator_ignores_old_and_non_finite_frames():
+    est = ObstacleEstimator(np.zeros((1, 3)))
+    est.update(0, 1.0, np.array([0.1, 0.0, 0.0]))
+    p = est.p.copy()
+    est.update(0, 0.5, np.array([5.0, 5.0, 5.0]))  # older than the last one
+    est.update(0, 2.0, np.array([np.nan, 0.0, 0.0]))
+    assert np.array_equal(est.p, p)
+    grows = [est.position_std(t)[0] for t in (1.0, 2.0, 3.0)]
+    assert grows[0] < grows[1] < grows[2]  # the uncertainty grows while no frame arrives
+    with pytest.raises(ParameterError):
+        ObstacleEstimator(np.zeros((1, 3)), sigma_m=0.0)
