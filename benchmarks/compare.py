@@ -1,7 +1,7 @@
 """The paper's controller against a classic alternative, on every scenario of the repo.
 
-Methods: no avoidance; the gradient flow with the recommended preset and with the printed
-parameters; whole-arm repulsive potentials projected into the null space (Khatib). Prints
+Methods: no avoidance; the gradient flow with the recommended preset, with the first
+release's first-order flow and with the printed parameters; whole-arm repulsive potentials projected into the null space (Khatib). Prints
 one markdown table: per scenario and method, whether a link was hit, the smallest
 clearance, and the tracking maximum.
 
@@ -23,6 +23,8 @@ SCEN = Path(__file__).resolve().parent.parent / "tests" / "scenarios"
 METHODS = {
     "none": {"avoidance": "none"},
     "gradient flow, recommended": {"avoidance": "gradient-flow"},
+    "first-order flow (preset gradient)": {"avoidance": "gradient-flow",
+                                           "gradient_flow": {"preset": "gradient"}},
     "gradient flow, printed parameters": {"avoidance": "gradient-flow",
                                           "gradient_flow": {"preset": "paper"}},
     "potential field (null space)": {"avoidance": "potential-field"},

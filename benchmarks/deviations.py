@@ -45,11 +45,11 @@ def variants() -> list[tuple[str, str, dict]]:
             raw = copy.deepcopy(base)
             raw.setdefault("controller", {})["avoidance"] = "gradient-flow"
             raw["controller"].update(controller or {})
-            if opts:
-                raw["controller"]["gradient_flow"] = opts
+            # The first release's flow: these rows measure its deviations (README).
+            raw["controller"]["gradient_flow"] = {"preset": "gradient", **opts}
             out.append((f"gradient flow, {scen_name}", label, raw))
 
-        gf("recommended preset")
+        gf("first-order flow (preset gradient)")
         gf("printed parameters (preset = paper)", preset="paper")
         gf("e_o squared as in (18) (whole_arm_form = squared)", whole_arm_form="squared")
         gf("link-end distances (18) (distance = link-ends)", distance="link-ends")
@@ -69,7 +69,7 @@ def variants() -> list[tuple[str, str, dict]]:
                     "classic alternative: potential field in the null space", raw))
     fast = copy.deepcopy(hit)
     fast["duration"] = 20.0  # the same text written 3x faster, the same obstacle
-    for label, ctl, opts in (("recommended preset", {}, {}),
+    for label, ctl, opts in (("first-order flow (preset gradient)", {}, {}),
                              ("gamma = 25", {}, {"gamma": 25.0}),
                              ("joint damping 0.3 and gamma = 25", {"joint_damping": 0.3},
                               {"gamma": 25.0}),
@@ -77,8 +77,7 @@ def variants() -> list[tuple[str, str, dict]]:
                               {"gamma": 40.0})):
         raw = copy.deepcopy(fast)
         raw["controller"] = {**raw["controller"], "avoidance": "gradient-flow", **ctl}
-        if opts:
-            raw["controller"]["gradient_flow"] = opts
+        raw["controller"]["gradient_flow"] = {"preset": "gradient", **opts}
         out.append(("gradient flow, paper scenario 3x faster (20 s)", label, raw))
     return out
 

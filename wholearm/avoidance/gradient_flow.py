@@ -58,8 +58,9 @@ GRADIENT = {
 #: The project's recommended preset: the Levenberg-Marquardt flow with null-space damping
 #: (README: why it is stable for any gain, how it was tuned, what it achieves).
 RECOMMENDED = {
-    **GRADIENT, "flow": "levenberg-marquardt", "gamma": 10.0, "tau_o_leak": 0.0,
-    "null_space_damping": 20.0, "relative_leak": 0.5, "lm_mu": 0.2, "self_motion": 0.5,
+    **GRADIENT, "flow": "levenberg-marquardt", "gamma": 40.0, "tau_o_leak": 0.0,
+    "null_space_damping": 20.0, "relative_leak": 0.5, "lm_mu": 0.05, "lm_step_max": 0.3,
+    "self_motion": 0.5,
 }
 
 #: Design parameters the paper does not print: defaults and reasons.
