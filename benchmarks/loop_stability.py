@@ -404,19 +404,31 @@ def figure(case: Case, path: Path) -> Path:
 
 # -- the report ----------------------------------------------------------------------------
 def report_cases() -> list[tuple[str, str, str, list[str], list[tuple[str, list[str]]]]]:
-    """(file stem, label, scenario, sets, evals) of docs/stability.md."""
+    """(file stem, label, scenario, sets, evals) of docs/stability.md.
+
+    The runs are the first release's first-order flow (preset "gradient"); at their states
+    the recommended flow (the LM step with null-space damping, docs/flow-design.md) is
+    evaluated at its own gamma and at 4 times it.
+    """
     g = "controller.gradient_flow.gamma"
+    old = 'controller.gradient_flow.preset="gradient"'
+    lm = [("recommended", ['controller.gradient_flow.preset="recommended"', f"{g}=40"]),
+          ("recommended, gamma x4",
+           ['controller.gradient_flow.preset="recommended"', f"{g}=160"])]
     damped = ("gamma 40 + joint damping 0.3", ["controller.joint_damping=0.3"])
     return [
-        ("paper_g40", "paper scenario, gamma = 40 (bursts)", "paper", [f"{g}=40"],
-         [("gamma 20", [f"{g}=20"]), damped]),
-        ("paper_g20", "paper scenario, gamma = 20 (recommended, clears)", "paper", [], []),
-        ("paper3x_g25", "paper task 3x faster, gamma = 25 (bursts)", "paper-3x", [f"{g}=25"],
-         [("gamma 20", [f"{g}=20"])]),
-        ("paper3x_g20", "paper task 3x faster, gamma = 20 (holds)", "paper-3x", [], []),
-        ("stop_g40", "stops against the arm, gamma = 40 (bursts)", "stop", [f"{g}=40"],
-         [("gamma 20", [f"{g}=20"])]),
-        ("stop_g20", "stops against the arm, gamma = 20 (recommended, clears)", "stop", [], []),
+        ("paper_g40", "paper scenario, first-order flow, gamma = 40 (bursts)", "paper",
+         [old, f"{g}=40"], [("gamma 20", [f"{g}=20"]), damped, *lm]),
+        ("paper_g20", "paper scenario, first-order flow, gamma = 20 (clears)", "paper",
+         [old], lm),
+        ("paper3x_g25", "paper task 3x faster, first-order flow, gamma = 25 (bursts)",
+         "paper-3x", [old, f"{g}=25"], [("gamma 20", [f"{g}=20"]), *lm]),
+        ("paper3x_g20", "paper task 3x faster, first-order flow, gamma = 20 (holds)",
+         "paper-3x", [old], []),
+        ("stop_g40", "stops against the arm, first-order flow, gamma = 40 (bursts)", "stop",
+         [old, f"{g}=40"], [("gamma 20", [f"{g}=20"]), *lm]),
+        ("stop_g20", "stops against the arm, first-order flow, gamma = 20 (clears)", "stop",
+         [old], []),
     ]
 
 

@@ -73,9 +73,8 @@ def test_null_space_damping_enters_the_v_columns_of_A(flow, rng):
         kin = robot.kinematics(q, v)
         D = av.null_space_damping_matrix(kin).copy()
 
-        def f(xi, _D=D):
-            qq, vv = xi[:n], xi[n:2 * n]
-            return loop.f(xi, -_D @ vv, x_ref, xd)
+        def f(xi, _D=D, _x=x_ref, _xd=xd):
+            return loop.f(xi, -_D @ xi[n:2 * n], _x, _xd)
 
         xi = np.concatenate([q, v, qI])
         out = loop.controller.compute(ControlInput(0.0, robot.kinematics(q, v), x_ref, xd, qI,
@@ -202,7 +201,8 @@ def test_scan_refuses_bad_parameters(arm):
 
 
 def test_self_motion_option_needs_a_planar_arm():
-    raw = {"duration": 0.1, "settle_s": 0.05, "robot": {"model": "erd:panda", "gravity": [0, 0, -9.81]},
+    raw = {"duration": 0.1, "settle_s": 0.05,
+           "robot": {"model": "erd:panda", "gravity": [0, 0, -9.81]},
            "master": {"waypoints": [[0.0, 0.4, 0.0], [0.1, 0.4, 0.0]]},
            "controller": {"avoidance": "gradient-flow"}}
     with pytest.raises(ScenarioError, match="self_motion"):
@@ -223,7 +223,8 @@ def test_estimator_recovers_a_constant_velocity_and_compensates_latency():
     assert np.allclose(est.v[0], vel, atol=0.05)
     assert np.allclose(est.predict(now)[0], p0 + vel * now, atol=0.01)
     # a held sample would be latency * |v| = 45 mm behind
-    assert np.linalg.norm(est.predict(now)[0] - (p0 + vel * now)) < 0.3 * latency * np.linalg.norm(vel)
+    err = np.linalg.norm(est.predict(now)[0] - (p0 + vel * now))
+    assert err < 0.3 * latency * np.linalg.norm(vel)
 
 
 def test_estimator_ignores_old_and_non_finite_frames():

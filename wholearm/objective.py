@@ -13,8 +13,6 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
-import math
-
 import coal
 import numpy as np
 import pinocchio as pin

@@ -1,7 +1,7 @@
 """The planar arm's geometry in closed form, vectorized over postures, times and obstacles.
 
-The oracle, the generator and the self-motion scan evaluate many postures; Pinocchio and coal, one call a
-posture, are too slow for that. :class:`PlanarArm` reads the same model once (joint
+The oracle, the generator and the self-motion scan evaluate many postures; Pinocchio and
+coal, one call a posture, are too slow for that. :class:`PlanarArm` reads the same model once (joint
 placements, tip frame, each link's collision boxes, joint limits) and then gives, with numpy
 broadcasting:
 

@@ -30,6 +30,7 @@ import pinocchio as pin
 
 from .. import _fast
 from ..closed_loop import ClosedLoop
+from ..estimation import ObstacleEstimator
 from ..exceptions import ParameterError, ScenarioError
 from ..objective import (
     JointLimitBarrier,
@@ -38,7 +39,6 @@ from ..objective import (
     SelfMotionTerm,
     TrackingTerm,
 )
-from ..estimation import ObstacleEstimator
 from ..sensitivity import SensitivitySystem
 from . import register
 from .base import Avoidance
@@ -394,8 +394,8 @@ class GradientFlow(Avoidance):
                                 ob.rho, ob.distance == "whole-arm" and not ob.squared,
                                 u.kin.q - bar.center, bar.qs2, bar._q_in, bar._c1, bar._c2,
                                 gx, Hx, S,
-                                self.lm_mu, self.lm_step_max, self.gamma, self.kappa, self._leak_n, self.tau_o,
-                                self.tau_max, out.saturated, out.tau_cmd, dt,
+                                self.lm_mu, self.lm_step_max, self.gamma, self.kappa,
+                                self._leak_n, self.tau_o, self.tau_max, out.saturated, out.tau_cmd, dt,
                                 u.t >= self.start_s, self._values)
         self._last = self._values
         if not ok:
