@@ -395,8 +395,8 @@ class GradientFlow(Avoidance):
                                 u.kin.q - bar.center, bar.qs2, bar._q_in, bar._c1, bar._c2,
                                 gx, Hx, S,
                                 self.lm_mu, self.lm_step_max, self.gamma, self.kappa,
-                                self._leak_n, self.tau_o, self.tau_max, out.saturated, out.tau_cmd, dt,
-                                u.t >= self.start_s, self._values)
+                                self._leak_n, self.tau_o, self.tau_max, out.saturated,
+                                out.tau_cmd, dt, u.t >= self.start_s, self._values)
         self._last = self._values
         if not ok:
             from ..exceptions import SimulationError
