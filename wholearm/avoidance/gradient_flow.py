@@ -434,6 +434,10 @@ class GradientFlow(Avoidance):
 
         States added to the flow later are appended after S, so that these indices keep
         their meaning (:func:`wholearm.stability.state_blocks` names the blocks).
+        The same layout serves both flows: the LM flow's null-space damping is a function of
+        (q, v), not a state. The self-motion scan's chosen direction and the obstacle
+        estimator's filter change only at scans and camera frames; they are not part of
+        this vector and stay as they are across :meth:`set_state`.
         """
         if not hasattr(self, "sens"):
             raise ParameterError("gradient-flow: the state exists after reset(sim)")
