@@ -312,7 +312,7 @@ def test_ctrl_c_half_way_keeps_the_partial_run(cli, tmp_path):
     out = tmp_path / "run"
     proc = cli.popen("simulate", sc, "--out", out, "--no-progress")
     try:
-        time.sleep(3.0)
+        time.sleep(5.0)
         assert proc.poll() is None, "the 60 s run ended before Ctrl-C"
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)

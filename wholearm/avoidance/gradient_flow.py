@@ -222,6 +222,10 @@ class GradientFlow(Avoidance):
         self._values = np.zeros(4)
         self._no_eo = np.zeros((0, len(robot.link_ids)))
         self._no_de = np.zeros((0, len(robot.link_ids), robot.n))
+        if _fast.enabled and self.nsd > 0:
+            # Compile (or load from numba's cache) now, not in the first control period.
+            _fast.null_space_damping(np.eye(robot.n), np.eye(robot.m, robot.n), self.nsd,
+                                     1e-6, np.zeros((robot.n, robot.n)))
 
     def command(self, u) -> np.ndarray:
         """The flow's current tau_o, plus the null-space damping ``-b M N v`` if set."""
