@@ -95,6 +95,46 @@ def loop_jacobians(J, T, F, v, Kp, Kd, Ki, dG, use_dG, ddq_dq, ddq_dv, Minv, uns
 
 
 @njit(cache=True)
+def _solve(M, R):  # pragma: no cover - compiled
+    """Solve M X = R by Gaussian elimination with partial pivoting; M, R overwritten.
+
+    Returns X ``(k, r)``, or an empty array if M is singular.
+    """
+    k = M.shape[0]
+    r = R.shape[1]
+    for col in range(k):
+        p = col
+        best = abs(M[col, col])
+        for i in range(col + 1, k):
+            if abs(M[i, col]) > best:
+                best = abs(M[i, col])
+                p = i
+        if best == 0.0 or not np.isfinite(best):
+            return np.empty((0, r))
+        if p != col:
+            for j in range(k):
+                M[col, j], M[p, j] = M[p, j], M[col, j]
+            for j in range(r):
+                R[col, j], R[p, j] = R[p, j], R[col, j]
+        inv = 1.0 / M[col, col]
+        for i in range(col + 1, k):
+            f = M[i, col] * inv
+            if f != 0.0:
+                for j in range(col, k):
+                    M[i, j] -= f * M[col, j]
+                for j in range(r):
+                    R[i, j] -= f * R[col, j]
+    X = np.empty((k, r))
+    for i in range(k - 1, -1, -1):
+        for j in range(r):
+            acc = R[i, j]
+            for c in range(i + 1, k):
+                acc -= M[i, c] * X[c, j]
+            X[i, j] = acc / M[i, i]
+    return X
+
+
+@njit(cache=True)
 def sensitivity_step(A, B, S, dt, lam):  # pragma: no cover - compiled
     """Implicit Euler of (14) with forgetting, in place on S; returns False if singular."""
     k, n = S.shape
@@ -107,35 +147,10 @@ def sensitivity_step(A, B, S, dt, lam):  # pragma: no cover - compiled
         M[i, i] += c
         for j in range(n):
             R[i, j] = S[i, j] + dt * B[i, j]
-    # Gaussian elimination with partial pivoting.
-    for col in range(k):
-        p = col
-        best = abs(M[col, col])
-        for r in range(col + 1, k):
-            if abs(M[r, col]) > best:
-                best = abs(M[r, col])
-                p = r
-        if best == 0.0 or not np.isfinite(best):
-            return False
-        if p != col:
-            for j in range(k):
-                M[col, j], M[p, j] = M[p, j], M[col, j]
-            for j in range(n):
-                R[col, j], R[p, j] = R[p, j], R[col, j]
-        inv = 1.0 / M[col, col]
-        for r in range(col + 1, k):
-            f = M[r, col] * inv
-            if f != 0.0:
-                for j in range(col, k):
-                    M[r, j] -= f * M[col, j]
-                for j in range(n):
-                    R[r, j] -= f * R[col, j]
-    for r in range(k - 1, -1, -1):
-        for j in range(n):
-            acc = R[r, j]
-            for c2 in range(r + 1, k):
-                acc -= M[r, c2] * S[c2, j]
-            S[r, j] = acc / M[r, r]
+    X = _solve(M, R)
+    if X.shape[0] == 0:
+        return False
+    S[:, :] = X
     return True
 
 
@@ -201,46 +216,6 @@ def flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, 
             ok = False
         tau_o[j] = t
     return ok
-
-
-@njit(cache=True)
-def _solve(M, R):  # pragma: no cover - compiled
-    """Solve M X = R by Gaussian elimination with partial pivoting; M, R overwritten.
-
-    Returns X ``(k, r)``, or an empty array if M is singular.
-    """
-    k = M.shape[0]
-    r = R.shape[1]
-    for col in range(k):
-        p = col
-        best = abs(M[col, col])
-        for i in range(col + 1, k):
-            if abs(M[i, col]) > best:
-                best = abs(M[i, col])
-                p = i
-        if best == 0.0 or not np.isfinite(best):
-            return np.empty((0, r))
-        if p != col:
-            for j in range(k):
-                M[col, j], M[p, j] = M[p, j], M[col, j]
-            for j in range(r):
-                R[col, j], R[p, j] = R[p, j], R[col, j]
-        inv = 1.0 / M[col, col]
-        for i in range(col + 1, k):
-            f = M[i, col] * inv
-            if f != 0.0:
-                for j in range(col, k):
-                    M[i, j] -= f * M[col, j]
-                for j in range(r):
-                    R[i, j] -= f * R[col, j]
-    X = np.empty((k, r))
-    for i in range(k - 1, -1, -1):
-        for j in range(r):
-            acc = R[i, j]
-            for c in range(i + 1, k):
-                acc -= M[i, c] * X[c, j]
-            X[i, j] = acc / M[i, i]
-    return X
 
 
 @njit(cache=True)

@@ -384,15 +384,20 @@ class GradientFlow(Avoidance):
 
             raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
 
+    def _obstacle_distances(self, u, ctx: ObjectiveContext):
+        """e_o ``(K, L)`` and de_o/dq ``(K, L, n)`` for the compiled kernels (empty arrays
+        with no obstacle); sets the obstacle term's last clearance."""
+        if len(u.radii):
+            eo, de, _ = self.obst.distances(ctx)
+            return eo, de
+        self.obst.last_clearance = math.nan
+        return self._no_eo, self._no_de
+
     def _advance_lm_fast(self, u, out, ctx: ObjectiveContext, S: np.ndarray,
                          dt: float) -> None:
         """:meth:`lm_step` and the step of :meth:`_advance_lm` in one compiled call."""
         ob, bar = self.obst, self.barrier
-        if len(u.radii):
-            eo, de, _ = ob.distances(ctx)  # sets ob.last_clearance
-        else:
-            eo, de = self._no_eo, self._no_de
-            ob.last_clearance = math.nan
+        eo, de = self._obstacle_distances(u, ctx)
         gx, Hx = self._extra_terms(ctx)
         ok = _fast.lm_flow_step(u.x_ref - u.kin.x, u.kin.J, self.track.w, eo, de, ob.alpha,
                                 ob.rho, ob.distance == "whole-arm" and not ob.squared,
@@ -410,11 +415,7 @@ class GradientFlow(Avoidance):
     def _advance_fast(self, u, out, ctx: ObjectiveContext, S: np.ndarray, dt: float) -> None:
         """:meth:`gradient` (full) and the step of (10) in one compiled call (wholearm._fast)."""
         ob, bar = self.obst, self.barrier
-        if len(u.radii):
-            eo, de, _ = ob.distances(ctx)  # sets ob.last_clearance
-        else:
-            eo, de = self._no_eo, self._no_de
-            ob.last_clearance = math.nan
+        eo, de = self._obstacle_distances(u, ctx)
         ok = _fast.flow_step(u.x_ref - u.kin.x, u.kin.J, self.track.w, eo, de, ob.alpha, ob.rho,
                              ob.distance == "whole-arm" and not ob.squared,
                              u.kin.q - bar.center, bar.qs2,
