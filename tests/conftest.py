@@ -58,6 +58,17 @@ class Cli:
                                 stderr=subprocess.PIPE, text=True, cwd=self.cwd)
 
 
+def one_line_error(r: subprocess.CompletedProcess, *needles) -> str:
+    """Assert exit code 2 and a single ``wholearm: error:`` line naming ``needles``."""
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("wholearm: error: "), r.stderr
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
 @pytest.fixture(scope="session")
 def cli(tmp_path_factory) -> Cli:
     """The installed command line, run from an empty folder outside the checkout."""

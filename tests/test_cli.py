@@ -20,19 +20,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 
 FIGURES = ("fig2_trajectories.png", "fig3_errors.png", "fig4_configurations.png")
 
 
-def one_line_error(r, *needles) -> str:
-    """Assert exit code 2 and a single ``wholearm: error:`` line naming ``needles``."""
-    assert r.returncode == 2, (r.returncode, r.stderr)
-    assert "Traceback" not in r.stderr, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("wholearm: error: "), r.stderr
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
@@ -292,10 +284,8 @@ def test_bench_json_quick_prints_one_object_of_positive_numbers(cli):
         assert isinstance(v, int | float) and not isinstance(v, bool), (k, v)
         assert math.isfinite(v) and v > 0, (k, v)
     assert res["quick"] is True
-    # Central differences take 2 (k + n) = 22 evaluations of f, forward ones k + n + 1 = 12:
-    # the two speed-ups differ by about that ratio, 1.83.
-    ratio = res["jacobians_fd_us"] / res["jacobians_fd_forward_us"]
-    assert 1.4 < ratio < 2.3, ratio
+    # The evaluation counts (22 central, 12 forward) are counted in test_bench.py; their
+    # timing ratio is a benchmark figure, not asserted here (it follows the machine's load).
     assert res["jacobians_speedup_forward"] == pytest.approx(
         res["jacobians_fd_forward_us"] / res["jacobians_analytic_us"], rel=1e-3)
     assert res["jacobians_speedup_forward"] < res["jacobians_speedup"]

@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import time
 import tomllib
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 
 from wholearm.exceptions import ScenarioError, SuiteError
 from wholearm.suite import SUITE_COLUMNS, generate, run
@@ -27,19 +26,8 @@ REQUIRED = ("scenario", "method", "feasible", "trivial", "collided", "min_cleara
             "torques_inside_limits", "success", "failure")
 
 
-def run_cli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "wholearm.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout)
 
 
-def one_line_error(r, *needles) -> str:
-    assert r.returncode == 2, (r.returncode, r.stderr)
-    assert "Traceback" not in r.stderr, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("wholearm: error: "), r.stderr
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
@@ -51,11 +39,11 @@ def tiny(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def none_run(tiny, tmp_path_factory):
+def none_run(cli, tiny, tmp_path_factory):
     """``suite run --method none --all --jobs 2`` on the tiny suite."""
     d, _ = tiny
     out = tmp_path_factory.mktemp("none") / "out"
-    r = run_cli("suite", "run", d, "--method", "none", "--all", "--jobs", 2, "--out", out,
+    r = cli("suite", "run", d, "--method", "none", "--all", "--jobs", 2, "--out", out,
                 "--no-progress")
     assert r.returncode == 0, r.stderr
     return out, r
@@ -89,22 +77,22 @@ def test_run_writes_folders_csv_and_md(tiny, none_run):
     assert r.stdout.startswith(f"success: {ok} of {len(counted)} counted scenarios")
 
 
-def test_a_second_run_reads_the_complete_folders(tiny, none_run):
+def test_a_second_run_reads_the_complete_folders(cli, tiny, none_run):
     d, _ = tiny
     out, _ = none_run
     before = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/run.npz")}
     t0 = time.perf_counter()
-    r = run_cli("suite", "run", d, "--method", "none", "--all", "--out", out, "--no-progress")
+    r = cli("suite", "run", d, "--method", "none", "--all", "--out", out, "--no-progress")
     assert r.returncode == 0, r.stderr
     assert {p: p.stat().st_mtime_ns for p in before} == before
     assert "3 of them read from earlier complete runs" in (out / "suite.md").read_text()
     assert time.perf_counter() - t0 < 60
 
 
-def test_another_method_into_the_same_out_is_refused(tiny, none_run):
+def test_another_method_into_the_same_out_is_refused(cli, tiny, none_run):
     d, _ = tiny
     out, _ = none_run
-    one_line_error(run_cli("suite", "run", d, "--method", "potential-field", "--all",
+    one_line_error(cli("suite", "run", d, "--method", "potential-field", "--all",
                            "--out", out), "another configuration", "--force")
 
 
@@ -138,24 +126,24 @@ def test_by_default_only_counted_scenarios_run(tiny, tmp_path):
     (("--set", "controller.avoidance=none"), ("--method",)),
     (("--set", "obstacle.radius=0.1"), ("obstacle",)),
 ])
-def test_bad_set_is_one_line_and_runs_nothing(tiny, tmp_path, args, needles):
+def test_bad_set_is_one_line_and_runs_nothing(cli, tiny, tmp_path, args, needles):
     d, _ = tiny
-    r = run_cli("suite", "run", d, "--method", "gradient-flow", "--all", "--out",
+    r = cli("suite", "run", d, "--method", "gradient-flow", "--all", "--out",
                 tmp_path / "o", *args)
     one_line_error(r, *needles)
     assert not (tmp_path / "o").exists()
 
 
-def test_bad_method_and_folders_are_one_line(tiny, tmp_path):
+def test_bad_method_and_folders_are_one_line(cli, tiny, tmp_path):
     d, _ = tiny
-    one_line_error(run_cli("suite", "run", d, "--method", "nope", "--out", tmp_path / "o"),
+    one_line_error(cli("suite", "run", d, "--method", "nope", "--out", tmp_path / "o"),
                    "controller.avoidance", "gradient-flow", "potential-field")
-    one_line_error(run_cli("suite", "run", tmp_path, "--method", "none", "--out",
+    one_line_error(cli("suite", "run", tmp_path, "--method", "none", "--out",
                            tmp_path / "o"), "not a suite folder", "index.csv")
-    one_line_error(run_cli("suite", "run", d, "--method", "none", "--jobs", "0", "--out",
+    one_line_error(cli("suite", "run", d, "--method", "none", "--jobs", "0", "--out",
                            tmp_path / "o"), "--jobs")
     (tmp_path / "file").write_text("")
-    one_line_error(run_cli("suite", "run", d, "--method", "none", "--out", tmp_path / "file"),
+    one_line_error(cli("suite", "run", d, "--method", "none", "--out", tmp_path / "file"),
                    "existing file")
 
 
@@ -168,12 +156,11 @@ def test_python_api_errors():
         run("/nonexistent/suite", "/tmp/never", method="none")
 
 
-def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(tiny, tmp_path):
+def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(cli, tiny, tmp_path):
     d, index = tiny
     out = tmp_path / "out"
-    p = subprocess.Popen([sys.executable, "-m", "wholearm.cli", "suite", "run", str(d),
-                          "--method", "gradient-flow", "--all", "--jobs", "2", "--out",
-                          str(out), "--no-progress"], stderr=subprocess.PIPE, text=True)
+    p = cli.popen("suite", "run", d, "--method", "gradient-flow", "--all", "--jobs", 2,
+                  "--out", out, "--no-progress")
     t0 = time.time()
     while time.time() - t0 < 120 and not list((out / "runs").glob("*/metrics.json")):
         time.sleep(0.1)
@@ -187,7 +174,7 @@ def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(tiny, tmp_path):
     assert f"{len(rows)} of {len(index)} scenarios finished" in lines[0]
     assert all(x["completed"] for x in rows)
     assert "this table is partial" in (out / "suite.md").read_text()
-    r = run_cli("suite", "run", d, "--method", "gradient-flow", "--all", "--jobs", 2,
+    r = cli("suite", "run", d, "--method", "gradient-flow", "--all", "--jobs", 2,
                 "--out", out, "--no-progress")
     assert r.returncode == 0, r.stderr
     again = read_csv(out / "suite.csv")
