@@ -155,19 +155,20 @@ def sensitivity_step(A, B, S, dt, lam):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, S, gamma,
-              leak, tau_o, tau_max, saturated, tau_cmd, dt, active, values):  # pragma: no cover
-    """The full gradient (11) of (20) and one step of (10), in place on tau_o.
-
-    ``values`` receives [I, I_track, I_obstacle, I_barrier]; returns False if non-finite.
-    """
+def _objective(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, gq, H,
+               hessian, values):  # pragma: no cover - compiled
+    """The terms of (20) in q: adds dI/dq to ``gq`` and, if ``hessian``, the Gauss-Newton
+    model of the tracking and obstacle terms to ``H`` (the barrier enters g only); writes
+    [I, I_track, I_obstacle, I_barrier] to ``values``. See objective.py."""
     m, n = J.shape
-    gq = np.zeros(n)
     it = 0.0
     for a in range(m):
         it += e[a] * e[a]
         for j in range(n):
             gq[j] -= w * e[a] * J[a, j]
+            if hessian:
+                for l in range(n):
+                    H[j, l] += w * J[a, j] * J[a, l]
     it *= 0.5 * w
     io = 0.0
     K, L = eo.shape
@@ -181,8 +182,13 @@ def flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, 
                 den = x + rho[i]
                 io += alpha[i] / den
             coef = -alpha[i] / (den * den)
+            curv = 2.0 * alpha[i] / (den * den * den)
             for j in range(n):
                 gq[j] += coef * de[o, i, j]
+                if hessian:
+                    dj = curv * de[o, i, j]
+                    for l in range(n):
+                        H[j, l] += dj * de[o, i, l]
     ib = 0.0
     for j in range(n):
         qj = q[j]
@@ -197,6 +203,19 @@ def flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, 
     values[1] = it
     values[2] = io
     values[3] = ib
+
+
+@njit(cache=True)
+def flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, S, gamma,
+              leak, tau_o, tau_max, saturated, tau_cmd, dt, active, values):  # pragma: no cover
+    """The full gradient (11) of (20) and one step of (10), in place on tau_o.
+
+    ``values`` receives [I, I_track, I_obstacle, I_barrier]; returns False if non-finite.
+    """
+    m, n = J.shape
+    gq = np.zeros(n)
+    _objective(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, gq,
+               np.empty((0, 0)), False, values)
     if not active:
         return True
     ok = True
@@ -278,47 +297,10 @@ def lm_flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c
     m, n = J.shape
     gq = g_x.copy()
     H = H_x.copy()
-    it = 0.0
-    for a in range(m):
-        it += e[a] * e[a]
-        for j in range(n):
-            gq[j] -= w * e[a] * J[a, j]
-            for l in range(n):
-                H[j, l] += w * J[a, j] * J[a, l]
-    it *= 0.5 * w
-    io = 0.0
-    K, L = eo.shape
-    for o in range(K):
-        for i in range(L):
-            x = eo[o, i]
-            if linear_inside and x < 0.0:
-                den = rho[i]
-                io += alpha[i] / rho[i] - alpha[i] / (rho[i] * rho[i]) * x
-            else:
-                den = x + rho[i]
-                io += alpha[i] / den
-            coef = -alpha[i] / (den * den)
-            curv = 2.0 * alpha[i] / (den * den * den)
-            for j in range(n):
-                gq[j] += coef * de[o, i, j]
-                dj = curv * de[o, i, j]
-                for l in range(n):
-                    H[j, l] += dj * de[o, i, l]
-    ib = 0.0
+    _objective(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, gq, H, True,
+               values)
     for j in range(n):
-        qj = q[j]
-        if qj > q_in[j]:
-            qj = q_in[j]
-        elif qj < -q_in[j]:
-            qj = -q_in[j]
-        den = qs2[j] - qj * qj
-        ib += c1[j] / den
-        gq[j] += c2[j] * qj / (den * den)
         H[j, j] += mu  # the barrier enters g only (GradientFlow.lm_step)
-    values[0] = it + io + ib
-    values[1] = it
-    values[2] = io
-    values[3] = ib
     if not active:
         return True
     # Mt = S_q^T H S_q, r = S_q^T g
