@@ -155,6 +155,21 @@ def sensitivity_step(A, B, S, dt, lam):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _integrate(j, step, tau_o, tau_max, saturated, tau_cmd):  # pragma: no cover - compiled
+    """tau_o[j] += step, not pushing a saturated joint further (anti-windup), bounded by
+    +-tau_max[j]; returns whether the result is finite. See GradientFlow._integrate."""
+    if saturated[j] and step * tau_cmd[j] > 0.0:
+        step = 0.0
+    t = tau_o[j] + step
+    if t > tau_max[j]:
+        t = tau_max[j]
+    elif t < -tau_max[j]:
+        t = -tau_max[j]
+    tau_o[j] = t
+    return np.isfinite(t)
+
+
+@njit(cache=True)
 def _objective(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, gq, H,
                hessian, values):  # pragma: no cover - compiled
     """The terms of (20) in q: adds dI/dq to ``gq`` and, if ``hessian``, the Gauss-Newton
@@ -224,16 +239,8 @@ def flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, 
         for i in range(n):
             g += gq[i] * S[i, j]
         step = -dt * (gamma[j] * g + leak[j] * tau_o[j])
-        if saturated[j] and step * tau_cmd[j] > 0.0:
-            step = 0.0
-        t = tau_o[j] + step
-        if t > tau_max[j]:
-            t = tau_max[j]
-        elif t < -tau_max[j]:
-            t = -tau_max[j]
-        if not np.isfinite(t):
+        if not _integrate(j, step, tau_o, tau_max, saturated, tau_cmd):
             ok = False
-        tau_o[j] = t
     return ok
 
 
@@ -343,14 +350,6 @@ def lm_flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c
     ok = True
     for j in range(n):
         step = dt * (gamma[j] * (X[j, 0] - kappa * tau_o[j]) - leak[j] * tau_o[j])
-        if saturated[j] and step * tau_cmd[j] > 0.0:
-            step = 0.0
-        t = tau_o[j] + step
-        if t > tau_max[j]:
-            t = tau_max[j]
-        elif t < -tau_max[j]:
-            t = -tau_max[j]
-        if not np.isfinite(t):
+        if not _integrate(j, step, tau_o, tau_max, saturated, tau_cmd):
             ok = False
-        tau_o[j] = t
     return ok

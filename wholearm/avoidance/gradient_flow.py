@@ -298,15 +298,7 @@ class GradientFlow(Avoidance):
         g, _ = self.gradient(ctx, S)
         if u.t < self.start_s:
             return
-        step = -dt * (self.gamma * g + self.leak * self.tau_o)  # (10), with a leak
-        if out.saturated.any():
-            # Conditional integration: do not push a saturated joint further (anti-windup).
-            step[out.saturated & (step * out.tau_cmd > 0)] = 0.0
-        self.tau_o = np.minimum(np.maximum(self.tau_o + step, self._neg_tau_max), self.tau_max)
-        if not np.isfinite(self.tau_o).all():
-            from ..exceptions import SimulationError
-
-            raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
+        self._integrate(-dt * (self.gamma * g + self.leak * self.tau_o), out, u.t)  # (10)
 
     def obstacle_positions(self, u) -> np.ndarray:
         """Obstacle centres ``(K, 3)`` the objective sees: the camera's held samples, or the
@@ -375,14 +367,17 @@ class GradientFlow(Avoidance):
         dtau, _ = self.lm_step(ctx, S)
         if u.t < self.start_s:
             return
-        step = dt * (self.gamma * (dtau - self.kappa * self.tau_o) - self.leak * self.tau_o)
+        self._integrate(
+            dt * (self.gamma * (dtau - self.kappa * self.tau_o) - self.leak * self.tau_o), out, u.t)
+
+    def _integrate(self, step: np.ndarray, out, t: float) -> None:
+        """tau_o += step, bounded by +-tau_max, with conditional integration: a component
+        that would push a saturated joint further is not integrated (anti-windup)."""
         if out.saturated.any():
             step[out.saturated & (step * out.tau_cmd > 0)] = 0.0
         self.tau_o = np.minimum(np.maximum(self.tau_o + step, self._neg_tau_max), self.tau_max)
         if not np.isfinite(self.tau_o).all():
-            from ..exceptions import SimulationError
-
-            raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
+            _non_finite(t)
 
     def _obstacle_distances(self, u, ctx: ObjectiveContext):
         """e_o ``(K, L)`` and de_o/dq ``(K, L, n)`` for the compiled kernels (empty arrays
@@ -408,9 +403,7 @@ class GradientFlow(Avoidance):
                                 out.tau_cmd, dt, u.t >= self.start_s, self._values)
         self._last = self._values
         if not ok:
-            from ..exceptions import SimulationError
-
-            raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
+            _non_finite(u.t)
 
     def _advance_fast(self, u, out, ctx: ObjectiveContext, S: np.ndarray, dt: float) -> None:
         """:meth:`gradient` (full) and the step of (10) in one compiled call (wholearm._fast)."""
@@ -424,9 +417,7 @@ class GradientFlow(Avoidance):
                              u.t >= self.start_s, self._values)
         self._last = self._values  # read as floats by diagnostics()
         if not ok:
-            from ..exceptions import SimulationError
-
-            raise SimulationError(f"tau_o became non-finite at t = {u.t:.3f} s")
+            _non_finite(u.t)
 
     def get_state(self) -> np.ndarray:
         """The flow's evolving state, flat ``(n + k n,)``, k = 2n + m (after :meth:`reset`).
@@ -466,3 +457,9 @@ class GradientFlow(Avoidance):
         return {"I": value, "I_track": vt, "I_obstacle": vo, "I_barrier": vb,
                 "clearance_est": self.obst.last_clearance if hasattr(self, "obst") else math.nan,
                 "S_norm": float(np.abs(self.sens.S).max()) if hasattr(self, "sens") else 0.0}
+
+
+def _non_finite(t: float) -> None:
+    from ..exceptions import SimulationError
+
+    raise SimulationError(f"tau_o became non-finite at t = {t:.3f} s")
