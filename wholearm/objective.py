@@ -38,12 +38,19 @@ class ObjectiveContext:
     The robot's ``data`` must hold this instant's kinematics (``Robot.kinematics``).
     """
 
-    __slots__ = ("robot", "kin", "x_ref", "obstacles", "radii", "n", "m", "k", "_link_end_J")
+    __slots__ = ("robot", "kin", "x_ref", "obstacles", "radii", "estimate", "xd_ref", "n",
+                 "m", "k", "_link_end_J")
 
     def __init__(self, robot: Robot, kin: Kinematics, x_ref: np.ndarray,
-                 obstacles: np.ndarray, radii: np.ndarray):
+                 obstacles: np.ndarray, radii: np.ndarray,
+                 estimate: tuple[np.ndarray, np.ndarray] | None = None,
+                 xd_ref: np.ndarray | None = None):
         self.robot, self.kin, self.x_ref = robot, kin, x_ref
         self.obstacles, self.radii = obstacles, radii
+        #: the obstacle estimate now, when known: positions ``(K, 3)`` [m] and velocities
+        #: ``(K, 3)`` [m/s] (the self-motion planner predicts with them), and the
+        #: reference's velocity
+        self.estimate, self.xd_ref = estimate, xd_ref
         self.n, self.m = robot.n, robot.m
         self.k = 2 * self.n + self.m
         self._link_end_J: np.ndarray | None = None
@@ -370,10 +377,10 @@ class SelfMotionTerm(Term):
     """
 
     def __init__(self, robot: Robot, weight: float, period: float = 0.1, d0: float = 0.3,
-                 q_limit=None):
+                 q_limit=None, mode: str = "scan", planner: dict | None = None):
         from .exceptions import ModelError
         from .planar import PlanarArm
-        from .self_motion import SelfMotionScan
+        from .self_motion import SelfMotionPlanner, SelfMotionScan
 
         try:
             arm = PlanarArm.from_robot(robot)
@@ -384,7 +391,13 @@ class SelfMotionTerm(Term):
         if not (math.isfinite(period) and period > 0 and math.isfinite(d0) and d0 > 0):
             raise ParameterError("self-motion period and d0 must be positive")
         self.w, self.period, self.d0 = float(weight), float(period), float(d0)
+        if mode not in ("scan", "plan"):
+            raise ParameterError(f"self-motion mode must be 'scan' or 'plan', got {mode!r}")
+        self.mode = mode
         self.scanner = SelfMotionScan(arm, q_limit=q_limit)
+        self.planner = (SelfMotionPlanner(arm, q_limit=q_limit, **(planner or {}))
+                        if mode == "plan" else None)
+        self.plan = None  # the last PlanResult
         self.next_t = -math.inf
         self.sign = 0.0  # direction along the cross-product null vector
         self.dist = 0.0
@@ -402,12 +415,44 @@ class SelfMotionTerm(Term):
             return
         self.next_t = t + self.period
         self.scans += 1
+        if self.planner is not None:
+            self._follow_plan(ctx)
+            return
         r = self.scanner.scan(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii)
         n = self._null(ctx.kin.J)
         align = float(np.sign(n @ r.tangent))  # the scan's +1 direction against n(q)
         direction, self.dist = r.choose(int(self.sign * align), self.scanner.margin)
         self.sign = direction * align
         self.q_scan = ctx.kin.q.copy()
+
+    def _follow_plan(self, ctx: ObjectiveContext) -> None:
+        """Plan again and pull toward the planned posture at the lead time."""
+        if ctx.estimate is not None:
+            pos, vel = ctx.estimate
+        else:
+            pos, vel = ctx.obstacles, np.zeros((len(ctx.radii), 3))
+        q = ctx.kin.q
+        self.plan = p = self.planner.plan(q, ctx.x_ref, pos, vel, ctx.radii, ctx.xd_ref)
+        self.q_scan = q.copy()
+        if p.target is None:
+            self.sign, self.dist = 0.0, 0.0
+            return
+        d = p.target - q
+        d -= (2 * math.pi) * np.rint(d / (2 * math.pi))
+        along = float(self._null(ctx.kin.J) @ d)
+        self.sign = float(np.sign(along))
+        self.dist = abs(along)
+
+    def velocity_reference(self, kin: Kinematics) -> np.ndarray:
+        """The self-motion velocity toward the plan's target ``(n,)`` [rad/s]:
+        ``s n(q) min(v_max, d / lead)`` with d the arc still to go (zero without a plan)."""
+        if self.sign == 0.0 or self.planner is None:
+            return np.zeros(len(kin.q))
+        n = self._null(kin.J)
+        left = max(self.dist - abs(float(n @ (kin.q - self.q_scan))), 0.0)
+        pl = self.planner
+        speed = min(pl.max_joint_speed, left / max(pl.lead, 1e-3))
+        return (self.sign * speed) * n
 
     def value_grad_hess_q(self, ctx: ObjectiveContext):
         """Value ``w d``, the pull and its Gauss-Newton model."""

@@ -168,3 +168,249 @@ class SelfMotionScan:
             if u > best[2] - self.per_rad * best[1] + (0.0 if best[0] else self.margin):
                 best = (sign, d, float(v[k]))
         return ScanResult(best[0], best[1], best[2], now, tangent, tuple(options))
+
+
+# -- search over time layers (shared with the feasibility oracle) --------------------------
+def pad(x: np.ndarray, w: int) -> np.ndarray:
+    """``x`` with ``w`` entries of each end wrapped around the other end (axis 1: phi)."""
+    return np.concatenate([x[:, -w:], x, x[:, :w]], axis=1) if w else x
+
+
+def best_source(q_prev: np.ndarray, V_prev: np.ndarray, q_new: np.ndarray, S: int,
+                step: float, rows: np.ndarray | None = None,
+                per_rad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Best previous value within the joint bound of each target, and its grid index.
+
+    Target j's candidate sources are the S grid angles centred on j (circular); a source
+    ``d`` [rad] away (largest joint move) is worth its value minus ``per_rad * d``.
+
+    Args:
+        q_prev: padded postures of one branch at the previous layer ``(P + S - 1, 3)``.
+        V_prev: their padded values ``(P + S - 1,)``.
+        q_new: the postures of the target branch ``(P, 3)``.
+        S: window length (odd).
+        step: the joint bound between layers [rad].
+        rows: only these targets (default: all).
+        per_rad: cost of joint travel [value / rad].
+    """
+    P = len(q_new)
+    win = np.lib.stride_tricks.sliding_window_view(q_prev, S, axis=0)  # (P, 3, S)
+    vwin = np.lib.stride_tricks.sliding_window_view(V_prev, S)  # (P, S)
+    if rows is not None:
+        win, vwin, q_new = win[rows], vwin[rows], q_new[rows]
+    d = np.abs(win[:, 0, :] - q_new[:, 0, None])
+    np.maximum(d, np.abs(win[:, 1, :] - q_new[:, 1, None]), out=d)
+    np.maximum(d, np.abs(win[:, 2, :] - q_new[:, 2, None]), out=d)
+    v = vwin - per_rad * d if per_rad else vwin
+    v = np.where(d <= step, v, -np.inf)
+    a = np.argmax(v, axis=1)
+    r = np.arange(len(a))
+    j = np.arange(P) if rows is None else rows
+    return v[r, a], (j + a - S // 2) % P
+
+
+def search_layers(q: np.ndarray, node: np.ndarray, V0: np.ndarray, step: float, W: int,
+                  elbow_ok: np.ndarray, combine: str, per_rad: float = 0.0):
+    """Dynamic programme over time layers of the self-motion set.
+
+    Args:
+        q: postures ``(L, 2, P, 3)`` (branch, grid angle).
+        node: each posture's value ``(L, 2, P)``; ``-inf`` where it is not admissible.
+        V0: values at the first layer ``(2, P)`` (``-inf``: not a start).
+        step: largest joint move between layers [rad].
+        W: half-width of the grid window searched for sources.
+        elbow_ok: where a branch change is possible ``(L, 2, P)``.
+        combine: ``"bottleneck"`` (a path is worth its smallest node value: the oracle)
+            or ``"sum"`` (the sum of its node values minus ``per_rad`` per radian of joint
+            travel: the planner).
+
+    Returns:
+        ``(V, back, best)``: the last layer's values ``(2, P)``, back-pointers
+        ``(L, 2, P)`` (source as ``branch * P + index``) and each layer's best value
+        ``(L,)``; the search stops at the first layer with no admissible path.
+    """
+    L, _, P = node.shape
+    V = V0
+    back = np.zeros((L, 2, P), np.int32)
+    best = np.full(L, -np.inf)
+    best[0] = V.max()
+    S = 2 * W + 1
+    for k in range(1, L):
+        if best[k - 1] == -np.inf:
+            break
+        Vk = np.full((2, P), -np.inf)
+        qp = pad(q[k - 1], W)  # (2, P + 2W, 3)
+        Vp = pad(V, W)  # (2, P + 2W)
+        for b in range(2):
+            if not np.isfinite(node[k, b]).any():
+                continue
+            val, src = best_source(qp[b], Vp[b], q[k, b], S, step, per_rad=per_rad)
+            src = src + b * P
+            xj = np.nonzero(elbow_ok[k, b] & np.isfinite(node[k, b]))[0]
+            if len(xj):  # across branches: only where the elbow is within a step of straight
+                ob = 1 - b
+                xv, xs = best_source(qp[ob], Vp[ob], q[k, b], S, step, xj, per_rad)
+                better = xv > val[xj]
+                val[xj[better]] = xv[better]
+                src[xj[better]] = xs[better] + ob * P
+            Vk[b] = np.minimum(node[k, b], val) if combine == "bottleneck" else node[k, b] + val
+            back[k, b] = src
+        V = Vk
+        best[k] = V.max()
+    return V, back, best
+
+
+def backtrack(q: np.ndarray, back: np.ndarray, last: int,
+              flat: int) -> tuple[np.ndarray, np.ndarray]:
+    """The posture path ``(last + 1, 3)`` ending at node ``flat`` of layer ``last``, and
+    its nodes ``(last + 1, 2)`` (branch, grid index)."""
+    P = q.shape[2]
+    path = np.empty((last + 1, 3))
+    nodes = np.empty((last + 1, 2), np.int64)
+    bi, ji = divmod(int(flat), P)
+    for k in range(last, -1, -1):
+        path[k] = q[k, bi, ji]
+        nodes[k] = bi, ji
+        if k:
+            bi, ji = divmod(int(back[k, bi, ji]), P)
+    return path, nodes
+
+
+def start_values(q0: np.ndarray, q_first: np.ndarray, admissible: np.ndarray,
+                 step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Starts of the first layer: the admissible samples within one ``step`` of the one
+    nearest to ``q0`` (True), and every sample's distance from ``q0`` [rad]."""
+    dq = q_first - q0
+    dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))
+    dist = np.where(admissible, np.abs(dq).max(axis=-1), np.inf)
+    return dist <= float(dist.min()) + step, dist
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Outcome of one plan.
+
+    ``path`` ``(L, 3)`` is the planned posture at each layer (layer 0 near the current
+    posture), ``times`` ``(L,)`` the layers' offsets from now [s], ``score`` ``(L,)`` each
+    planned posture's predicted score [m] and ``target`` the posture the arm is sent
+    toward (the path at the lead time), or None when no path was found.
+    """
+
+    path: np.ndarray | None
+    times: np.ndarray
+    score: np.ndarray | None
+    target: np.ndarray | None
+
+
+class SelfMotionPlanner:
+    """A receding-horizon search of the self-motion set with predicted obstacles.
+
+    Where :class:`SelfMotionScan` scores postures against the obstacles where they are
+    now, the planner predicts them ``horizon`` [s] ahead at constant velocity (the Kalman
+    estimate, :mod:`wholearm.estimation`), holds the reference (or extrapolates it at its
+    current velocity), and searches, like the feasibility oracle but on line, for the
+    posture path that keeps the largest clearance over that horizon with the least joint
+    travel: a dynamic programme over layers ``layer_dt`` apart, each joint moving at most
+    ``max_joint_speed``. A posture's score is its smallest clearance (less ``growth`` [m/s]
+    times the prediction's age, as the prediction grows less certain) or its joint margin
+    times ``rad_to_m``, capped at ``cap``. A path's value is the sum over its layers of
+    ``-((cap - s) / cap)^2 - steep * max(0, floor - s) / floor``, less ``per_rad`` per
+    radian of joint travel. It returns the path; the arm is pulled toward its posture
+    ``lead`` [s] ahead (:class:`~wholearm.objective.SelfMotionTerm`).
+
+    Args:
+        arm: the planar arm's closed-form geometry.
+        samples: grid angles of the last link over a full turn, per branch.
+        q_limit: joint limits (as :class:`SelfMotionScan`).
+        horizon, layer_dt, lead: [s].
+        max_joint_speed: [rad/s].
+        cap, floor: [m].
+        growth: [m/s].
+        rad_to_m: [m/rad].
+        per_rad: [1/rad].
+        steep: [-] weight of a score below ``floor``.
+        extrapolate: extrapolate the reference at its velocity (else hold it).
+    """
+
+    def __init__(self, arm: PlanarArm, samples: int = 180, q_limit=None, horizon: float = 1.5,
+                 layer_dt: float = 0.1, lead: float = 0.5, max_joint_speed: float = 1.5,
+                 cap: float = 0.08, floor: float = 0.015, growth: float = 0.0,
+                 rad_to_m: float = 0.25, per_rad: float = 0.05, steep: float = 10.0,
+                 extrapolate: bool = False):
+        if int(samples) < 8:
+            raise ParameterError(f"planner samples must be at least 8, got {samples!r}")
+        for name, val in (("horizon", horizon), ("layer_dt", layer_dt),
+                          ("max_joint_speed", max_joint_speed), ("cap", cap),
+                          ("floor", floor), ("rad_to_m", rad_to_m)):
+            if not (math.isfinite(val) and val > 0):
+                raise ParameterError(f"planner {name} must be positive, got {val!r}")
+        for name, val in (("lead", lead), ("growth", growth), ("per_rad", per_rad),
+                          ("steep", steep)):
+            if not (math.isfinite(val) and val >= 0):
+                raise ParameterError(f"planner {name} must be non-negative, got {val!r}")
+        self.arm = arm
+        self.P = int(samples)
+        self.phi = np.linspace(-math.pi, math.pi, self.P, endpoint=False)
+        if q_limit is None:
+            self.lower, self.upper = arm.lower, arm.upper
+        else:
+            lim = np.broadcast_to(np.asarray(q_limit, float), (3,))
+            self.lower, self.upper = -lim, lim.copy()
+        self.L = max(int(round(horizon / layer_dt)), 1) + 1
+        self.times = layer_dt * np.arange(self.L)
+        self.lead_layer = min(int(round(lead / layer_dt)), self.L - 1)
+        self.max_joint_speed, self.lead = float(max_joint_speed), float(lead)
+        self.step = max_joint_speed * layer_dt
+        self.W = min(int(math.ceil(3 * self.step / (2 * math.pi / self.P))), (self.P - 1) // 2)
+        self.cap, self.floor, self.growth = cap, floor, growth
+        self.rad_to_m, self.per_rad, self.steep = rad_to_m, per_rad, steep
+        self.extrapolate = bool(extrapolate)
+
+    def scores(self, q: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Scores ``(L, 2, P)`` [m] of postures ``(L, 2, P, 3)`` against obstacle centres
+        ``(L, K, 3)`` at each layer (inside the joint limits; not capped)."""
+        s = np.minimum(q - self.lower, self.upper - q).min(axis=-1) * self.rad_to_m
+        if len(radii):
+            L = len(q)
+            c = self.arm.clearance(q.reshape(L, -1, 3), centers[:, None], radii)  # (L, 2P, K, 3)
+            c = c.min(axis=(-1, -2)).reshape(s.shape) - (self.growth * self.times)[:, None, None]
+            s = np.minimum(s, c)
+        return s
+
+    def plan(self, q: np.ndarray, x_ref: np.ndarray, centers: np.ndarray,
+             velocities: np.ndarray, radii: np.ndarray,
+             xd_ref: np.ndarray | None = None) -> PlanResult:
+        """Plan from posture q ``(3,)`` with the reference x_ref ``(2,)`` (and its velocity)
+        and obstacles at ``centers`` ``(K, 3)`` moving at ``velocities`` ``(K, 3)``."""
+        tau = self.times
+        x = np.asarray(x_ref, float)[:2]
+        xs = np.broadcast_to(x, (self.L, 2)).copy()
+        if self.extrapolate and xd_ref is not None:
+            xs += tau[:, None] * np.asarray(xd_ref, float)[:2]
+        radii = np.asarray(radii, float)
+        c = (np.asarray(centers, float)[None] + tau[:, None, None]
+             * np.asarray(velocities, float)[None]) if len(radii) else np.zeros((self.L, 0, 3))
+        Q, reached = self.arm.self_motion(xs, self.phi)  # (L, 2, P, 3)
+        ok = reached & np.all((Q > self.lower) & (Q < self.upper), axis=-1)
+        s = self.scores(Q, c, radii)
+        sc = np.minimum(s, self.cap)
+        node = (-((self.cap - sc) / self.cap) ** 2
+                - self.steep * np.maximum(self.floor - s, 0.0) / self.floor)
+        node = np.where(ok, node, -np.inf)
+        start, dist = start_values(np.asarray(q, float), Q[0], ok[0], self.step)
+        V0 = np.where(start, node[0] - self.per_rad * dist, -np.inf)
+        elbow_ok = np.abs(self.arm.elbow(Q)) <= self.step
+        V, back, best = search_layers(Q, node, V0, self.step, self.W, elbow_ok, "sum",
+                                      self.per_rad)
+        finite = np.nonzero(np.isfinite(best))[0]
+        if not len(finite):
+            return PlanResult(None, tau, None, None)
+        last = int(finite[-1])
+        if last != self.L - 1:  # the search stopped early: redo it to that layer
+            V, back, _ = search_layers(Q[: last + 1], node[: last + 1], V0, self.step, self.W,
+                                       elbow_ok[: last + 1], "sum", self.per_rad)
+        flat = int(np.argmax(V))
+        path, nodes = backtrack(Q, back, last, flat)
+        score = s[np.arange(last + 1), nodes[:, 0], nodes[:, 1]]
+        target = path[min(self.lead_layer, last)]
+        return PlanResult(path, tau[: last + 1], score, target)

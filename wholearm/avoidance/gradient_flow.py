@@ -81,6 +81,13 @@ COMMON = {
     "lm_step_max": 0.3,       # [rad] trust region: largest self-motion a step may predict
     "self_motion": 0.0,       # weight of the self-motion scan's pull (0: off; planar 3R)
     "self_motion_period": 0.1,  # [s] how often the self-motion curve is scanned
+    "self_motion_mode": "scan",  # "scan": obstacles as seen now; "plan": predicted
+                                 # (wholearm.self_motion.SelfMotionPlanner)
+    "plan_horizon_s": 1.5,    # [s] the planner's horizon
+    "plan_lead_s": 0.5,       # [s] the arm is pulled toward the plan's posture this far ahead
+    "plan_joint_speed": 1.5,  # [rad/s] joint speed bound of the planned paths
+    "plan_drive": "damping",  # "damping": the null-space damping tracks the plan's
+                              # self-motion velocity; "flow": the flow's pull alone
     "obstacles": "held",      # the camera's held samples, or "kalman" (wholearm.estimation)
     "lookahead_s": 0.0,       # [s] with "kalman": obstacles predicted this far ahead
 }
@@ -88,13 +95,15 @@ COMMON = {
 PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED}
 _NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgetting",
             "tau_o_max", "tau_o_leak", "start_s", "null_space_damping", "relative_leak",
-            "lm_mu", "lm_step_max", "self_motion", "self_motion_period", "lookahead_s")
+            "lm_mu", "lm_step_max", "self_motion", "self_motion_period", "lookahead_s",
+            "plan_horizon_s", "plan_lead_s", "plan_joint_speed")
 #: Options given as a scalar or one value per joint, or one value per link frame; the
 #: scenario checks their lengths against the robot before the run. The others are scalars.
 PER_JOINT = ("gamma", "mu", "q_star", "tau_o_max", "tau_o_leak")
 PER_LINK = ("alpha", "rho")
 _CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"),
             "flow": ("gradient", "levenberg-marquardt"), "obstacles": ("held", "kalman"),
+            "self_motion_mode": ("scan", "plan"), "plan_drive": ("damping", "flow"),
             "sensitivity": ("implicit-euler", "explicit-euler"),
             "whole_arm_form": ("linear", "squared"), "joint_limits": ("q_star", "model")}
 
@@ -200,12 +209,23 @@ class GradientFlow(Avoidance):
                                     "needs flow = 'levenberg-marquardt'")
             lim = (None if o["joint_limits"] == "model" else o["q_star"])
             try:
+                planner = {"horizon": float(o["plan_horizon_s"]),
+                           "lead": float(o["plan_lead_s"]),
+                           "max_joint_speed": float(o["plan_joint_speed"])}
                 self.extra.append(SelfMotionTerm(robot, float(o["self_motion"]),
-                                                 float(o["self_motion_period"]), q_limit=lim))
+                                                 float(o["self_motion_period"]), q_limit=lim,
+                                                 mode=o["self_motion_mode"], planner=planner))
             except ParameterError as exc:
                 raise ScenarioError("controller.gradient_flow.self_motion",
                                     f"{exc}; set self_motion = 0 for this robot") from None
+        self.drive = None  # the self-motion term whose velocity the damping tracks
+        if (self.extra and o["self_motion_mode"] == "plan" and o["plan_drive"] == "damping"
+                and self.nsd > 0):
+            self.drive = self.extra[-1]
         self.kalman = o["obstacles"] == "kalman"
+        # the planner predicts with the estimator's velocities, whatever the objective sees
+        self.estimate = self.kalman or (o["self_motion"] > 0 and o["self_motion_mode"] == "plan")
+        self._estimate: tuple[np.ndarray, np.ndarray] | None = None
         self.lookahead = float(o["lookahead_s"])
         self.estimator: ObstacleEstimator | None = None
         self._g_x = np.zeros(robot.n)
@@ -232,7 +252,10 @@ class GradientFlow(Avoidance):
         if self.nsd <= 0.0:
             return self.tau_o
         self._D = self.null_space_damping_matrix(u.kin)
-        np.subtract(self.tau_o, self._D @ u.kin.v, out=self._cmd)
+        v = u.kin.v
+        if self.drive is not None:  # track the planner's self-motion velocity
+            v = v - self.drive.velocity_reference(u.kin)
+        np.subtract(self.tau_o, self._D @ v, out=self._cmd)
         return self._cmd
 
     def null_space_damping_matrix(self, kin) -> np.ndarray:
@@ -288,7 +311,8 @@ class GradientFlow(Avoidance):
         lj = self.loop.jacobians(u.kin, out.e, out.ed, out.force, out.tau, out.tau_cmd,
                                  self._D)
         S = self.sens.step(lj.A, lj.B, dt)
-        ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, self.obstacle_positions(u), u.radii)
+        ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, self.obstacle_positions(u), u.radii,
+                               self._estimate, u.xd_ref)
         if self.lm:
             self._advance_lm(u, out, ctx, S, dt)
             return
@@ -303,12 +327,16 @@ class GradientFlow(Avoidance):
     def obstacle_positions(self, u) -> np.ndarray:
         """Obstacle centres ``(K, 3)`` the objective sees: the camera's held samples, or the
         Kalman estimate (latency compensated) predicted ``lookahead_s`` ahead."""
-        if not self.kalman or u.stamps is None or not len(u.radii):
+        if not self.estimate or u.stamps is None or not len(u.radii):
             return u.obstacles
         if self.estimator is None:
             self.estimator = ObstacleEstimator(u.obstacles)
         self.estimator.step(u.stamps, u.obstacles)
-        return self.estimator.predict(u.t + self.lookahead)
+        now = self.estimator.predict(u.t)
+        self._estimate = (now, self.estimator.v)
+        if not self.kalman:
+            return u.obstacles
+        return now if self.lookahead == 0.0 else self.estimator.predict(u.t + self.lookahead)
 
     def lm_step(self, ctx: ObjectiveContext, S: np.ndarray):
         """The Levenberg-Marquardt step in tau_o ``(n,)`` and the objective's value.

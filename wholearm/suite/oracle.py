@@ -46,6 +46,7 @@ import numpy as np
 
 from ..exceptions import ParameterError
 from ..planar import PlanarArm
+from ..self_motion import backtrack, search_layers
 
 #: The joint limit the controller's barrier enforces (the README's ``q_star``) [rad].
 Q_STAR = 2.618
@@ -113,7 +114,8 @@ class OracleOptions:
 
 def feasibility(arm: PlanarArm, t: np.ndarray, x_ref: np.ndarray, centers: np.ndarray,
                 radii: np.ndarray, q_start: np.ndarray | None,
-                options: OracleOptions | None = None) -> Feasibility:
+                options: OracleOptions | None = None,
+                pinned: np.ndarray | None = None) -> Feasibility:
     """Search the self-motion set over the time layers ``t`` (see the module docstring).
 
     Args:
@@ -124,6 +126,9 @@ def feasibility(arm: PlanarArm, t: np.ndarray, x_ref: np.ndarray, centers: np.nd
         radii: obstacle radii ``(K,)`` [m].
         q_start: the start posture ``(3,)`` [rad], or None to start anywhere admissible.
         options: discretization and bounds.
+        pinned: postures ``(Lp, 3)`` the path must keep over the first Lp layers (the
+            samples nearest to them, as for the start): the "causal" oracle of
+            :func:`check`.
     """
     o = options or OracleOptions()
     t = np.asarray(t, float)
@@ -157,50 +162,19 @@ def feasibility(arm: PlanarArm, t: np.ndarray, x_ref: np.ndarray, centers: np.nd
         dist = np.where(np.isfinite(V), np.max(np.abs(q[0] - q_start), axis=-1), np.inf)
         start_offset = float(dist.min())
         V[dist > start_offset + step] = -np.inf
-    back = np.zeros((L, 2, P), np.int32)  # source: branch * P + index
-    best = np.full(L, -np.inf)
-    best[0] = V.max()
-    # -- layers -------------------------------------------------------------------------
+    for k in range(1, 0 if pinned is None else min(len(pinned), L)):
+        dist = np.where(np.isfinite(c[k]), np.max(np.abs(q[k] - pinned[k]), axis=-1), np.inf)
+        c[k, dist > float(dist.min()) + step] = -np.inf
     elbow_ok = np.abs(arm.elbow(q)) <= step  # (L, 2, P): a branch change is possible here
-    S = 2 * W + 1
-    for k in range(1, L):
-        if best[k - 1] == -np.inf:
-            break
-        Vk = np.full((2, P), -np.inf)
-        qp = _pad(q[k - 1], W)  # (2, P + 2W, 3)
-        Vp = _pad(V, W)  # (2, P + 2W)
-        for b in range(2):
-            if not np.isfinite(c[k, b]).any():
-                continue
-            val, src = _best_source(qp[b], Vp[b], q[k, b], S, step)
-            src = src + b * P
-            xj = np.nonzero(elbow_ok[k, b] & np.isfinite(c[k, b]))[0]
-            if len(xj):  # across branches: only where the elbow is within a step of straight
-                ob = 1 - b
-                xv, xs = _best_source(qp[ob], Vp[ob], q[k, b], S, step, xj)
-                better = xv > val[xj]
-                val[xj[better]] = xv[better]
-                src[xj[better]] = xs[better] + ob * P
-            Vk[b] = np.minimum(c[k, b], val)
-            back[k, b] = src
-        V = Vk
-        best[k] = V.max()
+    V, back, best = search_layers(q, c, V, step, W, elbow_ok, "bottleneck")
 
     thr = o.clearance_m
     feasible = bool(best[-1] >= thr)
     blocked = None
     path = path_c = None
     if best[-1] > -np.inf:
-        flat = int(np.argmax(V))
-        path_q = np.empty((L, 3))
-        path_c = np.empty(L)
-        bi, ji = divmod(flat, P)
-        for k in range(L - 1, -1, -1):
-            path_q[k] = q[k, bi, ji]
-            path_c[k] = c[k, bi, ji]
-            if k:
-                bi, ji = divmod(int(back[k, bi, ji]), P)
-        path = path_q
+        path, nodes = backtrack(q, back, L - 1, int(np.argmax(V)))
+        path_c = c[np.arange(L), nodes[:, 0], nodes[:, 1]]
     if feasible:
         reason = "feasible"
     else:
@@ -217,40 +191,6 @@ def feasibility(arm: PlanarArm, t: np.ndarray, x_ref: np.ndarray, centers: np.nd
                       f"{best[kb] * 1e3:.1f} mm of an obstacle (< {thr * 1e3:g} mm)")
     return Feasibility(feasible, float(best[-1]), blocked, reason, t, path, path_c,
                        None if q_start is None else q_start.copy(), start_offset)
-
-
-def _pad(x: np.ndarray, w: int) -> np.ndarray:
-    """``x`` with ``w`` entries of each end wrapped around the other end (axis 1: phi)."""
-    return np.concatenate([x[:, -w:], x, x[:, :w]], axis=1) if w else x
-
-
-def _best_source(q_prev: np.ndarray, V_prev: np.ndarray, q_new: np.ndarray, S: int,
-                 step: float, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Best previous value within the joint bound of each target, and its grid index.
-
-    Target j's candidate sources are the S grid angles centred on j (circular).
-
-    Args:
-        q_prev: padded postures of one branch at the previous layer ``(P + S - 1, 3)``.
-        V_prev: their padded bottleneck values ``(P + S - 1,)``.
-        q_new: the postures of the target branch ``(P, 3)``.
-        S: window length (odd).
-        step: the joint bound between layers [rad].
-        rows: only these targets (default: all).
-    """
-    P = len(q_new)
-    win = np.lib.stride_tricks.sliding_window_view(q_prev, S, axis=0)  # (P, 3, S)
-    vwin = np.lib.stride_tricks.sliding_window_view(V_prev, S)  # (P, S)
-    if rows is not None:
-        win, vwin, q_new = win[rows], vwin[rows], q_new[rows]
-    d = np.abs(win[:, 0, :] - q_new[:, 0, None])
-    np.maximum(d, np.abs(win[:, 1, :] - q_new[:, 1, None]), out=d)
-    np.maximum(d, np.abs(win[:, 2, :] - q_new[:, 2, None]), out=d)
-    v = np.where(d <= step, vwin, -np.inf)
-    a = np.argmax(v, axis=1)
-    r = np.arange(len(a))
-    j = np.arange(P) if rows is None else rows
-    return v[r, a], (j + a - S // 2) % P
 
 
 def _node_clearance(arm: PlanarArm, q: np.ndarray, ok: np.ndarray, centers: np.ndarray,
@@ -322,7 +262,8 @@ def nominal_run(scenario: dict) -> Nominal:
 
 
 def check(scenario: dict, nominal: Nominal | None = None,
-          options: OracleOptions | None = None, start: str = "nominal") -> Feasibility:
+          options: OracleOptions | None = None, start: str = "nominal",
+          reaction_s: float = 0.3) -> Feasibility:
     """The oracle on a scenario (resolved or raw): layers from ``settle_s`` to the end.
 
     Args:
@@ -330,7 +271,13 @@ def check(scenario: dict, nominal: Nominal | None = None,
         nominal: its PID-only run (:func:`nominal_run`); run here when not given.
         options: discretization and bounds.
         start: ``"nominal"``: from the PID-only posture at settling (default, see the
-            module docstring); ``"any"``: from any admissible posture.
+            module docstring); ``"any"``: from any admissible posture; ``"causal"``: as
+            "nominal", and the path keeps the PID-only posture until ``reaction_s`` after
+            the first obstacle starts to move. An obstacle at rest does not tell where it
+            will go, so no controller that sees only the present can move out of its way
+            before then; the plain oracle may (it knows the future), and counts scenarios
+            that only foresight solves.
+        reaction_s: [s] with "causal".
 
     Raises:
         ScenarioError: an invalid scenario; ModelError: a robot that is not planar 3R.
@@ -338,8 +285,10 @@ def check(scenario: dict, nominal: Nominal | None = None,
     from ..robot import load_robot
     from ..scenario import build_obstacles, resolve
 
-    if start not in ("nominal", "any"):
-        raise ParameterError(f"oracle start must be 'nominal' or 'any', got {start!r}")
+    if start not in ("nominal", "any", "causal"):
+        raise ParameterError(f"oracle start must be 'nominal', 'any' or 'causal', got {start!r}")
+    if not (math.isfinite(reaction_s) and reaction_s >= 0):
+        raise ParameterError(f"oracle reaction_s must be non-negative, got {reaction_s!r}")
     o = options or OracleOptions()
     s = resolve(scenario)
     r = s["robot"]
@@ -354,9 +303,14 @@ def check(scenario: dict, nominal: Nominal | None = None,
     obstacles = build_obstacles(s)
     centers = np.array([[ob.position(float(ti)) for ob in obstacles] for ti in t])
     radii = np.array([ob.radius for ob in obstacles])
-    q0 = nominal.q_at(s["settle_s"]) if start == "nominal" else None
-    return feasibility(arm, t, nominal.x_ref[k], centers.reshape(len(t), len(radii), 3), radii,
-                       q0, o)
+    centers = centers.reshape(len(t), len(radii), 3)
+    q0 = None if start == "any" else nominal.q_at(s["settle_s"])
+    pinned = None
+    if start == "causal" and len(radii):
+        moved = np.any(np.linalg.norm(centers - centers[:1], axis=-1) > 1e-3, axis=1)
+        t_move = float(t[int(np.argmax(moved))]) if moved.any() else math.inf
+        pinned = nominal.q[k[t < t_move + reaction_s]]
+    return feasibility(arm, t, nominal.x_ref[k], centers, radii, q0, o, pinned)
 
 
 def layer_times(t0: float, t1: float, rate_hz: float) -> np.ndarray:
