@@ -377,7 +377,8 @@ class SelfMotionTerm(Term):
     """
 
     def __init__(self, robot: Robot, weight: float, period: float = 0.1, d0: float = 0.3,
-                 q_limit=None, mode: str = "scan", planner: dict | None = None):
+                 q_limit=None, mode: str = "scan", planner: dict | None = None,
+                 sweep_s: float = 0.0, sweep_samples: int = 6):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -394,6 +395,11 @@ class SelfMotionTerm(Term):
         if mode not in ("scan", "plan"):
             raise ParameterError(f"self-motion mode must be 'scan' or 'plan', got {mode!r}")
         self.mode = mode
+        if not (math.isfinite(sweep_s) and sweep_s >= 0):
+            raise ParameterError(f"self-motion sweep must be non-negative, got {sweep_s!r}")
+        #: the scan sees each obstacle along its predicted path over this horizon [s]
+        self.sweep = np.linspace(0.0, float(sweep_s), max(int(sweep_samples), 2)) \
+            if sweep_s > 0 else None
         self.scanner = SelfMotionScan(arm, q_limit=q_limit)
         self.planner = (SelfMotionPlanner(arm, q_limit=q_limit, **(planner or {}))
                         if mode == "plan" else None)
@@ -418,7 +424,11 @@ class SelfMotionTerm(Term):
         if self.planner is not None:
             self._follow_plan(ctx)
             return
-        r = self.scanner.scan(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii)
+        obstacles = ctx.obstacles
+        if self.sweep is not None and ctx.estimate is not None:
+            pos, vel = ctx.estimate
+            obstacles = pos[None] + self.sweep[:, None, None] * vel[None]
+        r = self.scanner.scan(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii)
         n = self._null(ctx.kin.J)
         align = float(np.sign(n @ r.tangent))  # the scan's +1 direction against n(q)
         direction, self.dist = r.choose(int(self.sign * align), self.scanner.margin)
@@ -432,7 +442,7 @@ class SelfMotionTerm(Term):
         else:
             pos, vel = ctx.obstacles, np.zeros((len(ctx.radii), 3))
         q = ctx.kin.q
-        self.plan = p = self.planner.plan(q, ctx.x_ref, pos, vel, ctx.radii, ctx.xd_ref)
+        self.plan = p = self.planner.plan(q, ctx.x_ref, pos, vel, ctx.radii)
         self.q_scan = q.copy()
         if p.target is None:
             self.sign, self.dist = 0.0, 0.0

@@ -104,10 +104,14 @@ class SelfMotionScan:
         return q, reached, self._score(q, obstacles, radii)
 
     def _score(self, q: np.ndarray, obstacles: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Capped scores of postures ``(..., 3)``. ``obstacles`` is ``(K, 3)``, or
+        ``(J, K, 3)``: J positions of each obstacle along its predicted path, of which the
+        nearest counts (a posture must keep clear of the whole stretch)."""
         jm = np.minimum(q - self.lower, self.upper - q).min(axis=-1) * self.rad_to_m
         if len(radii):
-            c = self.arm.clearance(q, np.asarray(obstacles, float), radii).min(axis=(-1, -2))
-            jm = np.minimum(jm, c)
+            obs = np.asarray(obstacles, float)
+            for c in (obs if obs.ndim == 3 else obs[None]):
+                jm = np.minimum(jm, self.arm.clearance(q, c, radii).min(axis=(-1, -2)))
         return np.minimum(jm, self.cap)
 
     def _walk(self, b: int, i: int, step: int, reached: np.ndarray):
@@ -134,7 +138,10 @@ class SelfMotionScan:
 
     def scan(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
              radii: np.ndarray) -> ScanResult:
-        """Where along the self-motion of x_ref lies the best posture reachable from q?"""
+        """Where along the self-motion of x_ref lies the best posture reachable from q?
+
+        ``obstacles``: centres ``(K, 3)``, or ``(J, K, 3)`` along their predicted paths
+        (:meth:`_score`)."""
         Q, reached, V = self.scores(x_ref, obstacles, radii)
         now = float(self._score(np.asarray(q, float)[None], obstacles, radii)[0])
         dq = Q - np.asarray(q, float)
@@ -177,8 +184,8 @@ def pad(x: np.ndarray, w: int) -> np.ndarray:
 
 
 def best_source(q_prev: np.ndarray, V_prev: np.ndarray, q_new: np.ndarray, S: int,
-                step: float, rows: np.ndarray | None = None,
-                per_rad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                step: float, rows: np.ndarray | None = None, per_rad: float = 0.0,
+                node: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Best previous value within the joint bound of each target, and its grid index.
 
     Target j's candidate sources are the S grid angles centred on j (circular); a source
@@ -192,6 +199,9 @@ def best_source(q_prev: np.ndarray, V_prev: np.ndarray, q_new: np.ndarray, S: in
         step: the joint bound between layers [rad].
         rows: only these targets (default: all).
         per_rad: cost of joint travel [value / rad].
+        node: with the "lexicographic" values of :func:`search_layers`, the targets'
+            quantized scores ``(P,)``: a source's value is then its path's bottleneck,
+            capped at the target's score, then its travel (see there).
     """
     P = len(q_new)
     win = np.lib.stride_tricks.sliding_window_view(q_prev, S, axis=0)  # (P, 3, S)
@@ -201,12 +211,25 @@ def best_source(q_prev: np.ndarray, V_prev: np.ndarray, q_new: np.ndarray, S: in
     d = np.abs(win[:, 0, :] - q_new[:, 0, None])
     np.maximum(d, np.abs(win[:, 1, :] - q_new[:, 1, None]), out=d)
     np.maximum(d, np.abs(win[:, 2, :] - q_new[:, 2, None]), out=d)
-    v = vwin - per_rad * d if per_rad else vwin
-    v = np.where(d <= step, v, -np.inf)
+    if node is not None:  # value = bottleneck * BIG - travel cost, 0 <= travel < BIG
+        if rows is not None:
+            node = node[rows]
+        fin = np.isfinite(vwin)
+        vw = np.where(fin, vwin, 0.0)
+        b = np.ceil(vw / BIG - 1e-12)
+        v = np.minimum(b, node[:, None]) * BIG - (b * BIG - vw) - per_rad * d
+        v = np.where(fin & (d <= step), v, -np.inf)
+    else:
+        v = vwin - per_rad * d if per_rad else vwin
+        v = np.where(d <= step, v, -np.inf)
     a = np.argmax(v, axis=1)
     r = np.arange(len(a))
     j = np.arange(P) if rows is None else rows
     return v[r, a], (j + a - S // 2) % P
+
+
+#: the "lexicographic" values' weight of the bottleneck over the travel cost
+BIG = 1.0e3
 
 
 def search_layers(q: np.ndarray, node: np.ndarray, V0: np.ndarray, step: float, W: int,
@@ -220,9 +243,11 @@ def search_layers(q: np.ndarray, node: np.ndarray, V0: np.ndarray, step: float, 
         step: largest joint move between layers [rad].
         W: half-width of the grid window searched for sources.
         elbow_ok: where a branch change is possible ``(L, 2, P)``.
-        combine: ``"bottleneck"`` (a path is worth its smallest node value: the oracle)
-            or ``"sum"`` (the sum of its node values minus ``per_rad`` per radian of joint
-            travel: the planner).
+        combine: ``"bottleneck"`` (a path is worth its smallest node value: the oracle),
+            ``"sum"`` (the sum of its node values minus ``per_rad`` per radian of joint
+            travel), or ``"lexicographic"`` (the planner: the smallest node value first,
+            node values being integers, then the least travel: values are
+            ``bottleneck * BIG - per_rad * travel``, and V0 must be so too).
 
     Returns:
         ``(V, back, best)``: the last layer's values ``(2, P)``, back-pointers
@@ -244,16 +269,22 @@ def search_layers(q: np.ndarray, node: np.ndarray, V0: np.ndarray, step: float, 
         for b in range(2):
             if not np.isfinite(node[k, b]).any():
                 continue
-            val, src = best_source(qp[b], Vp[b], q[k, b], S, step, per_rad=per_rad)
+            nb = node[k, b] if combine == "lexicographic" else None
+            val, src = best_source(qp[b], Vp[b], q[k, b], S, step, per_rad=per_rad, node=nb)
             src = src + b * P
             xj = np.nonzero(elbow_ok[k, b] & np.isfinite(node[k, b]))[0]
             if len(xj):  # across branches: only where the elbow is within a step of straight
                 ob = 1 - b
-                xv, xs = best_source(qp[ob], Vp[ob], q[k, b], S, step, xj, per_rad)
+                xv, xs = best_source(qp[ob], Vp[ob], q[k, b], S, step, xj, per_rad, nb)
                 better = xv > val[xj]
                 val[xj[better]] = xv[better]
                 src[xj[better]] = xs[better] + ob * P
-            Vk[b] = np.minimum(node[k, b], val) if combine == "bottleneck" else node[k, b] + val
+            if combine == "bottleneck":
+                Vk[b] = np.minimum(node[k, b], val)
+            elif combine == "sum":
+                Vk[b] = node[k, b] + val
+            else:  # lexicographic: the bottleneck is already capped by the node's score
+                Vk[b] = np.where(np.isfinite(node[k, b]), val, -np.inf)
             back[k, b] = src
         V = Vk
         best[k] = V.max()
@@ -307,16 +338,18 @@ class SelfMotionPlanner:
 
     Where :class:`SelfMotionScan` scores postures against the obstacles where they are
     now, the planner predicts them ``horizon`` [s] ahead at constant velocity (the Kalman
-    estimate, :mod:`wholearm.estimation`), holds the reference (or extrapolates it at its
-    current velocity), and searches, like the feasibility oracle but on line, for the
-    posture path that keeps the largest clearance over that horizon with the least joint
-    travel: a dynamic programme over layers ``layer_dt`` apart, each joint moving at most
-    ``max_joint_speed``. A posture's score is its smallest clearance (less ``growth`` [m/s]
-    times the prediction's age, as the prediction grows less certain) or its joint margin
-    times ``rad_to_m``, capped at ``cap``. A path's value is the sum over its layers of
-    ``-((cap - s) / cap)^2 - steep * max(0, floor - s) / floor``, less ``per_rad`` per
-    radian of joint travel. It returns the path; the arm is pulled toward its posture
-    ``lead`` [s] ahead (:class:`~wholearm.objective.SelfMotionTerm`).
+    estimate, :mod:`wholearm.estimation`), holds the reference, and searches, as the
+    feasibility oracle does but on line, for the posture path that keeps the largest
+    clearance over that horizon, and among those the one with the least joint travel: a
+    dynamic programme over layers ``layer_dt`` apart, each joint moving at most
+    ``max_joint_speed`` (:func:`search_layers`, "lexicographic"). A posture's score at a
+    layer is its smallest clearance from every prediction up to that layer (it must keep
+    clear of the whole stretch the obstacle may cover, wherever it stops), less ``growth``
+    [m/s] times the prediction's age, or its joint margin times ``rad_to_m``, whichever is
+    smaller, capped at ``cap`` and counted in whole ``quantum``: paths whose bottlenecks
+    differ by less are told apart by their travel, ``per_rad`` per radian. The arm is sent
+    toward the path's posture ``lead`` [s] ahead
+    (:class:`~wholearm.objective.SelfMotionTerm`).
 
     Args:
         arm: the planar arm's closed-form geometry.
@@ -324,24 +357,28 @@ class SelfMotionPlanner:
         q_limit: joint limits (as :class:`SelfMotionScan`).
         horizon, layer_dt, lead: [s].
         max_joint_speed: [rad/s].
-        cap, floor: [m].
+        cap, quantum: [m].
         growth: [m/s].
         rad_to_m: [m/rad].
-        per_rad: [1/rad].
-        steep: [-] weight of a score below ``floor``.
-        extrapolate: extrapolate the reference at its velocity (else hold it).
+        per_rad: [quantum/rad], below 1e3 / (largest travel).
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 180, q_limit=None, horizon: float = 1.5,
                  layer_dt: float = 0.1, lead: float = 0.5, max_joint_speed: float = 1.5,
-                 cap: float = 0.08, floor: float = 0.015, growth: float = 0.0,
-                 rad_to_m: float = 0.25, per_rad: float = 0.05, steep: float = 10.0,
-                 extrapolate: bool = False):
+                 cap: float = 0.08, quantum: float = 0.004, growth: float = 0.0,
+                 rad_to_m: float = 0.25, per_rad: float | None = None,
+                 objective: str = "sum", floor: float = 0.015, steep: float = 10.0):
+        if objective not in ("sum", "lexicographic"):
+            raise ParameterError(f"planner objective must be 'sum' or 'lexicographic', "
+                                 f"got {objective!r}")
+        self.objective = objective
+        if per_rad is None:
+            per_rad = 0.05 if objective == "sum" else 1.0
         if int(samples) < 8:
             raise ParameterError(f"planner samples must be at least 8, got {samples!r}")
         for name, val in (("horizon", horizon), ("layer_dt", layer_dt),
                           ("max_joint_speed", max_joint_speed), ("cap", cap),
-                          ("floor", floor), ("rad_to_m", rad_to_m)):
+                          ("quantum", quantum), ("rad_to_m", rad_to_m), ("floor", floor)):
             if not (math.isfinite(val) and val > 0):
                 raise ParameterError(f"planner {name} must be positive, got {val!r}")
         for name, val in (("lead", lead), ("growth", growth), ("per_rad", per_rad),
@@ -362,53 +399,59 @@ class SelfMotionPlanner:
         self.max_joint_speed, self.lead = float(max_joint_speed), float(lead)
         self.step = max_joint_speed * layer_dt
         self.W = min(int(math.ceil(3 * self.step / (2 * math.pi / self.P))), (self.P - 1) // 2)
-        self.cap, self.floor, self.growth = cap, floor, growth
-        self.rad_to_m, self.per_rad, self.steep = rad_to_m, per_rad, steep
-        self.extrapolate = bool(extrapolate)
+        self.cap, self.quantum, self.growth = cap, quantum, growth
+        self.rad_to_m, self.per_rad = rad_to_m, per_rad
+        self.floor, self.steep = floor, steep
 
     def scores(self, q: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
-        """Scores ``(L, 2, P)`` [m] of postures ``(L, 2, P, 3)`` against obstacle centres
-        ``(L, K, 3)`` at each layer (inside the joint limits; not capped)."""
-        s = np.minimum(q - self.lower, self.upper - q).min(axis=-1) * self.rad_to_m
+        """Scores ``(L, 2, P)`` [m] of the postures ``(2, P, 3)`` at each layer against
+        obstacle centres ``(L, K, 3)`` predicted at the layers (not capped): the clearance
+        at layer k is the smallest from every prediction up to k, so a posture must keep
+        clear of the whole stretch the obstacle may cover by then, wherever it stops."""
+        s = np.minimum(q - self.lower, self.upper - q).min(axis=-1) * self.rad_to_m  # (2, P)
+        s = np.broadcast_to(s, (self.L,) + s.shape)
         if len(radii):
-            L = len(q)
-            c = self.arm.clearance(q.reshape(L, -1, 3), centers[:, None], radii)  # (L, 2P, K, 3)
-            c = c.min(axis=(-1, -2)).reshape(s.shape) - (self.growth * self.times)[:, None, None]
+            c = self.arm.clearance(q.reshape(1, -1, 3), centers[:, None], radii)  # (L, 2P, K, 3)
+            c = np.minimum.accumulate(c.min(axis=(-1, -2)), axis=0).reshape(s.shape)
+            c = c - (self.growth * self.times)[:, None, None]
             s = np.minimum(s, c)
         return s
 
     def plan(self, q: np.ndarray, x_ref: np.ndarray, centers: np.ndarray,
-             velocities: np.ndarray, radii: np.ndarray,
-             xd_ref: np.ndarray | None = None) -> PlanResult:
-        """Plan from posture q ``(3,)`` with the reference x_ref ``(2,)`` (and its velocity)
-        and obstacles at ``centers`` ``(K, 3)`` moving at ``velocities`` ``(K, 3)``."""
+             velocities: np.ndarray, radii: np.ndarray) -> PlanResult:
+        """Plan from posture q ``(3,)`` at the reference x_ref ``(2,)`` (held over the
+        horizon) with obstacles at ``centers`` ``(K, 3)`` moving at ``velocities``
+        ``(K, 3)``."""
         tau = self.times
-        x = np.asarray(x_ref, float)[:2]
-        xs = np.broadcast_to(x, (self.L, 2)).copy()
-        if self.extrapolate and xd_ref is not None:
-            xs += tau[:, None] * np.asarray(xd_ref, float)[:2]
         radii = np.asarray(radii, float)
         c = (np.asarray(centers, float)[None] + tau[:, None, None]
              * np.asarray(velocities, float)[None]) if len(radii) else np.zeros((self.L, 0, 3))
-        Q, reached = self.arm.self_motion(xs, self.phi)  # (L, 2, P, 3)
-        ok = reached & np.all((Q > self.lower) & (Q < self.upper), axis=-1)
-        s = self.scores(Q, c, radii)
-        sc = np.minimum(s, self.cap)
-        node = (-((self.cap - sc) / self.cap) ** 2
-                - self.steep * np.maximum(self.floor - s, 0.0) / self.floor)
-        node = np.where(ok, node, -np.inf)
+        Q1, reached = self.arm.self_motion(np.asarray(x_ref, float)[None, :2], self.phi)
+        ok1 = reached[0] & np.all((Q1[0] > self.lower) & (Q1[0] < self.upper), axis=-1)
+        s = self.scores(Q1[0], c, radii)  # (L, 2, P)
+        Q = np.broadcast_to(Q1, (self.L,) + Q1.shape[1:])
+        ok = np.broadcast_to(ok1, s.shape)
+        if self.objective == "sum":
+            sc = np.minimum(s, self.cap)
+            node = (-((self.cap - sc) / self.cap) ** 2
+                    - self.steep * np.maximum(self.floor - s, 0.0) / self.floor)
+            node = np.where(ok, node, -np.inf)
+            V0 = node[0]
+        else:  # scores in whole quanta, capped: bottlenecks compared to the quantum
+            node = np.where(ok, np.floor(np.minimum(s, self.cap) / self.quantum), -np.inf)
+            V0 = node[0] * BIG
         start, dist = start_values(np.asarray(q, float), Q[0], ok[0], self.step)
-        V0 = np.where(start, node[0] - self.per_rad * dist, -np.inf)
-        elbow_ok = np.abs(self.arm.elbow(Q)) <= self.step
-        V, back, best = search_layers(Q, node, V0, self.step, self.W, elbow_ok, "sum",
-                                      self.per_rad)
+        V0 = np.where(start, V0 - self.per_rad * dist, -np.inf)
+        elbow_ok = np.broadcast_to(np.abs(self.arm.elbow(Q1[0])) <= self.step, s.shape)
+        V, back, best = search_layers(Q, node, V0, self.step, self.W, elbow_ok,
+                                      self.objective, self.per_rad)
         finite = np.nonzero(np.isfinite(best))[0]
         if not len(finite):
             return PlanResult(None, tau, None, None)
         last = int(finite[-1])
         if last != self.L - 1:  # the search stopped early: redo it to that layer
             V, back, _ = search_layers(Q[: last + 1], node[: last + 1], V0, self.step, self.W,
-                                       elbow_ok[: last + 1], "sum", self.per_rad)
+                                       elbow_ok[: last + 1], self.objective, self.per_rad)
         flat = int(np.argmax(V))
         path, nodes = backtrack(Q, back, last, flat)
         score = s[np.arange(last + 1), nodes[:, 0], nodes[:, 1]]

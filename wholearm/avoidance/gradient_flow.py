@@ -83,9 +83,13 @@ COMMON = {
     "self_motion_period": 0.1,  # [s] how often the self-motion curve is scanned
     "self_motion_mode": "scan",  # "scan": obstacles as seen now; "plan": predicted
                                  # (wholearm.self_motion.SelfMotionPlanner)
+    "self_motion_sweep_s": 0.0,  # [s] with "scan": each obstacle seen along its predicted
+                                 # (Kalman) path over this horizon, not only where it is
     "plan_horizon_s": 1.5,    # [s] the planner's horizon
     "plan_lead_s": 0.5,       # [s] the arm is pulled toward the plan's posture this far ahead
     "plan_joint_speed": 1.5,  # [rad/s] joint speed bound of the planned paths
+    "plan_objective": "sum",  # "sum" of capped-clearance penalties, or "lexicographic":
+                              # the path's smallest clearance first, then its travel
     "plan_drive": "damping",  # "damping": the null-space damping tracks the plan's
                               # self-motion velocity; "flow": the flow's pull alone
     "obstacles": "held",      # the camera's held samples, or "kalman" (wholearm.estimation)
@@ -96,7 +100,7 @@ PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED}
 _NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgetting",
             "tau_o_max", "tau_o_leak", "start_s", "null_space_damping", "relative_leak",
             "lm_mu", "lm_step_max", "self_motion", "self_motion_period", "lookahead_s",
-            "plan_horizon_s", "plan_lead_s", "plan_joint_speed")
+            "plan_horizon_s", "plan_lead_s", "plan_joint_speed", "self_motion_sweep_s")
 #: Options given as a scalar or one value per joint, or one value per link frame; the
 #: scenario checks their lengths against the robot before the run. The others are scalars.
 PER_JOINT = ("gamma", "mu", "q_star", "tau_o_max", "tau_o_leak")
@@ -104,6 +108,7 @@ PER_LINK = ("alpha", "rho")
 _CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"),
             "flow": ("gradient", "levenberg-marquardt"), "obstacles": ("held", "kalman"),
             "self_motion_mode": ("scan", "plan"), "plan_drive": ("damping", "flow"),
+            "plan_objective": ("sum", "lexicographic"),
             "sensitivity": ("implicit-euler", "explicit-euler"),
             "whole_arm_form": ("linear", "squared"), "joint_limits": ("q_star", "model")}
 
@@ -211,10 +216,12 @@ class GradientFlow(Avoidance):
             try:
                 planner = {"horizon": float(o["plan_horizon_s"]),
                            "lead": float(o["plan_lead_s"]),
-                           "max_joint_speed": float(o["plan_joint_speed"])}
+                           "max_joint_speed": float(o["plan_joint_speed"]),
+                           "objective": o["plan_objective"]}
                 self.extra.append(SelfMotionTerm(robot, float(o["self_motion"]),
                                                  float(o["self_motion_period"]), q_limit=lim,
-                                                 mode=o["self_motion_mode"], planner=planner))
+                                                 mode=o["self_motion_mode"], planner=planner,
+                                                 sweep_s=float(o["self_motion_sweep_s"])))
             except ParameterError as exc:
                 raise ScenarioError("controller.gradient_flow.self_motion",
                                     f"{exc}; set self_motion = 0 for this robot") from None
@@ -224,7 +231,8 @@ class GradientFlow(Avoidance):
             self.drive = self.extra[-1]
         self.kalman = o["obstacles"] == "kalman"
         # the planner predicts with the estimator's velocities, whatever the objective sees
-        self.estimate = self.kalman or (o["self_motion"] > 0 and o["self_motion_mode"] == "plan")
+        self.estimate = self.kalman or (o["self_motion"] > 0 and (
+            o["self_motion_mode"] == "plan" or o["self_motion_sweep_s"] > 0))
         self._estimate: tuple[np.ndarray, np.ndarray] | None = None
         self.lookahead = float(o["lookahead_s"])
         self.estimator: ObstacleEstimator | None = None
