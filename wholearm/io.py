@@ -16,10 +16,15 @@ import signal
 import tempfile
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .exceptions import RunFolderError  # noqa: F401  (re-exported: wholearm.io.RunFolderError)
+from .exceptions import ScenarioError
+
+if TYPE_CHECKING:
+    from .robot import Robot
 
 #: The files of a run folder.
 RUN_FILES = ("scenario.toml", "run.npz", "metrics.json")
@@ -190,6 +195,27 @@ def read_run(run_dir: str | Path) -> tuple[dict, dict[str, np.ndarray], dict]:
     if not isinstance(metrics, dict):
         raise RunFolderError(f"{d / 'metrics.json'} does not hold a JSON object")
     return scenario, arrays, metrics
+
+
+def run_robot(run_dir: str | Path, scenario: dict[str, Any]) -> Robot:
+    """The robot a run simulated, from its scenario (as :func:`read_run` returns it).
+
+    Raises:
+        ScenarioError: the scenario has no robot table, or one that is invalid or names an
+            unknown robot; ``key`` is the key at fault and the message names the file.
+    """
+    from .scenario import robot_from_config
+
+    where = Path(run_dir) / "scenario.toml"
+    table = scenario.get("robot")
+    try:
+        if not isinstance(table, dict):
+            raise ScenarioError("robot", "missing; a run's scenario names its robot")
+        return robot_from_config(table)
+    except ScenarioError as exc:
+        err = ScenarioError("", f"{where}: {exc}")
+        err.key = exc.key
+        raise err from None
 
 
 def _read_arrays(path: Path) -> dict[str, np.ndarray]:

@@ -10,12 +10,17 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .exceptions import ParameterError, ScenarioError, WholearmError
+
+if TYPE_CHECKING:
+    from .robot import Robot
+    from .sim import Simulation
 
 _MISSING = object()
 
@@ -342,30 +347,19 @@ def _obstacle(key: str, o) -> dict:
     return out
 
 
-def build(s: dict):
+def build(s: dict) -> Simulation:
     """Assemble a :class:`~wholearm.sim.Simulation` from a resolved scenario."""
     from .avoidance import REGISTRY
     from .camera import Camera, CameraConfig
     from .controller import CartesianPID, PIDGains, SlaveController
     from .mapping import WorkspaceMap
     from .master import ParallelMaster3
-    from .robot import load_robot
     from .sim import Simulation
     from .task import waypoint_path, writing_path
 
     s = copy.deepcopy(s)
     r = s["robot"]
-    try:
-        robot = load_robot(
-            r["model"], gravity=r["gravity"], armature=r["armature"],
-            tip_frame=r.get("tip_frame"), link_frames=r.get("link_frames"),
-            task_axes=r.get("task_axes"),
-        )
-    except WholearmError as exc:
-        msg = str(exc)
-        key = next((f"robot.{k}" for k in ("armature", "gravity", "task_axes")
-                    if msg.startswith(k)), "robot")
-        raise ScenarioError(key, msg) from None
+    robot = robot_from_config(r)
     _check_sizes(s, robot)
     m = s["master"]
     master = ParallelMaster3(m["l2"], m["l3"], m["dk"])
@@ -425,6 +419,36 @@ def build(s: dict):
     except ParameterError as exc:
         raise ScenarioError(f"controller.{c['avoidance'].replace('-', '_')}", str(exc)) from None
     return sim
+
+
+def robot_from_config(table: Mapping[str, Any]) -> Robot:
+    """The robot of a scenario's ``[robot]`` table, raw or resolved.
+
+    The one place where a configuration becomes a :class:`~wholearm.robot.Robot`: the
+    simulation, the figures, the viewer and the notebook all build their robot here. The
+    table is checked against the schema and its defaults are filled first (``q0``, the
+    initial posture, is checked but not used here).
+
+    Raises:
+        ScenarioError: the key at fault (``robot.model``, ``robot.armature``, ...): an
+            invalid value, an unknown robot or frame.
+    """
+    from .robot import load_robot
+
+    if not isinstance(table, Mapping):
+        raise ScenarioError("robot", f"expected a table, got {table!r}")
+    r = resolve({"robot": dict(table)})["robot"]
+    try:
+        return load_robot(
+            r["model"], gravity=r["gravity"], armature=r["armature"],
+            tip_frame=r.get("tip_frame"), link_frames=r.get("link_frames"),
+            task_axes=r.get("task_axes"),
+        )
+    except WholearmError as exc:
+        msg = str(exc)
+        key = next((f"robot.{k}" for k in ("armature", "gravity", "task_axes")
+                    if msg.startswith(k)), "robot")
+        raise ScenarioError(key, msg) from None
 
 
 def build_obstacles(s: dict) -> list:

@@ -335,18 +335,13 @@ def check(scenario: dict, nominal: Nominal | None = None,
     Raises:
         ScenarioError: an invalid scenario; ModelError: a robot that is not planar 3R.
     """
-    from ..robot import load_robot
-    from ..scenario import build_obstacles, resolve
+    from ..scenario import build_obstacles, resolve, robot_from_config
 
     if start not in ("nominal", "any"):
         raise ParameterError(f"oracle start must be 'nominal' or 'any', got {start!r}")
     o = options or OracleOptions()
     s = resolve(scenario)
-    r = s["robot"]
-    robot = load_robot(r["model"], gravity=r["gravity"], armature=r["armature"],
-                       tip_frame=r.get("tip_frame"), link_frames=r.get("link_frames"),
-                       task_axes=r.get("task_axes"))
-    arm = PlanarArm.from_robot(robot)
+    arm = PlanarArm.from_robot(robot_from_config(s["robot"]))
     if nominal is None:
         nominal = nominal_run(s)
     t = layer_times(s["settle_s"], s["duration"], o.rate_hz)
