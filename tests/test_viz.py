@@ -24,7 +24,8 @@ import pytest
 
 pytest.importorskip("meshcat")
 
-from wholearm import viz  # noqa: E402
+from wholearm import io, paper, viz  # noqa: E402
+from wholearm.exceptions import ScenarioError  # noqa: E402
 
 DURATION = 6.0  # [s] the shortest run the paper scenario allows (3 s + 2 s holds)
 SHOT_T = 4.0  # [s] run time shown in the screenshot: arm and obstacle well apart
@@ -63,10 +64,42 @@ def test_missing_meshcat_names_the_extra(runs, monkeypatch):
 
 
 def test_ghost_is_the_sibling_without_obstacle(runs):
-    rp = viz.load_replay(runs / "obstacle-no-avoidance")
+    run = runs / "obstacle-no-avoidance"
+    assert paper.ghost_run(run) == runs / "no-obstacle"
+    assert paper.ghost_run(runs / "no-obstacle") is None  # no ghost of itself
+    assert paper.ghost_run(runs / "no-such-run") is None
+    rp = viz.load_replay(run, ghost=paper.ghost_run(run))
     assert rp.ghost_dir is not None and rp.ghost_dir.name == "no-obstacle"
-    assert viz.Replay(runs / "obstacle-no-avoidance", ghost=False).ghost_dir is None
-    assert viz.Replay(runs / "no-obstacle").ghost_dir is None  # no ghost of itself
+    _, ghost, _ = io.read_run(runs / "no-obstacle")
+    assert rp.ghost_q is not None and rp.ghost_q.shape == (len(rp.times), rp.robot.n)
+    k = _nearest_sample(ghost["t"], rp.times[-1])
+    assert np.array_equal(rp.ghost_q[-1], ghost["q"][k])  # the ghost's own samples
+    assert viz.Replay(run).ghost_dir is None  # the viewer alone draws no ghost
+    assert viz.Replay(run).ghost_q is None
+
+
+def _nearest_sample(t: np.ndarray, time: float) -> int:
+    return int(np.argmin(np.abs(t - time)))
+
+
+def test_a_ghost_that_is_not_a_run_is_refused(runs, tmp_path):
+    with pytest.raises(viz.WholearmError, match="run folder not found"):
+        viz.Replay(runs / "obstacle-no-avoidance", ghost=tmp_path / "nothing")
+    with pytest.raises(viz.WholearmError, match="not a run folder"):
+        viz.Replay(runs / "obstacle-no-avoidance", ghost=tmp_path)
+
+
+def test_a_run_of_an_unknown_robot_names_the_file_and_key(runs, tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    for f in ("scenario.toml", "run.npz", "metrics.json"):
+        (run / f).write_bytes((runs / "no-obstacle" / f).read_bytes())
+    text = (run / "scenario.toml").read_text()
+    (run / "scenario.toml").write_text(text.replace('model = "planar3r"', 'model = "nosuchbot"'))
+    with pytest.raises(ScenarioError, match="unknown robot 'nosuchbot'") as info:
+        viz.Replay(run)
+    assert info.value.key == "robot"
+    assert str(run / "scenario.toml") in str(info.value)
 
 
 def test_frames_follow_speed_range_and_fps(runs):
@@ -142,7 +175,7 @@ def test_html_export_draws_arm_and_obstacle_where_they_are(cli, runs, tmp_path):
     assert (W, H) == SIZE
     arm, red = _is_arm(img), _is_obstacle(img)
 
-    rp = viz.Replay(run)  # the same defaults as the command: the same view
+    rp = viz.Replay(run, ghost=paper.ghost_run(run))  # as the command has it: the same view
     k = int(np.argmin(np.abs(rp.arrays["t"] - SHOT_T)))
     q = rp.arrays["q"][k]
     model, vmodel = rp.robot.model, rp.robot.visual_model

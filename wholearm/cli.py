@@ -91,17 +91,25 @@ def _bench(args) -> int:
 
 
 def _plot(args) -> int:
-    from .plots import plot_run
+    from .paper import plot
 
-    for p in plot_run(args.run_dir, args.out):
+    for p in plot(args.run_dir, args.out):
         print(p)
     return 0
 
 
 def _replay(args) -> int:
+    """``wholearm replay``: serve the animation until Ctrl-C, or write it as HTML."""
     from . import viz
+    from .paper import ghost_run
 
-    return viz.replay_cli(args)
+    rp = viz.Replay(args.run_dir, ghost=ghost_run(args.run_dir), speed=args.speed,
+                    start=args.start, end=args.end, fps=args.fps)
+    if args.html:
+        print(rp.to_html(args.html))
+        return 0
+    viz.run_viewer(rp.show, port=args.port, wait=not args.no_wait)
+    return 0
 
 
 def _suite_generate(args) -> int:

@@ -5,8 +5,20 @@ from __future__ import annotations
 import copy
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from .scenario import build, resolve
+
+if TYPE_CHECKING:
+    from .robot import Robot
+
+#: The runs the paper's figures show, when present in a folder of runs.
+FIGURE_RUNS = ("no-obstacle", "obstacle-no-avoidance", "obstacle-paper-parameters",
+               "obstacle-recommended")
+#: The run without obstacle that the replay of a run with one shows as a ghost.
+GHOST_RUN = "no-obstacle"
 
 #: Claims of the paper checked for every run (metric, test, wording).
 CLAIMS = (
@@ -149,18 +161,48 @@ def _summary_md(results: dict[str, dict]) -> str:
     return head + summary_table(results)
 
 
-def figures(robot, arrays: dict[str, dict], out: Path) -> None:
-    """Fig. 2-4 of the reproduction from its runs' arrays (name -> arrays)."""
+def figures(robot: Robot | None, arrays: dict[str, dict[str, np.ndarray]], out: Path) -> bool:
+    """Fig. 2-4 of the reproduction from its runs' arrays (name -> arrays).
+
+    Draws them when ``arrays`` holds at least one of :data:`FIGURE_RUNS`; returns whether
+    it did. :func:`wholearm.plots.plot_run` takes this function as its ``figures``.
+    """
     from .plots import fig2_trajectories, fig3_errors, fig4_configurations
 
-    pick = {k: v for k, v in arrays.items() if k in (
-        "no-obstacle", "obstacle-no-avoidance", "obstacle-paper-parameters",
-        "obstacle-recommended")}
+    pick = {k: v for k, v in arrays.items() if k in FIGURE_RUNS}
     if not pick or robot is None:
-        return
+        return False
     fig2_trajectories({k: v for k, v in pick.items() if k != "obstacle-no-avoidance"}
                       or pick, out / "fig2_trajectories.png")
     fig3_errors(pick, out / "fig3_errors.png")
     four = {k: v for k, v in pick.items() if k in ("no-obstacle", "obstacle-recommended",
                                                    "obstacle-no-avoidance")}
     fig4_configurations(robot, four or pick, out / "fig4_configurations.png")
+    return True
+
+
+def plot(run_dir: str | Path, out: str | Path | None = None) -> list[Path]:
+    """``wholearm plot``: :func:`wholearm.plots.plot_run`, with the paper's figures for a
+    folder written by :func:`reproduce`."""
+    from .plots import plot_run
+
+    return plot_run(run_dir, out, figures=figures)
+
+
+def ghost_run(run_dir: str | Path) -> Path | None:
+    """The run to draw as a ghost in the replay of ``run_dir``, or ``None``.
+
+    For a run of a reproduction folder that has an obstacle: its sibling
+    :data:`GHOST_RUN`, the same task without the obstacle, when that folder holds a run.
+    """
+    import tomllib
+
+    d = Path(run_dir)
+    ghost = d.parent / GHOST_RUN
+    if not (ghost / "run.npz").is_file() or not d.is_dir() or ghost.resolve() == d.resolve():
+        return None
+    try:
+        scenario = tomllib.loads((d / "scenario.toml").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None  # not a run folder: the replay itself says so
+    return ghost if scenario.get("obstacle") else None

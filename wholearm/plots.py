@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .exceptions import ScenarioError, WholearmError
-from .io import RunFolderError, is_run_folder, prepare_out, read_run, run_folders
+from .exceptions import WholearmError
+from .io import RunFolderError, is_run_folder, prepare_out, read_run, run_folders, run_robot
+
+if TYPE_CHECKING:
+    from .robot import Robot
+
+#: A folder's own figures: ``(robot, runs, out) -> drew them``; see :func:`plot_run`.
+FolderFigures = Callable[["Robot", dict[str, dict[str, np.ndarray]], Path], bool]
 
 
 def _plt():
@@ -115,12 +123,20 @@ def fig4_configurations(robot, runs: dict[str, dict], path: Path, n_snap: int = 
     return _save(plt, fig, path)
 
 
-def plot_run(run_dir: str | Path, out: str | Path | None = None) -> list[Path]:
+def plot_run(run_dir: str | Path, out: str | Path | None = None,
+             figures: FolderFigures | None = None) -> list[Path]:
     """Fig. 2-4 for one run folder, or for all the runs of a folder of runs (overlaid).
 
-    A folder written by ``wholearm reproduce-paper`` gets the same figures as that command
-    draws (useful when matplotlib was missing then). The figures go to ``out`` (default: the
-    folder itself); returns their paths.
+    The figures go to ``out`` (default: the folder itself); returns their paths.
+
+    Args:
+        run_dir: a run folder, or a folder of run folders.
+        out: where the figures go.
+        figures: for a folder of runs, draws the figures in its own way when it returns
+            true: ``figures(robot, runs, out)`` with ``runs`` the arrays by run name.
+            ``wholearm plot`` passes :func:`wholearm.paper.figures`, so that a folder
+            written by ``wholearm reproduce-paper`` gets the same figures as that command
+            draws (useful when matplotlib was missing then).
 
     Raises:
         RunFolderError: not a run folder, a corrupt file, or arrays that do not fit the robot.
@@ -130,65 +146,26 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> list[Path]:
     d = Path(run_dir)
     many = not is_run_folder(d) and bool(run_folders(d))
     dirs = run_folders(d) if many else [d]
-    runs: dict[str, dict] = {}
-    robot, robot_of = None, None
+    runs: dict[str, dict[str, np.ndarray]] = {}
+    robot: Robot | None = None
+    first: tuple[Path, object] = (d, None)
     for r in dirs:
         sc, arrays, _ = read_run(r)
-        spec = _robot_spec(r, sc)
         if robot is None:
-            robot, robot_of = _load_robot(r, spec), (r, spec)
-        elif spec != robot_of[1]:
-            raise RunFolderError(f"{r} and {robot_of[0]} simulate different robots; plot "
+            robot, first = run_robot(r, sc), (r, sc.get("robot"))
+        elif sc.get("robot") != first[1]:
+            raise RunFolderError(f"{r} and {first[0]} simulate different robots; plot "
                                  "them one at a time")
         _check_arrays(r, arrays, robot)
         runs[r.name if many else str(sc.get("name", r.name))] = arrays
+    assert robot is not None  # dirs is never empty
     out = prepare_out(out if out else d)
     names = ("fig2_trajectories.png", "fig3_errors.png", "fig4_configurations.png")
-    if many and set(runs) & set(PAPER_FIGURE_RUNS):
-        from .paper import figures
-
-        figures(robot, runs, out)
-    else:
+    if not (many and figures is not None and figures(robot, runs, out)):
         fig2_trajectories(runs, out / names[0])
         fig3_errors(runs, out / names[1])
         fig4_configurations(robot, runs, out / names[2])
     return [out / n for n in names]
-
-
-#: The runs the paper's figures show, when present in a folder of runs.
-PAPER_FIGURE_RUNS = ("no-obstacle", "obstacle-no-avoidance", "obstacle-paper-parameters",
-                     "obstacle-recommended")
-
-
-def _robot_spec(run: Path, sc: dict) -> dict:
-    """The run's robot table, validated against the scenario schema."""
-    from .scenario import resolve
-
-    robot = sc.get("robot")
-    if not isinstance(robot, dict):
-        raise _in_file(run, "robot", "missing; a run's scenario names its robot")
-    try:
-        return resolve({"robot": robot})["robot"]
-    except ScenarioError as exc:
-        raise _in_file(run, exc.key, str(exc).removeprefix(f"{exc.key}: ")) from None
-
-
-def _in_file(run: Path, key: str, message: str) -> ScenarioError:
-    """A ScenarioError for ``key`` of the run's scenario.toml; the message names the file."""
-    err = ScenarioError("", f"{run / 'scenario.toml'}: {key}: {message}")
-    err.key = key
-    return err
-
-
-def _load_robot(run: Path, r: dict):
-    from .robot import load_robot
-
-    try:
-        return load_robot(r["model"], gravity=r["gravity"], armature=r["armature"],
-                          tip_frame=r.get("tip_frame"), link_frames=r.get("link_frames"),
-                          task_axes=r.get("task_axes"))
-    except WholearmError as exc:
-        raise _in_file(run, "robot", str(exc)) from None
 
 
 def _check_arrays(run: Path, a: dict, robot) -> None:
