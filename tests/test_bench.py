@@ -31,3 +31,29 @@ def test_forward_differences_take_n_plus_k_plus_1_evaluations_and_match(planar, 
     # First-order accurate: h = 1e-7 leaves about 1e-6 of each matrix's scale.
     assert np.max(np.abs(A - lj.A)) < 1e-5 * np.max(np.abs(lj.A))
     assert np.max(np.abs(B - lj.B)) < 1e-5 * np.max(np.abs(lj.B))
+
+
+def test_the_floors_distance_model_gives_the_controllers_clearances(planar, rng):
+    """The floor times the same coal query the whole-arm term runs: same pairs, same numbers."""
+    import pinocchio as pin
+
+    from wholearm.bench import distance_model
+    from wholearm.objective import ObjectiveContext, ObstacleTerm
+
+    radii = np.array([0.02, 0.035])
+    gm, gd, spheres = distance_model(planar, radii)
+    L = len(planar.link_ids)
+    assert len(spheres) == 2 and len(gd.distanceResults) == 2 * L  # one box a link
+    term = ObstacleTerm(planar, 1e-3, 1e-3, "whole-arm")
+    for _ in range(5):
+        q = rng.uniform(-1.5, 1.5, 3)
+        obs = np.column_stack([rng.uniform(-0.3, 0.3, (2, 2)), np.zeros(2)])
+        kin = planar.kinematics(q, np.zeros(3))
+        _, _, clear = term.distances(ObjectiveContext(planar, kin, kin.x, obs, radii))
+        for o, sphere in enumerate(spheres):
+            sphere.placement.translation = obs[o]
+        pin.updateGeometryPlacements(planar.model, planar.data, gm, gd)
+        pin.computeDistances(gm, gd)
+        floor = np.array([r.min_distance for r in gd.distanceResults]).reshape(2, L)
+        assert np.allclose(floor, clear, atol=1e-12)
+        assert clear.min() < 0.3  # the obstacles are near the arm, not a trivial case

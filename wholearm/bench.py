@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -16,6 +17,9 @@ import pinocchio as pin
 from . import _fast
 from .paper import paper_runs
 from .scenario import build, resolve
+
+if TYPE_CHECKING:
+    from .robot import Robot
 
 
 def _mean_us(fn, reps: int) -> float:
@@ -69,7 +73,30 @@ def jacobians_forward(loop, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray
     return A, B
 
 
-def run_bench(quick: bool = False) -> dict:
+def distance_model(robot: Robot, radii: np.ndarray) -> tuple[Any, Any, list[Any]]:
+    """The geometry of a whole-arm distance query, as the avoiding controller builds it.
+
+    The arm's collision model, one sphere per obstacle radius and one signed-distance pair
+    per link geometry and obstacle. Returns the ``pin.GeometryModel``, its
+    ``pin.GeometryData`` and the spheres' ``pin.GeometryObject`` (to place them).
+    """
+    import coal
+
+    gm = robot.collision_model.copy()
+    ids = [gm.addGeometryObject(pin.GeometryObject(f"obstacle_{k}", 0, pin.SE3.Identity(),
+                                                   coal.Sphere(float(r))))
+           for k, r in enumerate(radii)]
+    for oid in ids:
+        for link in robot.link_geometry_ids():
+            for gid in link:
+                gm.addCollisionPair(pin.CollisionPair(gid, oid))
+    gd = pin.GeometryData(gm)
+    for req in gd.distanceRequests:
+        req.enable_signed_distance = True
+    return gm, gd, [gm.geometryObjects[i] for i in ids]
+
+
+def run_bench(quick: bool = False) -> dict[str, float | bool]:
     """Measure and return the figures (see the README for each key)."""
     reps = 200 if quick else 2000
     raw = paper_runs()["obstacle-recommended"]
@@ -139,17 +166,16 @@ def run_bench(quick: bool = False) -> dict:
         return run
 
     # The floor: the bare Pinocchio and coal calls one avoiding controller step makes (the
-    # same calls, in the same order, with the same data accessors), and nothing else.
+    # same calls, in the same order, with the same data accessors), and nothing else. Its
+    # data and geometry are its own, built like the controller's.
     data, d2 = robot.data, loop.data
-    dgc = ctl._data
+    dgc = model.createData()  # the gravity feed-forward's
     tip = robot.tip_id
-    obst = av.obst
-    obst._ensure_geometry(radii)
-    gm, gd = obst.gmodel, obst.gdata
+    gm, gd, spheres = distance_model(robot, radii)
     npairs = len(gd.distanceResults)
     LWA = pin.LOCAL_WORLD_ALIGNED
 
-    mdata = getattr(av, "_mdata", None)
+    mdata = model.createData() if av.nsd > 0 else None
 
     def floor():
         pin.computeJointJacobians(model, data, q)  # kinematics
@@ -161,9 +187,9 @@ def run_bench(quick: bool = False) -> dict:
         pin.getFrameKinematicHessian(model, data, tip, LWA)
         pin.computeGeneralizedGravityDerivatives(model, d2, q)
         pin.computeABADerivatives(model, d2, q, v, tau)
-        if mdata is not None and av.nsd > 0:
+        if mdata is not None:
             pin.crba(model, mdata, q)  # the null-space damping's mass matrix
-        for o in obst._obs_objects:  # whole-arm distances
+        for o in spheres:  # whole-arm distances
             o.placement.translation = obs[0]
         pin.updateGeometryPlacements(model, data, gm, gd)
         pin.computeDistances(gm, gd)
