@@ -523,6 +523,8 @@ def test_the_wheel_holds_what_the_package_loads(tmp_path):
         z.extractall(site)
     assert "wholearm/urdf/planar3r.urdf" in names
     assert "wholearm/scenarios/paper-meca.toml" in names
+    assert "wholearm/py.typed" in names  # the package's type hints are for its users too
+    assert {"wholearm/viz/scene.py", "wholearm/viz/html.py", "wholearm/viz/server.py"} <= set(names)
     cwd = tmp_path / "cwd"
     cwd.mkdir()
     env = {**os.environ, "PYTHONPATH": str(site)}  # ahead of the installed package
