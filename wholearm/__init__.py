@@ -25,7 +25,7 @@ __version__ = "0.1.0"
 _LAZY = {"Kinematics", "Robot", "load_robot"}
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> object:
     if name in _LAZY:
         from . import robot
 

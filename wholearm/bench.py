@@ -9,12 +9,17 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
 from . import _fast
+from .avoidance.gradient_flow import GradientFlow
+from .closed_loop import ClosedLoop
+from .controller import ControlInput, ControlOutput
+from .exceptions import WholearmError
 from .paper import paper_runs
 from .scenario import build, resolve
 
@@ -22,7 +27,7 @@ if TYPE_CHECKING:
     from .robot import Robot
 
 
-def _mean_us(fn, reps: int) -> float:
+def _mean_us(fn: Callable[[], object], reps: int) -> float:
     fn()  # warm up
     best = np.inf
     for _ in range(3):  # best of three blocks: robust to a busy machine
@@ -33,7 +38,8 @@ def _mean_us(fn, reps: int) -> float:
     return 1e6 * best
 
 
-def _side_by_side_us(fns: dict, rounds: int = 7) -> dict:
+def _side_by_side_us(fns: dict[str, tuple[Callable[[], object], int]],
+                     rounds: int = 7) -> dict[str, float]:
     """Mean cost [us] of each ``name: (function, reps)``, in interleaved blocks, best block.
 
     Interleaving puts every function through the same moments of a noisy machine, so that
@@ -51,8 +57,8 @@ def _side_by_side_us(fns: dict, rounds: int = 7) -> dict:
     return {k: 1e6 * v for k, v in best.items()}
 
 
-def jacobians_forward(loop, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray,
-                      xd_ref: np.ndarray, h: float = 1e-7):
+def jacobians_forward(loop: ClosedLoop, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray,
+                      xd_ref: np.ndarray, h: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
     """A and B by forward differences of ``loop.f``: n + k + 1 evaluations of f.
 
     The cheapest finite-difference Jacobian a user would write, the other reference of the
@@ -102,6 +108,9 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     raw = paper_runs()["obstacle-recommended"]
     sim = build(resolve(raw))
     robot, ctl, av = sim.robot, sim.controller, sim.avoidance
+    if not isinstance(av, GradientFlow):
+        raise WholearmError(f"the paper's recommended run avoids with {type(av).__name__}, "
+                            "not the gradient flow this benchmark measures")
     model = robot.model
     av.reset(sim)
     # A representative state: mid-run of a short PID simulation.
@@ -113,9 +122,8 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     x_ref, obs = r0.arrays["x_master"][k].copy(), r0.arrays["obstacle_true"][k].copy()
     radii = r0.arrays["obstacle_radius"]
     xd_ref = np.zeros(robot.m)
-    from .controller import ControlInput
 
-    def controller_step():
+    def controller_step() -> tuple[ControlOutput, ControlInput]:
         kin = robot.kinematics(q, v)
         u = ControlInput(0.0, kin, x_ref, xd_ref, q_int, obs, radii)
         return ctl.compute(u, av.command(u)), u
@@ -123,7 +131,7 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     out, u = controller_step()
     u.t = 10.0
 
-    def full_step():
+    def full_step() -> None:
         o, uu = controller_step()
         uu.t = 10.0
         av.advance(uu, o, sim.dt)
@@ -134,7 +142,7 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
                                                "gradient_flow": {"preset": "gradient"}}}))
     old_av = old.avoidance
 
-    def old_step():
+    def old_step() -> None:
         kin = robot.kinematics(q, v)
         uu = ControlInput(10.0, kin, x_ref, xd_ref, q_int, obs, radii)
         o = old.controller.compute(uu, old_av.command(uu))
@@ -144,7 +152,7 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     # measured alone and spread over the steps of one period.
     scans = [t for t in getattr(av, "extra", []) if hasattr(t, "scanner")]
 
-    def scan():
+    def scan() -> None:
         scans[0].scanner.scan(q, x_ref, obs, radii)
 
     res = {}
@@ -155,8 +163,8 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     xi = np.concatenate([q, v, q_int])
     to = np.zeros(robot.n)
 
-    def numpy_path(fn):
-        def run():
+    def numpy_path(fn: Callable[[], object]) -> Callable[[], object]:
+        def run() -> object:
             enabled = _fast.enabled
             _fast.enabled = False
             try:
@@ -177,7 +185,7 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
 
     mdata = model.createData() if av.nsd > 0 else None
 
-    def floor():
+    def floor() -> None:
         pin.computeJointJacobians(model, data, q)  # kinematics
         pin.updateFramePlacements(model, data)
         pin.getFrameJacobian(model, data, tip, LWA)

@@ -15,16 +15,21 @@ import os
 import signal
 import tempfile
 import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from types import FrameType
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
 
-from .exceptions import RunFolderError  # noqa: F401  (re-exported: wholearm.io.RunFolderError)
-from .exceptions import ScenarioError
+from .exceptions import (
+    RunFolderError,  # noqa: F401  (re-exported: wholearm.io.RunFolderError)
+    ScenarioError,
+)
 
 if TYPE_CHECKING:
     from .robot import Robot
+    from .sim import RunResult
 
 #: The files of a run folder.
 RUN_FILES = ("scenario.toml", "run.npz", "metrics.json")
@@ -33,7 +38,7 @@ RUN_FILES = ("scenario.toml", "run.npz", "metrics.json")
 REQUIRED_ARRAYS = ("t", "q", "x_master", "x_slave")
 
 
-def _clean(obj):
+def _clean(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: _clean(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
@@ -47,13 +52,13 @@ def _clean(obj):
     return obj
 
 
-def to_json(obj, indent: int | None = None) -> str:
+def to_json(obj: Any, indent: int | None = None) -> str:
     """Strict JSON text of ``obj``: a non-finite float becomes ``null``, NumPy values plain."""
     return json.dumps(_clean(obj), indent=indent, allow_nan=False)
 
 
 @contextlib.contextmanager
-def held_sigint(first_raises: bool = False):
+def held_sigint(first_raises: bool = False) -> Iterator[None]:
     """Hold Ctrl-C (SIGINT) inside the block; deliver a held one to the old handler after.
 
     With ``first_raises`` the first Ctrl-C raises :class:`KeyboardInterrupt` at once (a
@@ -65,7 +70,7 @@ def held_sigint(first_raises: bool = False):
         return
     state = {"raised": False, "held": 0}
 
-    def on_sigint(signum, frame):
+    def on_sigint(signum: int, frame: FrameType | None) -> None:
         if first_raises and not state["raised"]:
             state["raised"] = True
             raise KeyboardInterrupt
@@ -97,7 +102,7 @@ def prepare_out(out: str | Path) -> Path:
     return out
 
 
-def _replace(path: Path, write) -> None:
+def _replace(path: Path, write: Callable[[BinaryIO], object]) -> None:
     """Write ``path`` through a temporary file in its folder, then rename it into place."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
@@ -110,7 +115,11 @@ def _replace(path: Path, write) -> None:
         raise
 
 
-def write_run(out: str | Path, scenario: dict, result) -> Path:
+def _writer(data: bytes) -> Callable[[BinaryIO], object]:
+    return lambda f: f.write(data)
+
+
+def write_run(out: str | Path, scenario: dict, result: RunResult) -> Path:
     """Write a run folder; returns its path. Works for a run that stopped early.
 
     Raises:
@@ -120,7 +129,7 @@ def write_run(out: str | Path, scenario: dict, result) -> Path:
 
     out = prepare_out(out)
     sc = _drop_none(_clean(scenario))
-    arrays = dict(result.arrays)
+    arrays: dict[str, Any] = dict(result.arrays)
     for k, v in result.diagnostics.items():
         arrays[f"diag_{k}"] = v
     texts = {"scenario.toml": tomli_w.dumps(sc),
@@ -132,7 +141,7 @@ def write_run(out: str | Path, scenario: dict, result) -> Path:
         with held_sigint():
             _replace(out / "run.npz", lambda f: np.savez_compressed(f, **arrays))
             for name, text in texts.items():
-                _replace(out / name, lambda f, text=text: f.write(text.encode("utf-8")))
+                _replace(out / name, _writer(text.encode("utf-8")))
             if not trace:  # a folder written again must not keep an older run's traceback
                 with contextlib.suppress(FileNotFoundError):
                     os.unlink(out / "traceback.txt")
@@ -142,7 +151,7 @@ def write_run(out: str | Path, scenario: dict, result) -> Path:
     return out
 
 
-def _drop_none(d):
+def _drop_none(d: Any) -> Any:
     if isinstance(d, dict):
         return {k: _drop_none(v) for k, v in d.items() if v is not None}
     if isinstance(d, list):

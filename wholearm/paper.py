@@ -5,7 +5,7 @@ from __future__ import annotations
 import copy
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -78,7 +78,7 @@ def paper_runs() -> dict[str, dict]:
 
 def summary_table(results: dict[str, dict]) -> str:
     """Markdown table: runs x metrics, and which of the paper's claims each run meets."""
-    def mm(x):
+    def mm(x: float | None) -> str:
         return "-" if x is None else f"{1000 * x:.2f}"
 
     lines = [

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -14,11 +14,13 @@ from .io import RunFolderError, is_run_folder, prepare_out, read_run, run_folder
 if TYPE_CHECKING:
     from .robot import Robot
 
+#: Runs to draw: run name -> its arrays (as :func:`wholearm.io.read_run` gives them).
+Runs = dict[str, dict[str, np.ndarray]]
 #: A folder's own figures: ``(robot, runs, out) -> drew them``; see :func:`plot_run`.
-FolderFigures = Callable[["Robot", dict[str, dict[str, np.ndarray]], Path], bool]
+FolderFigures = Callable[["Robot", Runs, Path], bool]
 
 
-def _plt():
+def _plt() -> Any:
     try:
         import matplotlib
 
@@ -31,7 +33,7 @@ def _plt():
     return plt
 
 
-def _plane(ax, adjustable: str) -> None:
+def _plane(ax: Any, adjustable: str) -> None:
     """Axes of the workspace plane: x, y in metres, equal scale, light grid."""
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -39,14 +41,14 @@ def _plane(ax, adjustable: str) -> None:
     ax.grid(alpha=0.3)
 
 
-def _save(plt, fig, path: Path) -> Path:
+def _save(plt: Any, fig: Any, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
 
 
-def fig2_trajectories(runs: dict[str, dict], path: Path) -> Path:
+def fig2_trajectories(runs: Runs, path: Path) -> Path:
     """Fig. 2: master and slave Cartesian trajectories, one panel per run."""
     plt = _plt()
     fig, axes = plt.subplots(1, len(runs), figsize=(5.5 * len(runs), 4.2), squeeze=False)
@@ -60,7 +62,7 @@ def fig2_trajectories(runs: dict[str, dict], path: Path) -> Path:
     return _save(plt, fig, path)
 
 
-def fig3_errors(runs: dict[str, dict], path: Path) -> Path:
+def fig3_errors(runs: Runs, path: Path) -> Path:
     """Fig. 3: slave Cartesian errors e_c (7) over time."""
     plt = _plt()
     m = next(iter(runs.values()))["x_master"].shape[1]
@@ -87,7 +89,7 @@ def fig3_errors(runs: dict[str, dict], path: Path) -> Path:
     return _save(plt, fig, path)
 
 
-def fig4_configurations(robot, runs: dict[str, dict], path: Path, n_snap: int = 8) -> Path:
+def fig4_configurations(robot: Robot, runs: Runs, path: Path, n_snap: int = 8) -> Path:
     """Fig. 4: slave configurations with and without the obstacle, and the obstacle path."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 6))
@@ -146,7 +148,7 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None,
     d = Path(run_dir)
     many = not is_run_folder(d) and bool(run_folders(d))
     dirs = run_folders(d) if many else [d]
-    runs: dict[str, dict[str, np.ndarray]] = {}
+    runs: Runs = {}
     robot: Robot | None = None
     first: tuple[Path, object] = (d, None)
     for r in dirs:
@@ -168,7 +170,7 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None,
     return [out / n for n in names]
 
 
-def _check_arrays(run: Path, a: dict, robot) -> None:
+def _check_arrays(run: Path, a: dict[str, np.ndarray], robot: Robot) -> None:
     """Refuse arrays that do not belong to ``robot`` (before matplotlib or Pinocchio fail)."""
     npz = run / "run.npz"
     if a["q"].shape[1] != robot.n:

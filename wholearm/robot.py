@@ -12,9 +12,11 @@ import os
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from .exceptions import InvalidFrame, ModelError, ParameterError
 
@@ -70,17 +72,20 @@ class Kinematics:
 
     __slots__ = ("q", "v", "x", "xd", "J", "J6", "p", "_robot", "_ends", "_starts")
 
-    def __init__(self, q, v, x, xd, J, robot=None, J6=None, p=None):
+    def __init__(self, q: np.ndarray, v: np.ndarray, x: np.ndarray, xd: np.ndarray,
+                 J: np.ndarray, robot: Robot | None = None, J6: np.ndarray | None = None,
+                 p: np.ndarray | None = None):
         self.q, self.v, self.x, self.xd, self.J = q, v, x, xd, J
         self.J6, self.p = J6, p
         self._robot = robot
-        self._ends = None
-        self._starts = None
+        self._ends: np.ndarray | None = None
+        self._starts: np.ndarray | None = None
 
     @property
     def link_ends(self) -> np.ndarray:
         """End point of each link in the world ``(L, 3)`` [m]."""
         if self._ends is None:
+            assert self._robot is not None, "a Kinematics made by Robot.kinematics"
             d = self._robot.data
             self._ends = np.array([d.oMf[i].translation for i in self._robot.link_ids])
         return self._ends
@@ -89,6 +94,7 @@ class Kinematics:
     def link_starts(self) -> np.ndarray:
         """Start point (joint origin) of each link ``(L, 3)`` [m]."""
         if self._starts is None:
+            assert self._robot is not None, "a Kinematics made by Robot.kinematics"
             d = self._robot.data
             self._starts = np.array([d.oMi[j].translation for j in self._robot.link_joint])
         return self._starts
@@ -201,7 +207,7 @@ class Robot:
         return np.array(starts + [self.data.oMf[i].translation for i in self.link_ids])
 
 
-def _as_vector(value, n: int, what: str) -> np.ndarray:
+def _as_vector(value: ArrayLike, n: int, what: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
@@ -213,8 +219,8 @@ def _as_vector(value, n: int, what: str) -> np.ndarray:
 def load_robot(
     spec: str = "planar3r",
     *,
-    gravity=(0.0, -9.81, 0.0),
-    armature=0.0,
+    gravity: ArrayLike = (0.0, -9.81, 0.0),
+    armature: ArrayLike = 0.0,
     tip_frame: str | None = None,
     link_frames: tuple[str, ...] | list[str] | None = None,
     task_axes: tuple[int, ...] | list[int] | None = None,
@@ -237,6 +243,8 @@ def load_robot(
     if not isinstance(spec, str) or not spec:
         raise ModelError(f"robot model must be a string; choices: {', '.join(robot_choices())}")
     locked: tuple[str, ...] = ()
+    path: str | None
+    axes0: tuple[int, ...]
     if spec in PACKAGED:
         fname, tip0, links0, axes0 = PACKAGED[spec]
         path = str(urdf_dir() / fname)
@@ -313,7 +321,7 @@ def load_robot(
     )
 
 
-def _build_from_urdf(path: str, package_dirs: list[str]):
+def _build_from_urdf(path: str, package_dirs: list[str]) -> tuple[Any, Any, Any]:
     try:
         model = pin.buildModelFromUrdf(path)
         cmodel = pin.buildGeomFromUrdf(model, path, pin.COLLISION, package_dirs=package_dirs)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,6 +19,8 @@ import numpy as np
 from .exceptions import ParameterError, ScenarioError, WholearmError
 
 if TYPE_CHECKING:
+    from .avoidance import Avoidance
+    from .obstacle import Motion, Obstacle
     from .robot import Robot
     from .sim import Simulation
 
@@ -399,9 +401,9 @@ def build(s: dict) -> Simulation:
                                      joint_damping=c["joint_damping"])
     except ParameterError as exc:
         raise ScenarioError("controller.joint_damping", str(exc)) from None
-    cls = REGISTRY[c["avoidance"]]
+    make: Callable[..., Avoidance] = REGISTRY[c["avoidance"]]  # (n, **options)
     opts = c.get(c["avoidance"].replace("-", "_"), {})
-    avoidance = cls(robot.n, **opts)
+    avoidance = make(robot.n, **opts)
     q0 = np.asarray(r["q0"], float) if "q0" in r else None
     try:
         sim = Simulation(
@@ -451,12 +453,13 @@ def robot_from_config(table: Mapping[str, Any]) -> Robot:
         raise ScenarioError(key, msg) from None
 
 
-def build_obstacles(s: dict) -> list:
+def build_obstacles(s: dict) -> list[Obstacle]:
     """The :class:`~wholearm.obstacle.Obstacle` objects of a resolved scenario."""
     from .obstacle import CircularMotion, ConstantVelocity, Obstacle, WaypointMotion
 
     obstacles = []
     for o in s["obstacle"]:
+        mo: Motion
         if o["motion"] == "waypoints":
             mo = WaypointMotion(o["waypoints"])
         elif o["motion"] == "constant":

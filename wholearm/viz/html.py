@@ -32,7 +32,7 @@ def page(commands: Sequence[Any], *, title: str, start: float, speed: float,
     import umsgpack
 
     mc = require_meshcat()
-    js = (Path(mc.__file__).parent / "viewer" / "dist" / "main.min.js").read_text("utf-8")
+    js = (Path(str(mc.__file__)).parent / "viewer" / "dist" / "main.min.js").read_text("utf-8")
     cmds = [base64.b64encode(umsgpack.packb(c.lower())).decode("ascii") for c in commands]
     at_js = "null" if at is None else repr(float(at))
     return _PAGE.format(

@@ -15,10 +15,12 @@ what the run shows. The scene's commands go to a live MeshCat server (:meth:`Rep
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..exceptions import ParameterError, WholearmError
 from ..io import read_run, run_robot
@@ -44,6 +46,9 @@ from ._common import (
 )
 from .server import Server
 
+#: A colour, RGBA in [0, 1].
+RGBA = tuple[float, float, float, float]
+
 
 def _nearest(t: np.ndarray, times: np.ndarray) -> np.ndarray:
     """Index of the sample of ``t`` nearest to each of ``times``."""
@@ -55,10 +60,10 @@ def _nearest(t: np.ndarray, times: np.ndarray) -> np.ndarray:
 class _Recorder:
     """A MeshCat window that keeps the commands instead of sending them."""
 
-    def __init__(self):
-        self.commands: list = []
+    def __init__(self) -> None:
+        self.commands: list[Any] = []
 
-    def send(self, command) -> None:
+    def send(self, command: Any) -> None:
         self.commands.append(command)
 
 
@@ -104,19 +109,18 @@ class Replay:
         axes = tuple(self.robot.task_axes)
         self.planar = len(axes) == 2 and set(axes) == {0, 1}
         self.center, self.distance = self._fit()
-        self._scene: list | None = None
-        self._animation = None
+        self._built: tuple[list[Any], Any] | None = None  # (scene commands, animation)
         self._server: Server | None = None
 
     # -- set-up ---------------------------------------------------------------------------
     @staticmethod
-    def _positive(name: str, value) -> float:
+    def _positive(name: str, value: float) -> float:
         v = float(value)
         if not (math.isfinite(v) and v > 0):
             raise ParameterError(f"{name} must be a positive number, got {value!r}")
         return v
 
-    def _frames(self, start, end) -> tuple[np.ndarray, np.ndarray]:
+    def _frames(self, start: float | None, end: float | None) -> tuple[np.ndarray, np.ndarray]:
         t = np.asarray(self.arrays["t"], dtype=float)
         if t.ndim != 1 or len(t) < 2:
             raise WholearmError(f"{self.run_dir}: the run has fewer than two samples")
@@ -192,10 +196,10 @@ class Replay:
         w = self.distance * w / np.linalg.norm(w)
         return [float(w[0]), float(w[2]), float(-w[1])]
 
-    def _build(self):
+    def _build(self) -> tuple[list[Any], Any]:
         """Record the scene's commands and build its animation (once)."""
-        if self._scene is not None:
-            return
+        if self._built is not None:
+            return self._built
         mc = require_meshcat()
         g, tf = mc.geometry, mc.transformations
         rec = _Recorder()
@@ -221,15 +225,16 @@ class Replay:
             self._arm(vis, f"{ROOT}/ghost/arm", self.ghost_q, GHOST_RGBA, anim)
         self._obstacle_nodes(root, g, anim)
         xm = self._to3(self.arrays["x_master"][self.index])
-        marker = g.MeshPhongMaterial(color=hex_color(MASTER_RGBA), depthTest=False, transparent=True)
+        marker = g.MeshPhongMaterial(color=hex_color(MASTER_RGBA), depthTest=False,
+                                     transparent=True)
         root["master/target"].set_object(g.Sphere(0.005), marker)
         self._track(anim, root["master/target"], "position", "vector3", xm.tolist())
         self._trail(root["master/trail"], g, anim, "x_master", MASTER_RGBA)
         self._trail(root["tip/trail"], g, anim, "x_slave", TIP_TRAIL_RGBA)
-        self._scene = rec.commands
-        self._animation = anim
+        self._built = (rec.commands, anim)
+        return self._built
 
-    def _grid(self, node, g, spacing: float = 0.1) -> None:
+    def _grid(self, node: Any, g: Any, spacing: float = 0.1) -> None:
         """A light grid of ``spacing`` in the task plane (or the floor), behind the scene."""
         half = self.distance * math.tan(math.radians(FOV_DEG) / 2) * np.array(
             [FIT_ASPECT * 1.6, 1.6])
@@ -248,7 +253,7 @@ class Replay:
         node.set_object(g.LineSegments(g.PointsGeometry(P),
                                        g.LineBasicMaterial(color=hex_color(GRID_RGBA))))
 
-    def _arm(self, vis, prefix: str, Q: np.ndarray, rgba, anim) -> list[str]:
+    def _arm(self, vis: Any, prefix: str, Q: np.ndarray, rgba: RGBA, anim: Any) -> list[str]:
         """Load the visual geometry under ``prefix`` and animate it along ``Q``."""
         import pinocchio as pin
         from pinocchio.visualize import MeshcatVisualizer
@@ -289,11 +294,12 @@ class Replay:
             self._track(anim, node, "quaternion", "quaternion", placements[:, i, 3:].tolist())
         return names
 
-    def _obstacle_nodes(self, root, g, anim) -> None:
+    def _obstacle_nodes(self, root: Any, g: Any, anim: Any) -> None:
         true, meas, radius = self._obstacles()
         for j, r in enumerate(radius):
             node = root[f"obstacles/{j}/true"]
-            node.set_object(g.Sphere(float(r)), g.MeshPhongMaterial(color=hex_color(OBSTACLE_RGBA)))
+            node.set_object(g.Sphere(float(r)),
+                            g.MeshPhongMaterial(color=hex_color(OBSTACLE_RGBA)))
             self._track(anim, node, "position", "vector3", true[:, j, :].tolist())
             m = meas[:, j, :]
             ok = np.all(np.isfinite(m), axis=1)
@@ -311,7 +317,7 @@ class Replay:
             if not ok.all():
                 self._track(anim, mk, "visible", "boolean", [bool(v) for v in ok])
 
-    def _trail(self, node, g, anim, key: str, rgba) -> None:
+    def _trail(self, node: Any, g: Any, anim: Any, key: str, rgba: RGBA) -> None:
         """A trail of ``arrays[key]``, in pieces that appear as the run reaches them."""
         t, x = self.arrays["t"], self.arrays[key]
         i0, i1 = int(self.index[0]), int(self.index[-1])
@@ -337,7 +343,8 @@ class Replay:
                 self._track(anim, piece, "visible", "boolean", [False, True], frames=[0, k])
 
     @staticmethod
-    def _track(anim, node, prop: str, jstype: str, values: list, frames=None) -> None:
+    def _track(anim: Any, node: Any, prop: str, jstype: str, values: list,
+               frames: Sequence[int] | None = None) -> None:
         from meshcat.animation import AnimationClip, AnimationTrack
 
         clip = anim.clips.get(node.path)
@@ -346,15 +353,15 @@ class Replay:
         frames = list(range(len(values))) if frames is None else list(frames)
         clip.tracks[prop] = AnimationTrack(prop, jstype, frames=frames, values=values)
 
-    def commands(self, play: bool = True) -> list:
+    def commands(self, play: bool = True) -> list[Any]:
         """The MeshCat commands of the scene, then its animation."""
         from meshcat.commands import SetAnimation
 
-        self._build()
-        return [*self._scene, SetAnimation(self._animation, play=play, repetitions=1)]
+        scene, animation = self._build()
+        return [*scene, SetAnimation(animation, play=play, repetitions=1)]
 
     # -- output ---------------------------------------------------------------------------
-    def show(self, vis=None, play: bool = True):
+    def show(self, vis: Any = None, play: bool = True) -> Any:
         """Send the scene and its animation to a ``meshcat.Visualizer``; returns it.
 
         Without ``vis``, starts a MeshCat server on 127.0.0.1 (see :func:`serve`) that
@@ -387,7 +394,7 @@ class Replay:
         """The static page in an ``<iframe srcdoc>`` for a notebook (no server needed)."""
         return html.iframe(self.static_html(at=at), height)
 
-    def project(self, points, width: int, height: int) -> np.ndarray:
+    def project(self, points: ArrayLike, width: int, height: int) -> np.ndarray:
         """Pixel (column, row) of world points in a ``width`` x ``height`` view, as shown.
 
         For a planar arm only (the face-on view the page opens with, before any mouse move).
@@ -408,6 +415,6 @@ class Replay:
             self._server = None
 
 
-def load_replay(run_dir, **options) -> Replay:
+def load_replay(run_dir: str | Path, **options: Any) -> Replay:
     """:class:`Replay` of a run folder (same options)."""
     return Replay(run_dir, **options)
