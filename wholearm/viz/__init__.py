@@ -10,29 +10,12 @@ MeshCat is imported inside the functions only: ``import wholearm.viz`` never nee
 """
 
 from ..exceptions import ParameterError, WholearmError
-from ._common import (
-    ARM_RGBA,
-    BACKGROUND,
-    BASE_RGBA,
-    FIT_ASPECT,
-    FOV_DEG,
-    GHOST_DEPTH,
-    GHOST_RGBA,
-    GRID_RGBA,
-    MASTER_RGBA,
-    MAX_FRAMES,
-    MEASURED_RGBA,
-    OBSTACLE_RGBA,
-    ROOT,
-    TIP_TRAIL_RGBA,
-    TRAIL_PIECES,
-)
+from . import _common
+from ._common import *  # noqa: F403  (the colours and view constants)
 from .scene import Replay, load_replay
 from .server import Server, run_viewer, serve
 
 __all__ = [
-    "ARM_RGBA", "BACKGROUND", "BASE_RGBA", "FIT_ASPECT", "FOV_DEG", "GHOST_DEPTH",
-    "GHOST_RGBA", "GRID_RGBA", "MASTER_RGBA", "MAX_FRAMES", "MEASURED_RGBA", "OBSTACLE_RGBA",
-    "ROOT", "TIP_TRAIL_RGBA", "TRAIL_PIECES", "ParameterError", "Replay", "Server",
-    "WholearmError", "load_replay", "run_viewer", "serve",
+    *_common.__all__, "ParameterError", "Replay", "Server", "WholearmError", "load_replay",
+    "run_viewer", "serve",
 ]

@@ -7,6 +7,12 @@ from types import ModuleType
 
 from ..exceptions import WholearmError
 
+__all__ = [
+    "ARM_RGBA", "BACKGROUND", "BASE_RGBA", "FIT_ASPECT", "FOV_DEG", "GHOST_DEPTH",
+    "GHOST_RGBA", "GRID_RGBA", "MASTER_RGBA", "MAX_FRAMES", "MEASURED_RGBA", "OBSTACLE_RGBA",
+    "ROOT", "TIP_TRAIL_RGBA", "TRAIL_PIECES",
+]
+
 #: Colours (RGBA in [0, 1]). A screenshot test looks for ARM_RGBA and OBSTACLE_RGBA.
 ARM_RGBA = (0.10, 0.30, 0.90, 1.0)
 BASE_RGBA = (0.25, 0.25, 0.28, 1.0)
