@@ -81,6 +81,34 @@ def test_plot_of_a_folder_of_runs_draws_them_together(cli, paper_dir, tmp_path):
                               mpimg.imread(tmp_path / "one" / "fig3_errors.png"))
 
 
+def test_plot_run_takes_a_folders_own_figures(paper_dir, tmp_path):
+    """plots.plot_run knows no paper run: paper.plot passes paper.figures to it."""
+    from wholearm import paper
+    from wholearm.plots import plot_run
+
+    seen = {}
+
+    def declined(robot, runs, out):
+        seen.update(n=robot.n, runs=sorted(runs), out=out)
+        return False
+
+    paths = plot_run(paper_dir, tmp_path / "overlay", figures=declined)
+    assert seen == {"n": 3, "runs": ["no-obstacle", "obstacle-no-avoidance"],
+                    "out": tmp_path / "overlay"}
+    assert paths == [tmp_path / "overlay" / f for f in FIGURES]  # declined: the overlay
+    for f in FIGURES:
+        _assert_figure(tmp_path / "overlay" / f)
+    paper.plot(paper_dir, tmp_path / "paper")
+    for f in FIGURES:  # the same figures as reproduce-paper drew from the same runs
+        assert (tmp_path / "paper" / f).read_bytes() == (paper_dir / f).read_bytes(), f
+    # Fig. 2 of the paper leaves the run without avoidance out; the overlay draws both.
+    assert (tmp_path / "paper" / FIGURES[0]).read_bytes() != \
+        (tmp_path / "overlay" / FIGURES[0]).read_bytes()
+    assert not paper.figures(None, {}, tmp_path / "none")
+    assert not paper.figures(object(), {"my-run": {}}, tmp_path)  # no run of the paper
+    assert not (tmp_path / "none").exists()
+
+
 def _garbage_npz(d):
     (d / "run.npz").write_text("not an archive\n")
 

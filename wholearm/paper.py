@@ -182,8 +182,10 @@ def figures(robot: Robot | None, arrays: dict[str, dict[str, np.ndarray]], out: 
 
 
 def plot(run_dir: str | Path, out: str | Path | None = None) -> list[Path]:
-    """``wholearm plot``: :func:`wholearm.plots.plot_run`, with the paper's figures for a
-    folder written by :func:`reproduce`."""
+    """Fig. 2-4 as ``wholearm plot`` draws them: the paper's for a :func:`reproduce` folder.
+
+    :func:`wholearm.plots.plot_run` with :func:`figures` as its ``figures``.
+    """
     from .plots import plot_run
 
     return plot_run(run_dir, out, figures=figures)
