@@ -9,16 +9,25 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
 from . import _fast
+from .avoidance.gradient_flow import GradientFlow
+from .closed_loop import ClosedLoop
+from .controller import ControlInput, ControlOutput
+from .exceptions import WholearmError
 from .paper import paper_runs
 from .scenario import build, resolve
 
+if TYPE_CHECKING:
+    from .robot import Robot
 
-def _mean_us(fn, reps: int) -> float:
+
+def _mean_us(fn: Callable[[], object], reps: int) -> float:
     fn()  # warm up
     best = np.inf
     for _ in range(3):  # best of three blocks: robust to a busy machine
@@ -29,7 +38,8 @@ def _mean_us(fn, reps: int) -> float:
     return 1e6 * best
 
 
-def _side_by_side_us(fns: dict, rounds: int = 7) -> dict:
+def _side_by_side_us(fns: dict[str, tuple[Callable[[], object], int]],
+                     rounds: int = 7) -> dict[str, float]:
     """Mean cost [us] of each ``name: (function, reps)``, in interleaved blocks, best block.
 
     Interleaving puts every function through the same moments of a noisy machine, so that
@@ -47,8 +57,8 @@ def _side_by_side_us(fns: dict, rounds: int = 7) -> dict:
     return {k: 1e6 * v for k, v in best.items()}
 
 
-def jacobians_forward(loop, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray,
-                      xd_ref: np.ndarray, h: float = 1e-7):
+def jacobians_forward(loop: ClosedLoop, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray,
+                      xd_ref: np.ndarray, h: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
     """A and B by forward differences of ``loop.f``: n + k + 1 evaluations of f.
 
     The cheapest finite-difference Jacobian a user would write, the other reference of the
@@ -69,12 +79,38 @@ def jacobians_forward(loop, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray
     return A, B
 
 
-def run_bench(quick: bool = False) -> dict:
+def distance_model(robot: Robot, radii: np.ndarray) -> tuple[Any, Any, list[Any]]:
+    """The geometry of a whole-arm distance query, as the avoiding controller builds it.
+
+    The arm's collision model, one sphere per obstacle radius and one signed-distance pair
+    per link geometry and obstacle. Returns the ``pin.GeometryModel``, its
+    ``pin.GeometryData`` and the spheres' ``pin.GeometryObject`` (to place them).
+    """
+    import coal
+
+    gm = robot.collision_model.copy()
+    ids = [gm.addGeometryObject(pin.GeometryObject(f"obstacle_{k}", 0, pin.SE3.Identity(),
+                                                   coal.Sphere(float(r))))
+           for k, r in enumerate(radii)]
+    for oid in ids:
+        for link in robot.link_geometry_ids():
+            for gid in link:
+                gm.addCollisionPair(pin.CollisionPair(gid, oid))
+    gd = pin.GeometryData(gm)
+    for req in gd.distanceRequests:
+        req.enable_signed_distance = True
+    return gm, gd, [gm.geometryObjects[i] for i in ids]
+
+
+def run_bench(quick: bool = False) -> dict[str, float | bool]:
     """Measure and return the figures (see the README for each key)."""
     reps = 200 if quick else 2000
     raw = paper_runs()["obstacle-recommended"]
     sim = build(resolve(raw))
     robot, ctl, av = sim.robot, sim.controller, sim.avoidance
+    if not isinstance(av, GradientFlow):
+        raise WholearmError(f"the paper's recommended run avoids with {type(av).__name__}, "
+                            "not the gradient flow this benchmark measures")
     model = robot.model
     av.reset(sim)
     # A representative state: mid-run of a short PID simulation.
@@ -86,9 +122,8 @@ def run_bench(quick: bool = False) -> dict:
     x_ref, obs = r0.arrays["x_master"][k].copy(), r0.arrays["obstacle_true"][k].copy()
     radii = r0.arrays["obstacle_radius"]
     xd_ref = np.zeros(robot.m)
-    from .controller import ControlInput
 
-    def controller_step():
+    def controller_step() -> tuple[ControlOutput, ControlInput]:
         kin = robot.kinematics(q, v)
         u = ControlInput(0.0, kin, x_ref, xd_ref, q_int, obs, radii)
         return ctl.compute(u, av.command(u)), u
@@ -96,7 +131,7 @@ def run_bench(quick: bool = False) -> dict:
     out, u = controller_step()
     u.t = 10.0
 
-    def full_step():
+    def full_step() -> None:
         o, uu = controller_step()
         uu.t = 10.0
         av.advance(uu, o, sim.dt)
@@ -107,7 +142,7 @@ def run_bench(quick: bool = False) -> dict:
                                                "gradient_flow": {"preset": "gradient"}}}))
     old_av = old.avoidance
 
-    def old_step():
+    def old_step() -> None:
         kin = robot.kinematics(q, v)
         uu = ControlInput(10.0, kin, x_ref, xd_ref, q_int, obs, radii)
         o = old.controller.compute(uu, old_av.command(uu))
@@ -117,7 +152,7 @@ def run_bench(quick: bool = False) -> dict:
     # measured alone and spread over the steps of one period.
     scans = [t for t in getattr(av, "extra", []) if hasattr(t, "scanner")]
 
-    def scan():
+    def scan() -> None:
         scans[0].scanner.scan(q, x_ref, obs, radii)
 
     res = {}
@@ -128,8 +163,8 @@ def run_bench(quick: bool = False) -> dict:
     xi = np.concatenate([q, v, q_int])
     to = np.zeros(robot.n)
 
-    def numpy_path(fn):
-        def run():
+    def numpy_path(fn: Callable[[], object]) -> Callable[[], object]:
+        def run() -> object:
             enabled = _fast.enabled
             _fast.enabled = False
             try:
@@ -139,19 +174,18 @@ def run_bench(quick: bool = False) -> dict:
         return run
 
     # The floor: the bare Pinocchio and coal calls one avoiding controller step makes (the
-    # same calls, in the same order, with the same data accessors), and nothing else.
+    # same calls, in the same order, with the same data accessors), and nothing else. Its
+    # data and geometry are its own, built like the controller's.
     data, d2 = robot.data, loop.data
-    dgc = ctl._data
+    dgc = model.createData()  # the gravity feed-forward's
     tip = robot.tip_id
-    obst = av.obst
-    obst._ensure_geometry(radii)
-    gm, gd = obst.gmodel, obst.gdata
+    gm, gd, spheres = distance_model(robot, radii)
     npairs = len(gd.distanceResults)
     LWA = pin.LOCAL_WORLD_ALIGNED
 
-    mdata = getattr(av, "_mdata", None)
+    mdata = model.createData() if av.nsd > 0 else None
 
-    def floor():
+    def floor() -> None:
         pin.computeJointJacobians(model, data, q)  # kinematics
         pin.updateFramePlacements(model, data)
         pin.getFrameJacobian(model, data, tip, LWA)
@@ -161,9 +195,9 @@ def run_bench(quick: bool = False) -> dict:
         pin.getFrameKinematicHessian(model, data, tip, LWA)
         pin.computeGeneralizedGravityDerivatives(model, d2, q)
         pin.computeABADerivatives(model, d2, q, v, tau)
-        if mdata is not None and av.nsd > 0:
+        if mdata is not None:
             pin.crba(model, mdata, q)  # the null-space damping's mass matrix
-        for o in obst._obs_objects:  # whole-arm distances
+        for o in spheres:  # whole-arm distances
             o.placement.translation = obs[0]
         pin.updateGeometryPlacements(model, data, gm, gd)
         pin.computeDistances(gm, gd)
