@@ -162,8 +162,9 @@ def feasibility(arm: PlanarArm, t: np.ndarray, x_ref: np.ndarray, centers: np.nd
         dist = np.where(np.isfinite(V), np.max(np.abs(q[0] - q_start), axis=-1), np.inf)
         start_offset = float(dist.min())
         V[dist > start_offset + step] = -np.inf
-    for k in range(1, 0 if pinned is None else min(len(pinned), L)):
-        dist = np.where(np.isfinite(c[k]), np.max(np.abs(q[k] - pinned[k]), axis=-1), np.inf)
+    pin_q = np.zeros((0, 3)) if pinned is None else np.asarray(pinned, float)
+    for k in range(1, min(len(pin_q), L)):
+        dist = np.where(np.isfinite(c[k]), np.max(np.abs(q[k] - pin_q[k]), axis=-1), np.inf)
         c[k, dist > float(dist.min()) + step] = -np.inf
     elbow_ok = np.abs(arm.elbow(q)) <= step  # (L, 2, P): a branch change is possible here
     V, back, best = search_layers(q, c, V, step, W, elbow_ok, "bottleneck")
