@@ -343,8 +343,8 @@ class SelfMotionPlanner:
     clearance over that horizon, and among those the one with the least joint travel: a
     dynamic programme over layers ``layer_dt`` apart, each joint moving at most
     ``max_joint_speed`` (:func:`search_layers`, "lexicographic"). A posture's score at a
-    layer is its smallest clearance from every prediction up to that layer (it must keep
-    clear of the whole stretch the obstacle may cover, wherever it stops), less ``growth``
+    layer is its smallest clearance from the predictions between ``1 - spread`` times that
+    layer's time and that time (the obstacle may be slower than estimated), less ``growth``
     [m/s] times the prediction's age, or its joint margin times ``rad_to_m``, whichever is
     smaller, capped at ``cap`` and counted in whole ``quantum``: paths whose bottlenecks
     differ by less are told apart by their travel, ``per_rad`` per radian. The arm is sent
@@ -360,14 +360,21 @@ class SelfMotionPlanner:
         cap, quantum: [m].
         growth: [m/s].
         rad_to_m: [m/rad].
-        per_rad: [quantum/rad], below 1e3 / (largest travel).
+        per_rad: travel cost [1/rad] ("sum": 0.05; "lexicographic": quanta per rad, 1,
+            below 1e3 / the largest travel).
+        objective: "sum": a path is worth the sum over its layers of
+            ``-((cap - s) / cap)^2 - steep * max(0, floor - s) / floor``; "lexicographic":
+            its bottleneck, then its travel.
+        floor: [m], steep: [-] ("sum").
+        spread: [-] fraction by which an obstacle may be slower than its estimate.
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 180, q_limit=None, horizon: float = 1.5,
                  layer_dt: float = 0.1, lead: float = 0.5, max_joint_speed: float = 1.5,
                  cap: float = 0.08, quantum: float = 0.004, growth: float = 0.0,
                  rad_to_m: float = 0.25, per_rad: float | None = None,
-                 objective: str = "sum", floor: float = 0.015, steep: float = 10.0):
+                 objective: str = "sum", floor: float = 0.015, steep: float = 10.0,
+                 spread: float = 0.5):
         if objective not in ("sum", "lexicographic"):
             raise ParameterError(f"planner objective must be 'sum' or 'lexicographic', "
                                  f"got {objective!r}")
@@ -400,19 +407,26 @@ class SelfMotionPlanner:
         self.step = max_joint_speed * layer_dt
         self.W = min(int(math.ceil(3 * self.step / (2 * math.pi / self.P))), (self.P - 1) // 2)
         self.cap, self.quantum, self.growth = cap, quantum, growth
+        if not (math.isfinite(spread) and 0.0 <= spread <= 1.0):
+            raise ParameterError(f"planner spread must lie in [0, 1], got {spread!r}")
+        self.spread = float(spread)
+        self._spread = [(int(math.ceil(k * (1.0 - spread) - 1e-9)), k) for k in range(self.L)]
         self.rad_to_m, self.per_rad = rad_to_m, per_rad
         self.floor, self.steep = floor, steep
 
     def scores(self, q: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
         """Scores ``(L, 2, P)`` [m] of the postures ``(2, P, 3)`` at each layer against
         obstacle centres ``(L, K, 3)`` predicted at the layers (not capped): the clearance
-        at layer k is the smallest from every prediction up to k, so a posture must keep
-        clear of the whole stretch the obstacle may cover by then, wherever it stops."""
+        at layer k is the smallest from the predictions of layers ``(1 - spread) k`` to k,
+        as the obstacle may be slower than its estimate by that fraction (``spread = 1``:
+        a posture must keep clear of the whole stretch the obstacle may cover by then,
+        wherever it stops)."""
         s = np.minimum(q - self.lower, self.upper - q).min(axis=-1) * self.rad_to_m  # (2, P)
         s = np.broadcast_to(s, (self.L,) + s.shape)
         if len(radii):
             c = self.arm.clearance(q.reshape(1, -1, 3), centers[:, None], radii)  # (L, 2P, K, 3)
-            c = np.minimum.accumulate(c.min(axis=(-1, -2)), axis=0).reshape(s.shape)
+            c = c.min(axis=(-1, -2))
+            c = np.array([c[j:k + 1].min(axis=0) for j, k in self._spread]).reshape(s.shape)
             c = c - (self.growth * self.times)[:, None, None]
             s = np.minimum(s, c)
         return s
@@ -442,7 +456,9 @@ class SelfMotionPlanner:
             V0 = node[0] * BIG
         start, dist = start_values(np.asarray(q, float), Q[0], ok[0], self.step)
         V0 = np.where(start, V0 - self.per_rad * dist, -np.inf)
-        elbow_ok = np.broadcast_to(np.abs(self.arm.elbow(Q1[0])) <= self.step, s.shape)
+        # No path changes elbow branch: it would pass the stretched (or folded) elbow, a
+        # singularity of the first two links, at speed.
+        elbow_ok = np.zeros(s.shape, bool)
         V, back, best = search_layers(Q, node, V0, self.step, self.W, elbow_ok,
                                       self.objective, self.per_rad)
         finite = np.nonzero(np.isfinite(best))[0]

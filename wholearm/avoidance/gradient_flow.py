@@ -88,6 +88,7 @@ COMMON = {
     "plan_horizon_s": 1.5,    # [s] the planner's horizon
     "plan_lead_s": 0.5,       # [s] the arm is pulled toward the plan's posture this far ahead
     "plan_joint_speed": 1.5,  # [rad/s] joint speed bound of the planned paths
+    "plan_spread": 0.5,       # [-] the planned obstacle may be this much slower than estimated
     "plan_objective": "sum",  # "sum" of capped-clearance penalties, or "lexicographic":
                               # the path's smallest clearance first, then its travel
     "plan_drive": "damping",  # "damping": the null-space damping tracks the plan's
@@ -100,7 +101,8 @@ PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED}
 _NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgetting",
             "tau_o_max", "tau_o_leak", "start_s", "null_space_damping", "relative_leak",
             "lm_mu", "lm_step_max", "self_motion", "self_motion_period", "lookahead_s",
-            "plan_horizon_s", "plan_lead_s", "plan_joint_speed", "self_motion_sweep_s")
+            "plan_horizon_s", "plan_lead_s", "plan_joint_speed", "self_motion_sweep_s",
+            "plan_spread")
 #: Options given as a scalar or one value per joint, or one value per link frame; the
 #: scenario checks their lengths against the robot before the run. The others are scalars.
 PER_JOINT = ("gamma", "mu", "q_star", "tau_o_max", "tau_o_leak")
@@ -217,7 +219,8 @@ class GradientFlow(Avoidance):
                 planner = {"horizon": float(o["plan_horizon_s"]),
                            "lead": float(o["plan_lead_s"]),
                            "max_joint_speed": float(o["plan_joint_speed"]),
-                           "objective": o["plan_objective"]}
+                           "objective": o["plan_objective"],
+                           "spread": float(o["plan_spread"])}
                 self.extra.append(SelfMotionTerm(robot, float(o["self_motion"]),
                                                  float(o["self_motion_period"]), q_limit=lim,
                                                  mode=o["self_motion_mode"], planner=planner,
