@@ -41,7 +41,7 @@ def scenarios() -> dict[str, dict]:
 
 def run_one(item):
     scen, method, raw = item
-    return scen, method, build(resolve(raw)).run(progress=False).metrics
+    return scen, method, build(resolve(raw)).run().metrics
 
 
 def main() -> int:

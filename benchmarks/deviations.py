@@ -84,7 +84,7 @@ def variants() -> list[tuple[str, str, dict]]:
 
 def run_one(item):
     group, label, raw = item
-    res = build(resolve(raw)).run(progress=False)
+    res = build(resolve(raw)).run()
     return group, label, res.metrics
 
 

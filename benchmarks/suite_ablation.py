@@ -42,7 +42,7 @@ def _one(job) -> bool:
     path, method, ov = job
     raw = apply_overrides(tomllib.loads(Path(path).read_text()), method, ov)
     try:
-        metrics = build(resolve(raw)).run(progress=False).metrics
+        metrics = build(resolve(raw)).run().metrics
     except Exception:  # a variant that cannot run counts as a failure
         return False
     return verdict(metrics)[0]

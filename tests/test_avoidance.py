@@ -29,7 +29,7 @@ def with_avoidance(raw: dict, **options) -> dict:
 
 def run(raw: dict):
     sim = build(resolve(raw))
-    return sim, sim.run(progress=False)
+    return sim, sim.run()
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ from wholearm.controller import PIDGains
 
 
 def test_forward_differences_take_n_plus_k_plus_1_evaluations_and_match(planar, rng):
-    loop = ClosedLoop(planar, PIDGains.make(1000, 60, 50, 2), planar.effort_limit * 50, True)
+    loop = ClosedLoop.from_gains(planar, PIDGains.make(1000, 60, 50, 2), planar.effort_limit * 50, True)
     calls = {"n": 0}
     f = loop.f
 

@@ -378,7 +378,7 @@ def _fails(where: str, t_fail: float):
     orig = getattr(GradientFlow, where)
 
     def failing(self, *args):
-        t = args[0].t if where == "advance" else 0.0  # advance(u, out, dt); reset(sim)
+        t = args[0].t if where == "advance" else 0.0  # advance(u, out, dt); reset(...)
         if t >= t_fail:
             raise RuntimeError("planted failure\nover two lines")
         return orig(self, *args)

@@ -58,7 +58,7 @@ def assert_blocks_match(A, B, A_ref, B_ref, n: int, tol: float = 1e-6) -> None:
 @pytest.mark.parametrize("gravity_compensation", [False, True])
 def test_analytic_jacobians_match_finite_differences(spec, gravity_compensation, rng):
     robot = load_robot(spec, armature=1e-3)
-    loop = ClosedLoop(robot, PIDGains.make([1000.0, 800.0, 900.0][: robot.m], 60.0, 50.0,
+    loop = ClosedLoop.from_gains(robot, PIDGains.make([1000.0, 800.0, 900.0][: robot.m], 60.0, 50.0,
                                            robot.m), robot.effort_limit * 50,
                       gravity_compensation)
     for _ in range(5):
@@ -73,7 +73,7 @@ def test_the_block_check_catches_a_one_percent_error_in_any_block(planar, panda,
     """Plant a 1 % error (of the block's own scale) in one entry of each block in turn."""
     for robot in (planar, panda):
         n = robot.n
-        loop = ClosedLoop(robot, PIDGains.make(1000, 60, 50, robot.m), robot.effort_limit * 50,
+        loop = ClosedLoop.from_gains(robot, PIDGains.make(1000, 60, 50, robot.m), robot.effort_limit * 50,
                           True)
         xi, xr, xdr, to = random_state(robot, rng)
         lj = loop.jacobians_at(xi, to, xr, xdr)
@@ -106,7 +106,7 @@ def test_saturated_joints_pass_no_derivative(spec, limit_scale, rng):
     """Saturated states against finite differences, on the planar arm and on the Panda."""
     robot = load_robot(spec, armature=1e-3)
     n, m = robot.n, robot.m
-    loop = ClosedLoop(robot, PIDGains.make(1000, 60, 50, m), robot.effort_limit * limit_scale,
+    loop = ClosedLoop.from_gains(robot, PIDGains.make(1000, 60, 50, m), robot.effort_limit * limit_scale,
                       True)
     seen = 0
     for _ in range(40):
@@ -129,7 +129,7 @@ def test_saturated_joints_pass_no_derivative(spec, limit_scale, rng):
 
 
 def test_jacobian_shapes_follow_the_task_dimension(panda):
-    loop = ClosedLoop(panda, PIDGains.make(1000, 60, 50, 3), panda.effort_limit)
+    loop = ClosedLoop.from_gains(panda, PIDGains.make(1000, 60, 50, 3), panda.effort_limit)
     assert loop.k == 2 * 7 + 3
     xi = np.zeros(loop.k)
     lj = loop.jacobians_at(xi, np.zeros(7), panda.tip_position(np.zeros(7)), np.zeros(3))
@@ -137,7 +137,7 @@ def test_jacobian_shapes_follow_the_task_dimension(panda):
 
 
 def test_joint_damping_enters_a(planar, rng):
-    loop = ClosedLoop(planar, PIDGains.make(1000, 60, 50, 2), planar.effort_limit * 50, True,
+    loop = ClosedLoop.from_gains(planar, PIDGains.make(1000, 60, 50, 2), planar.effort_limit * 50, True,
                       joint_damping=[0.3, 0.2, 0.1])
     for _ in range(3):
         xi, xr, xdr, to = random_state(planar, rng)

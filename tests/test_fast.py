@@ -32,7 +32,7 @@ def test_loop_jacobians_agree(spec, numpy_path, rng):
     robot = load_robot(spec, armature=1e-3)
     # Small limits on the Panda too, so that some states saturate.
     limit = robot.effort_limit * (1.0 if robot.n == 3 else 0.02)
-    loop = ClosedLoop(robot, PIDGains.make(1000, 60, 50, robot.m), limit, True)
+    loop = ClosedLoop.from_gains(robot, PIDGains.make(1000, 60, 50, robot.m), limit, True)
     seen_sat = 0
     for _ in range(20):
         n, m = robot.n, robot.m
@@ -78,14 +78,14 @@ def test_flow_steps_agree(distance, numpy_path):
     raw["duration"] = 14.0  # through the avoidance manoeuvre
     raw["controller"]["gradient_flow"] = {"distance": distance}
     sim = build(resolve(raw))
-    res = sim.run(progress=False)
+    res = sim.run()
     a = res.arrays
     assert np.max(np.abs(a["tau_o"])) > 0.05
     from wholearm.controller import ControlInput
 
     flows = [build(resolve(raw)), build(resolve(raw))]
     for f in flows:
-        f.avoidance.reset(f)
+        f.controller.reset()
     rng = np.random.default_rng(0)
     for k in range(600, len(a["t"]) - 1, 350):
         S = rng.normal(size=(8, 3))
@@ -98,7 +98,7 @@ def test_flow_steps_agree(distance, numpy_path):
             kin = f.robot.kinematics(a["q"][k].copy(), a["v"][k].copy())
             u = ControlInput(a["t"][k], kin, a["x_master"][k], np.zeros(2), a["q_int"][k],
                              a["obstacle_measured"][k], a["obstacle_radius"])
-            out = f.controller.compute(u, av.command(u))
+            out = f.controller.slave.compute(u, av.command(u))
             if use_fast:
                 av.advance(u, out, 0.002)
             else:

@@ -102,7 +102,7 @@ def test_lm_step_numpy_and_compiled_agree(flow):
     for enabled in (True, False):
         _fast.enabled = enabled
         try:
-            runs[enabled] = build(resolve(NEAR)).run(progress=False).arrays
+            runs[enabled] = build(resolve(NEAR)).run().arrays
         finally:
             _fast.enabled = _fast.AVAILABLE
     for k in ("q", "v", "tau_o"):

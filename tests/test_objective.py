@@ -112,16 +112,13 @@ def test_barrier(planar, rng):
 
 
 def test_paper_gradient_is_decoupled_full_is_not(planar):
-    from types import SimpleNamespace
-
     S = np.random.default_rng(3).normal(size=(8, 3))
     q = np.array([0.3, 0.8, 0.6])
     ctx = context(planar, q, planar.tip_position(q), np.array([[-0.05, -0.2, 0.0]]), [0.02])
     flows = {}
     for mode in ("paper", "full"):
         gf = GradientFlow(3, preset="paper", gradient=mode)
-        sim = SimpleNamespace(robot=planar, controller=_controller(planar))
-        gf.reset(sim)
+        gf.reset(planar, _controller(planar), 0.002)
         flows[mode], _ = gf.gradient(ctx, S)
     tv = gf.track.evaluate(ctx)
     ov = gf.obst.evaluate(ctx)
@@ -149,8 +146,6 @@ def test_theorem_1_objective_non_increasing_with_frozen_state(planar):
     tau_o0) (what (14) linearizes). With I evaluated at the predicted state and a small
     step, I must decrease monotonically (dI/dt = -grad gamma grad^T <= 0).
     """
-    from types import SimpleNamespace
-
     from wholearm.closed_loop import ClosedLoop
     from wholearm.sensitivity import SensitivitySystem
 
@@ -158,8 +153,8 @@ def test_theorem_1_objective_non_increasing_with_frozen_state(planar):
     xr = planar.tip_position(q0) + np.array([0.002, -0.001])
     obs = np.array([[-0.11, -0.2, 0.0]])
     gf = GradientFlow(3, preset="recommended")
-    gf.reset(SimpleNamespace(robot=planar, controller=_controller(planar)))
-    loop = ClosedLoop(planar, _controller(planar).pid.gains, planar.effort_limit, True)
+    gf.reset(planar, _controller(planar), 0.002)
+    loop = ClosedLoop(planar, _controller(planar))
     xi0 = np.concatenate([q0, np.zeros(5)])
     lj = loop.jacobians_at(xi0, np.zeros(3), xr, np.zeros(2))
     sens = SensitivitySystem(8, 3, forgetting=2.0)

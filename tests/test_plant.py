@@ -48,7 +48,7 @@ def test_plant_step_is_converged():
     traj = {}
     for sub in (4, 8):
         raw = {"duration": 10.0, "simulation": {"plant_substeps": sub}}
-        res = build(resolve(raw)).run(progress=False)
+        res = build(resolve(raw)).run()
         traj[sub] = res.arrays
     dx = np.max(np.abs(traj[4]["x_slave"] - traj[8]["x_slave"]))
     dq = np.max(np.abs(traj[4]["q"] - traj[8]["q"]))

@@ -212,7 +212,7 @@ def test_every_accepted_option_runs_on_both_paths(options):
     for fast in ([True, False] if _fast.AVAILABLE else [False]):
         _fast.enabled = fast
         try:
-            runs[fast] = build(sc).run(progress=False)
+            runs[fast] = build(sc).run()
         finally:
             _fast.enabled = _fast.AVAILABLE
     for res in runs.values():
@@ -235,7 +235,7 @@ def test_every_accepted_option_runs_on_both_paths(options):
             kin = f.robot.kinematics(a["q"][k].copy(), a["v"][k].copy())
             u = ControlInput(a["t"][k], kin, a["x_master"][k], np.zeros(2), a["q_int"][k],
                              a["obstacle_measured"][k], a["obstacle_radius"])
-            out = f.controller.compute(u, av.command(u))
+            out = f.controller.slave.compute(u, av.command(u))
             _fast.enabled = fast
             try:
                 av.advance(u, out, 0.002)

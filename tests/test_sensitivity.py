@@ -13,7 +13,7 @@ from wholearm.sensitivity import SensitivitySystem
 
 def loop_at_rest(planar):
     """The closed loop's Jacobians at rest on the reference."""
-    loop = ClosedLoop(planar, PIDGains.make(1000, 60, 50, 2), planar.effort_limit, True)
+    loop = ClosedLoop.from_gains(planar, PIDGains.make(1000, 60, 50, 2), planar.effort_limit, True)
     q = np.array([0.3, 0.8, 0.7])
     xi = np.concatenate([q, np.zeros(3), np.zeros(2)])
     lj = loop.jacobians_at(xi, np.zeros(3), planar.tip_position(q), np.zeros(2))
@@ -85,7 +85,7 @@ def test_explicit_euler_with_the_default_armature_runs_the_paper_scenario():
     sim = build(resolve(raw))
     assert sim.avoidance.sens.method == "explicit-euler"
     assert np.all(sim.robot.model.armature == 1e-3)
-    res = sim.run(progress=False)
+    res = sim.run()
     m = res.metrics
     assert m["completed"] and m["finite"] and not m["collided"]
     assert min(m["min_clearance_per_link_m"]) >= 0.010
@@ -120,7 +120,7 @@ def test_s_stays_bounded_in_a_full_run():
 
     raw = paper_runs()["obstacle-recommended"]
     raw["duration"] = 20.0
-    res = build(resolve(raw)).run(progress=False)
+    res = build(resolve(raw)).run()
     S = res.diagnostics["S_norm"]
     assert np.all(np.isfinite(S))
     # Bounded over the run (it follows the configuration, it does not accumulate).

@@ -17,7 +17,7 @@ def pid_runs():
     out = {}
     for name in ("no-obstacle", "obstacle-no-avoidance"):
         sc = resolve(runs[name])
-        out[name] = build(sc).run(progress=False)
+        out[name] = build(sc).run()
     return out
 
 
@@ -65,7 +65,7 @@ def test_interrupted_run_keeps_what_it_computed(monkeypatch):
         return orig(*args)
 
     monkeypatch.setattr(sim.plant, "step", step)
-    res = sim.run(progress=False)
+    res = sim.run()
     assert not res.completed and res.error == "interrupted"
     assert len(res.arrays["t"]) == 600 and res.metrics["control_steps"] == 600
     assert np.all(np.isfinite(res.arrays["q"]))
@@ -109,7 +109,7 @@ def test_non_finite_measurement_stops_the_run_and_keeps_the_data(monkeypatch):
     monkeypatch.setattr(simmod.CameraStream, "step", step)
     sim = build(resolve({"duration": 3.0, "controller": {"avoidance": "gradient-flow"},
                          "obstacle": [{"radius": 0.02, "waypoints": [[0.0, -0.2, -0.24]]}]}))
-    res = sim.run(progress=False)
+    res = sim.run()
     assert not res.completed and "not finite" in res.error
     assert len(res.arrays["t"]) == 500  # the steps before t = 1 s
     assert np.all(np.isfinite(res.arrays["q"]))
@@ -131,10 +131,10 @@ def test_gradient_flow_refuses_a_non_finite_measurement(planar):
     sim = build(resolve({"duration": 3.0, "controller": {"avoidance": "gradient-flow"},
                          "obstacle": [{"radius": 0.02, "waypoints": [[0.0, -0.2, -0.24]]}]}))
     av = sim.avoidance
-    av.reset(sim)
+    sim.controller.reset()
     kin = sim.robot.kinematics(np.zeros(3), np.zeros(3))
     u = ControlInput(0.5, kin, np.array([0.0, -0.452]), np.zeros(2), np.zeros(2),
                      np.array([[np.inf, 0.0, 0.0]]), np.array([0.02]))
-    out = sim.controller.compute(u, av.command(u))
+    out = sim.controller.slave.compute(u, av.command(u))
     with pytest.raises(MeasurementError, match="not finite"):
         av.advance(u, out, 0.002)

@@ -95,8 +95,7 @@ def test_on_step_sees_every_step_with_the_recorded_state(flow_run):
     assert np.array_equal(s.obstacles, a["obstacle_measured"][k])
     assert np.array_equal(s.x_ref, a["x_master"][k])
     seen = []
-    build(resolve(scenario(avoidance="none"))).run(progress=False,
-                                                    on_step=lambda k, s: seen.append(k))
+    build(resolve(scenario(avoidance="none"))).run(on_step=lambda k, s: seen.append(k))
     assert seen == list(range(1501))
 
 
@@ -144,9 +143,7 @@ def test_pid_loop_is_stable_and_close_to_exp_TA():
     lin = loop.linearize(s)
     res = st.local_stability(lin, loop.dt)
     assert not res.saturated and not res.held and res.rho < 1.0
-    c = sim.controller
-    cl = ClosedLoop(sim.robot, c.pid.gains, c.limit, c.gravity_compensation,
-                    c.pid.anti_windup, c.joint_damping)
+    cl = ClosedLoop(sim.robot, sim.controller.slave)
     A = cl.jacobians_at(np.concatenate([s.q, s.v, s.q_int]), np.zeros(3), s.x_ref,
                         s.xd_ref).A
     expected = np.exp(loop.dt * np.linalg.eigvals(A))

@@ -74,12 +74,12 @@ def run_bench(quick: bool = False) -> dict:
     reps = 200 if quick else 2000
     raw = paper_runs()["obstacle-recommended"]
     sim = build(resolve(raw))
-    robot, ctl, av = sim.robot, sim.controller, sim.avoidance
+    robot, ctl, av = sim.robot, sim.controller.slave, sim.avoidance
     model = robot.model
-    av.reset(sim)
+    sim.controller.reset()
     # A representative state: mid-run of a short PID simulation.
     pre = build(resolve({**raw, "duration": 12.0}))
-    r0 = pre.run(progress=False)
+    r0 = pre.run()
     k = len(r0.arrays["t"]) - 1
     q, v = r0.arrays["q"][k].copy(), r0.arrays["v"][k].copy()
     q_int = r0.arrays["q_int"][k].copy()
@@ -110,7 +110,7 @@ def run_bench(quick: bool = False) -> dict:
     def old_step():
         kin = robot.kinematics(q, v)
         uu = ControlInput(10.0, kin, x_ref, xd_ref, q_int, obs, radii)
-        o = old.controller.compute(uu, old_av.command(uu))
+        o = old.controller.slave.compute(uu, old_av.command(uu))
         old_av.advance(uu, o, sim.dt)
 
     # The self-motion scan runs once every self_motion_period, not every step: its cost is
@@ -218,7 +218,7 @@ def run_bench(quick: bool = False) -> dict:
                       ("realtime_factor_pid_only", "obstacle-no-avoidance")):
         s = build(resolve({**paper_runs()[name], "duration": dur}))
         t0 = time.perf_counter()
-        s.run(progress=False)
+        s.run()
         res[key] = dur / (time.perf_counter() - t0)
     res["realtime_run_s"] = dur
 
@@ -228,7 +228,7 @@ def run_bench(quick: bool = False) -> dict:
     for sub in (4, 8):
         s = build(resolve({**paper_runs()["obstacle-no-avoidance"], "duration": 10.0,
                            "simulation": {"plant_substeps": sub}}))
-        traj.append(s.run(progress=False).arrays)
+        traj.append(s.run().arrays)
     res["plant_halving_tip_diff_m"] = float(np.max(np.abs(traj[0]["x_slave"]
                                                          - traj[1]["x_slave"])))
     res["plant_halving_joint_diff_rad"] = float(np.max(np.abs(traj[0]["q"] - traj[1]["q"])))

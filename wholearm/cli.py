@@ -14,6 +14,44 @@ from .exceptions import ScenarioError, WholearmError
 from .io import to_json
 
 
+class _Progress:
+    """Progress bars of simulation runs (``tqdm``) through the loop's step callback.
+
+    ``bars(label, steps)`` returns the ``on_step`` callback of one run, or None when the
+    bar is off; ``enabled=None`` shows it on a terminal only.
+    """
+
+    def __init__(self, enabled: bool | None):
+        self.enabled = sys.stderr.isatty() if enabled is None else bool(enabled)
+        self.bar = None
+
+    def __call__(self, label: str, steps: int):
+        self.close()
+        if not self.enabled:
+            return None
+        from tqdm import tqdm
+
+        self.bar = bar = tqdm(total=steps, desc=label, unit="step", file=sys.stderr,
+                              mininterval=0.25, dynamic_ncols=True)
+
+        def on_step(k: int, _snapshot) -> None:
+            bar.update(k + 1 - bar.n)
+
+        return on_step
+
+    def close(self) -> None:
+        """End the current bar's line."""
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    def __enter__(self) -> _Progress:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 def _simulate(args) -> int:
     from .io import held_sigint, prepare_out, write_run
     from .scenario import build, load, resolve
@@ -24,7 +62,8 @@ def _simulate(args) -> int:
     sim = build(sc)
     prepare_out(args.out)  # refuse a bad --out before the run, not after it
     with held_sigint(first_raises=True):  # Ctrl-C stops the loop; a second one waits
-        res = sim.run(progress=args.progress, label=sc["name"])
+        with _Progress(args.progress) as bars:
+            res = sim.run(on_step=bars(sc["name"], sim.steps))
         write_run(args.out, sc, res)
     _print_metrics(res.metrics, args.out)
     if not res.completed:
@@ -72,9 +111,8 @@ def _reproduce(args) -> int:
         if args.duration is not None and (not args.only or name in args.only):
             resolve({**raw, "duration": args.duration})
     prepare_out(args.out)
-    with held_sigint(first_raises=True):
-        results = reproduce(args.out, progress=args.progress, only=args.only,
-                            duration=args.duration)
+    with held_sigint(first_raises=True), _Progress(args.progress) as bars:
+        results = reproduce(args.out, progress=bars, only=args.only, duration=args.duration)
     print((Path(args.out) / "summary.md").read_text(encoding="utf-8"))
     codes = [_stopped_early(m.get("error"), m, args.duration or runs[name].get("duration"),
                             Path(args.out) / name)

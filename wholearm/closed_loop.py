@@ -44,21 +44,28 @@ class LoopJacobians:
 
 
 class ClosedLoop:
-    """f(xi, tau_o) of (13) for a robot under the controller (5), and its Jacobians."""
+    """f(xi, tau_o) of (13) for a robot under the controller (5), and its Jacobians.
 
-    def __init__(self, robot: Robot, gains: PIDGains, effort_limit: np.ndarray,
-                 gravity_compensation: bool = False, anti_windup: bool = True,
-                 joint_damping=0.0):
+    Args:
+        robot: the slave's model.
+        controller: the slave controller (5)-(8) whose loop this is; its gains, effort
+            limits, gravity feed-forward, joint damping and anti-windup define f, and
+            :meth:`f` evaluates the torque with it.
+    """
+
+    def __init__(self, robot: Robot, controller: SlaveController):
         self.robot = robot
         self.model = robot.model
         self.data = robot.model.createData()
+        self.controller = controller
+        gains = controller.pid.gains
         self.gains = gains
-        self.limit = np.asarray(effort_limit, float)
-        self.gc = bool(gravity_compensation)
-        self.anti_windup = bool(anti_windup)
+        self.limit = controller.limit
+        self.gc = controller.gravity_compensation
+        self.anti_windup = bool(controller.pid.anti_windup)
         self.friction = robot.damping
         n, m = robot.n, robot.m
-        self.jd = np.broadcast_to(np.asarray(joint_damping, float), (n,)).copy()
+        self.jd = controller.joint_damping
         self.n, self.m, self.k = n, m, 2 * n + m
         self.Kp, self.Kd, self.Ki = gains.kp, gains.kd, gains.ki
         self.rows = robot._rows
@@ -68,13 +75,18 @@ class ClosedLoop:
         self._F_diag = np.diag(self.friction)
         self._zero_nn = np.zeros((n, n))
         self._D_diag = np.diag(self.jd)
-        # The controller (5) itself, for f and the command at a given state.
-        self.controller = SlaveController(CartesianPID(gains, self.anti_windup), self.limit,
-                                          self.gc, robot, self.jd)
         self._no_obstacles, self._no_radii = np.zeros((0, 3)), np.zeros(0)
         self._A = np.zeros((self.k, self.k))
         self._A[:n, n : 2 * n] = np.eye(n)
         self._B = np.zeros((self.k, n))
+
+    @classmethod
+    def from_gains(cls, robot: Robot, gains: PIDGains, effort_limit: np.ndarray,
+                   gravity_compensation: bool = False, anti_windup: bool = True,
+                   joint_damping=0.0) -> ClosedLoop:
+        """The loop of the controller (5) with these gains and options."""
+        return cls(robot, SlaveController(CartesianPID(gains, anti_windup), effort_limit,
+                                          gravity_compensation, robot, joint_damping))
 
     def split(self, xi: np.ndarray):
         """(q, v, q_I) from xi."""

@@ -133,8 +133,12 @@ class SlaveController:
         sat = tau != cmd
         return ControlOutput(tau, cmd, tau_pid, F, e, ed, sat)
 
+    def integrating(self, out: ControlOutput) -> bool:
+        """Whether q_I integrates e over the period: not while saturated (anti-windup)."""
+        return not (self.pid.anti_windup and bool(out.saturated.any()))
+
     def integral_rate(self, out: ControlOutput) -> np.ndarray:
         """q_I' : the error e, or zero while saturated (anti-windup)."""
-        if self.pid.anti_windup and np.any(out.saturated):
+        if not self.integrating(out):
             return np.zeros_like(out.e)
         return out.e

@@ -90,9 +90,11 @@ def summary_table(results: dict[str, dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def reproduce(out: str | Path, progress: bool | None = None, only: list[str] | None = None,
+def reproduce(out: str | Path, progress=None, only: list[str] | None = None,
               duration: float | None = None) -> dict[str, dict]:
     """Run the reproduction into ``out``; returns name -> metrics.
+
+    ``progress(label, steps)``, if given, returns the ``on_step`` callback of each run.
 
     A run interrupted with Ctrl-C or failing half way keeps its folder; the summary and the
     figures are still written for the runs done.
@@ -122,7 +124,7 @@ def reproduce(out: str | Path, progress: bool | None = None, only: list[str] | N
         except KeyboardInterrupt:
             break
         robot = sim.robot
-        res = sim.run(progress=progress, label=f"{name:>26s}")
+        res = sim.run(on_step=progress(f"{name:>26s}", sim.steps) if progress else None)
         write_run(out / name, sc, res)
         results[name] = res.metrics
         arrays[name] = res.arrays

@@ -344,12 +344,11 @@ def _obstacle(key: str, o) -> dict:
 
 def build(s: dict):
     """Assemble a :class:`~wholearm.sim.Simulation` from a resolved scenario."""
-    from .avoidance import REGISTRY
     from .camera import Camera, CameraConfig
-    from .controller import CartesianPID, PIDGains, SlaveController
     from .mapping import WorkspaceMap
     from .master import ParallelMaster3
     from .robot import load_robot
+    from .runtime import Controller, ControllerConfig
     from .sim import Simulation
     from .task import waypoint_path, writing_path
 
@@ -395,35 +394,35 @@ def build(s: dict):
     obstacles = build_obstacles(s)
     cam = Camera(CameraConfig(**s["camera"], seed=s["seed"]))
     c = s["controller"]
+    sub = c["avoidance"].replace("-", "_")
+    config = ControllerConfig(
+        kp=c["kp"], kd=c["kd"], ki=c["ki"], anti_windup=c["anti_windup"],
+        gravity_compensation=c["gravity_compensation"], joint_damping=c["joint_damping"],
+        rate_hz=c["rate_hz"], avoidance=c["avoidance"], options=c.get(sub, {}))
     try:
-        gains = PIDGains.make(c["kp"], c["kd"], c["ki"], robot.m)
+        config.pid_gains(robot.m)
     except ParameterError as exc:
         raise ScenarioError("controller", str(exc)) from None
     try:
-        controller = SlaveController(CartesianPID(gains, c["anti_windup"]), robot.effort_limit,
-                                     gravity_compensation=c["gravity_compensation"], robot=robot,
-                                     joint_damping=c["joint_damping"])
+        config.slave_controller(robot)
     except ParameterError as exc:
         raise ScenarioError("controller.joint_damping", str(exc)) from None
-    cls = REGISTRY[c["avoidance"]]
-    opts = c.get(c["avoidance"].replace("-", "_"), {})
-    avoidance = cls(robot.n, **opts)
+    # The avoidance part builds its models from the robot and the slave controller at its
+    # reset, which the controller's construction does: an option that does not fit them is
+    # refused here, before any run folder exists.
+    try:
+        controller = Controller(robot, config, [o.radius for o in obstacles])
+    except ParameterError as exc:
+        raise ScenarioError(f"controller.{sub}", str(exc)) from None
     q0 = np.asarray(r["q0"], float) if "q0" in r else None
     try:
         sim = Simulation(
-            robot, master, path, mapping, controller, obstacles, cam, avoidance,
-            duration=s["duration"], rate_hz=c["rate_hz"],
+            controller, master, path, mapping, obstacles, cam, duration=s["duration"],
             plant_substeps=s["simulation"]["plant_substeps"], settle_s=s["settle_s"], q0=q0,
         )
     except ParameterError as exc:
         raise ScenarioError("master.origin", f"the master cannot follow the pen path: {exc}") from None
     _check_reach(sim, robot)
-    # The avoidance part builds its models from the robot and the controller at reset; doing
-    # it once here refuses an option that does not fit them before any run folder exists.
-    try:
-        sim.avoidance.reset(sim)
-    except ParameterError as exc:
-        raise ScenarioError(f"controller.{c['avoidance'].replace('-', '_')}", str(exc)) from None
     return sim
 
 

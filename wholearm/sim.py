@@ -1,19 +1,18 @@
 """The simulation loop: continuous plant, 500 Hz sampled controller, 10 Hz camera.
 
-Each control instant k (period T = 1 / rate_hz):
+The loop is the controller's environment: the plant (1), the master, the camera and the
+recording. Each control instant k (period T = 1 / rate_hz):
 
 1. the master joint sample q_m[k] is read and mapped through the master's DK (3) and the
-   workspace map to the reference x_ref; its velocity is the backward difference;
+   workspace map to the reference x_ref;
 2. the camera stream is advanced and the held obstacle measurement read;
-3. the slave's kinematics are computed once (:meth:`Robot.kinematics`) and shared;
-4. tau_o comes from the avoidance part, the controller (5) saturates J^T F_PID + tau_o;
-5. the plant (1) is integrated over T with the torque held; the PID integral and the
-   avoidance state advance.
+3. :meth:`wholearm.runtime.Controller.step` computes the torque (5) with tau_o from the
+   avoidance part, and integrates q_I and the avoidance state of the previous period;
+4. the plant (1) is integrated over T with the torque held.
 """
 
 from __future__ import annotations
 
-import sys
 import time
 import traceback
 from collections.abc import Callable
@@ -21,49 +20,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .avoidance.base import Avoidance, NoAvoidance
+from .avoidance.base import Avoidance
 from .camera import Camera, CameraStream
-from .controller import ControlInput, SlaveController
-from .exceptions import MeasurementError, SimulationError, WholearmError
+from .exceptions import ParameterError, SimulationError, WholearmError
 from .mapping import WorkspaceMap
 from .master import MasterDevice
 from .metrics import compute_metrics
 from .obstacle import Obstacle
 from .plant import Plant
 from .robot import Robot
+from .runtime import Controller
 from .task import PenPath
-
-
-class Progress:
-    """A one-line progress bar on stderr (shown only on a terminal unless forced)."""
-
-    def __init__(self, total: int, label: str = "", enabled: bool | None = None):
-        self.total = max(total, 1)
-        self.label = label
-        self.enabled = sys.stderr.isatty() if enabled is None else enabled
-        self.t0 = time.perf_counter()
-        self.last = -1
-
-    def update(self, k: int) -> None:
-        """Show progress at step k."""
-        if not self.enabled:
-            return
-        pct = int(100 * k / self.total)
-        if pct == self.last:
-            return
-        self.last = pct
-        el = time.perf_counter() - self.t0
-        eta = el * (self.total - k) / max(k, 1)
-        bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
-        sys.stderr.write(f"\r{self.label} [{bar}] {pct:3d}%  {el:5.1f}s elapsed, eta {eta:5.1f}s")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        """End the line."""
-        if self.enabled:
-            self.update(self.total)
-            sys.stderr.write("\n")
-            sys.stderr.flush()
 
 
 @dataclass
@@ -109,58 +76,75 @@ class StepSnapshot:
 
 
 class Simulation:
-    """Everything one run needs, assembled (see :func:`wholearm.scenario.build`)."""
+    """The plant, the master, the camera and the recording around a :class:`Controller`.
+
+    Assembled by :func:`wholearm.scenario.build`. The controller's rate sets the loop's.
+
+    Raises:
+        ParameterError: the controller's obstacle radii are not the obstacles'.
+    """
 
     def __init__(
         self,
-        robot: Robot,
+        controller: Controller,
         master: MasterDevice,
         path: PenPath,
         mapping: WorkspaceMap,
-        controller: SlaveController,
         obstacles: list[Obstacle] | None = None,
         camera: Camera | None = None,
-        avoidance: Avoidance | None = None,
         duration: float = 60.0,
-        rate_hz: float = 500.0,
         plant_substeps: int = 4,
         settle_s: float = 2.0,
         q0: np.ndarray | None = None,
     ):
-        self.robot = robot
+        self.controller = controller
         self.master = master
         self.path = path
         self.mapping = mapping
-        self.controller = controller
         self.obstacles = obstacles or []
+        radii = [o.radius for o in self.obstacles]
+        if not np.array_equal(controller.radii, radii):
+            raise ParameterError(f"the controller knows obstacles of radii "
+                                 f"{controller.radii.tolist()} m, the scene has {radii}")
         self.camera = camera or Camera()
-        self.avoidance = avoidance or NoAvoidance(robot.n)
         self.duration = float(duration)
-        self.rate_hz = float(rate_hz)
-        self.dt = 1.0 / self.rate_hz
-        self.plant = Plant(robot, plant_substeps)
+        self.rate_hz = controller.rate_hz
+        self.dt = controller.dt
+        self.plant = Plant(controller.robot, plant_substeps)
         self.settle_s = float(settle_s)
-        self.q0 = np.zeros(robot.n) if q0 is None else np.asarray(q0, float)
+        n = controller.robot.n
+        self.q0 = np.zeros(n) if q0 is None else np.asarray(q0, float)
         self.steps = int(round(self.duration * self.rate_hz)) + 1
         self.t = np.arange(self.steps) * self.dt
         X, _, _, _ = path.sample(self.t)
         self.qm = master.joint_samples(X)  # (N, 3) what the master's encoders report
+
+    @property
+    def robot(self) -> Robot:
+        """The slave's model (the controller's)."""
+        return self.controller.robot
+
+    @property
+    def avoidance(self) -> Avoidance:
+        """The controller's avoidance part."""
+        return self.controller.avoidance
 
     def reference(self):
         """Master positions (3) at the control instants and their mapped reference."""
         Xm = np.array([self.master.dk(qm) for qm in self.qm])
         return Xm, self.mapping(Xm)
 
-    def run(self, progress: bool | None = None, label: str = "simulate",
-            on_step: Callable[[int, StepSnapshot], None] | None = None) -> RunResult:
+    def run(self, on_step: Callable[[int, StepSnapshot], None] | None = None) -> RunResult:
         """Run the loop; on an exception or Ctrl-C, keep what was computed so far.
 
         ``on_step(k, snapshot)``, if given, is called once per control step with the
-        :class:`StepSnapshot` of instant k (copies, safe to keep).
+        :class:`StepSnapshot` of instant k (copies, safe to keep), before that step's
+        torque is computed; a progress bar is one such callback (the command line's).
         """
+        ctl = self.controller
         robot, n, m, N, dt = self.robot, self.robot.n, self.robot.m, self.steps, self.dt
         K = len(self.obstacles)
-        radii = np.array([o.radius for o in self.obstacles])
+        radii = ctl.radii
         rec = {
             "t": self.t.copy(),
             "q": np.zeros((N, n)),
@@ -182,59 +166,42 @@ class Simulation:
         true0 = np.array([o.position(0.0) for o in self.obstacles]).reshape(K, 3)
         stream = CameraStream(self.camera, true0)
         q, v = self.q0.copy(), np.zeros(n)
-        q_int = np.zeros(m)
-        x_prev = None
-        bar = Progress(N, label, progress)
         done, error, trace = 0, None, None
         wall0 = time.perf_counter()
         try:
-            self.avoidance.reset(self)
+            ctl.reset()
             for k in range(N):
                 t = self.t[k]
                 Xm = self.master.dk(self.qm[k])  # (3)
                 x_ref = self.mapping(Xm)
-                xd_ref = np.zeros(m) if x_prev is None else (x_ref - x_prev) / dt
-                x_prev = x_ref
                 true = np.array([o.position(t) for o in self.obstacles]).reshape(K, 3)
                 meas = stream.step(t, true, radii)
-                if not np.isfinite(meas).all():
-                    raise MeasurementError(f"obstacle measurement is not finite at t = {t:.3f} s")
                 if on_step is not None:
-                    on_step(k, StepSnapshot(k, float(t), q.copy(), v.copy(), q_int.copy(),
-                                            self.avoidance.get_state(), meas.copy(),
-                                            x_ref.copy(), xd_ref.copy()))
-                kin = robot.kinematics(q, v)
-                u = ControlInput(t, kin, x_ref, xd_ref, q_int, meas, radii, stream.stamps)
-                tau_o = self.avoidance.command(u)
-                out = self.controller.compute(u, tau_o)
+                    ctl.advance()  # the states at instant k, for the snapshot
+                    on_step(k, StepSnapshot(k, float(t), q.copy(), v.copy(), ctl.q_int,
+                                            ctl.avoidance.get_state(), meas.copy(),
+                                            x_ref.copy(), ctl.reference_rate(x_ref)))
+                r = ctl.step(q, v, x_ref, meas, stamps=stream.stamps)
                 rec["q"][k], rec["v"][k] = q, v
-                rec["tau"][k], rec["tau_o"][k], rec["tau_cmd"][k] = out.tau, tau_o, out.tau_cmd
-                rec["saturated"][k] = out.saturated
-                rec["q_int"][k] = q_int
-                rec["x_master_raw"][k], rec["x_master"][k], rec["x_slave"][k] = Xm, x_ref, kin.x
+                rec["tau"][k], rec["tau_o"][k], rec["tau_cmd"][k] = r.tau, r.tau_o, r.tau_cmd
+                rec["saturated"][k] = r.saturated
+                rec["q_int"][k] = r.q_int
+                rec["x_master_raw"][k], rec["x_master"][k], rec["x_slave"][k] = Xm, x_ref, r.x
                 rec["obstacle_true"][k], rec["obstacle_measured"][k] = true, meas
-                for key, val in self.avoidance.diagnostics().items():
+                for key, val in ctl.diagnostics().items():
                     diag.setdefault(key, []).append(val)
                 done = k + 1
                 if k == N - 1:
                     break
-                self.avoidance.advance(u, out, dt)
-                q_int = q_int + dt * self.controller.integral_rate(out)
-                q, v = self.plant.step(q, v, out.tau, dt)
+                q, v = self.plant.step(q, v, r.tau, dt)
                 if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
                     raise SimulationError(f"state became non-finite at t = {t + dt:.3f} s")
-                bar.update(k)
         except KeyboardInterrupt:
             error = "interrupted"
         except Exception as exc:  # any failure after the start: keep the samples so far
             error = failure_reason(exc)
             if not isinstance(exc, WholearmError):  # not foreseen: keep where it came from
                 trace = traceback.format_exc()
-        finally:
-            try:
-                bar.close()
-            except KeyboardInterrupt:
-                error = error or "interrupted"
         wall = time.perf_counter() - wall0
         arrays = {k: (a[:done] if isinstance(a, np.ndarray) and a.shape[:1] == (N,) else a)
                   for k, a in rec.items()}

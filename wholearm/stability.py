@@ -200,12 +200,12 @@ class LoopMap:
             raise ParameterError(f"rel_step must be in (0, 1e-2), got {rel_step}")
         self.sim = sim
         self.robot = sim.robot
-        self.controller = sim.controller
+        self.controller = sim.controller.slave
         self.avoidance = sim.avoidance
-        self.avoidance.reset(sim)
+        sim.controller.reset()
         self.plant = Plant(sim.robot, sim.plant.substeps)
         self.dt = sim.dt
-        self.radii = np.array([o.radius for o in sim.obstacles])
+        self.radii = sim.controller.radii
         self.rel_step = float(rel_step)
         n, m = self.robot.n, self.robot.m
         self.n, self.m = n, m
@@ -285,7 +285,7 @@ class LoopMap:
             kinked[i] = np.abs(fwd - bwd).max() > kink_tol * (1.0 + np.abs(jac[:, i]).max())
         self.avoidance.set_state(z[2 * self.n + self.m :])  # leave the method at z
         dphi = jac * sc[:, None] / sc[None, :]
-        integrating = not (self.controller.pid.anti_windup and bool(out.saturated.any()))
+        integrating = self.controller.integrating(out)
         return Linearization(snap.t, z, f0, jac, dphi, sc.copy(), kinked, self.blocks,
                              out.saturated.copy(), integrating, J_task)
 
@@ -377,7 +377,7 @@ def sample_steps(sim: Simulation, every: float, start: float = 0.0,
     return np.arange(k0, k1 + 1, stride)
 
 
-def record(sim: Simulation, steps: Iterable[int], progress: bool | None = False):
+def record(sim: Simulation, steps: Iterable[int]):
     """Run ``sim`` and keep the snapshots of the given control steps.
 
     Returns the :class:`~wholearm.sim.RunResult` and the list of
@@ -390,7 +390,7 @@ def record(sim: Simulation, steps: Iterable[int], progress: bool | None = False)
         if k in want:
             kept.append(snap)
 
-    res = sim.run(progress=progress, on_step=keep)
+    res = sim.run(on_step=keep)
     return res, kept
 
 
@@ -418,10 +418,10 @@ def replay(sim: Simulation, arrays: dict[str, np.ndarray],
         return []
     if want[-1] >= N or want[0] < 0:
         raise ParameterError(f"steps must lie in [0, {N - 1}] (the run's length)")
-    av, ctl, robot, dt = sim.avoidance, sim.controller, sim.robot, sim.dt
-    radii = np.array([o.radius for o in sim.obstacles])
+    av, ctl, robot, dt = sim.avoidance, sim.controller.slave, sim.robot, sim.dt
+    radii = sim.controller.radii
     t = np.asarray(arrays["t"], float)
-    av.reset(sim)
+    sim.controller.reset()
     out_snaps, j = [], 0
     m = robot.m
     for k in range(want[-1] + 1):

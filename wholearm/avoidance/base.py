@@ -6,8 +6,9 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from ..controller import ControlInput, ControlOutput
+from ..controller import ControlInput, ControlOutput, SlaveController
 from ..exceptions import ParameterError
+from ..robot import Robot
 
 
 class Avoidance(ABC):
@@ -24,8 +25,16 @@ class Avoidance(ABC):
     per_joint: tuple[str, ...] = ()
     per_link: tuple[str, ...] = ()
 
-    def reset(self, sim) -> None:  # noqa: B027 - optional hook
-        """Called once before the run with the :class:`~wholearm.sim.Simulation`."""
+    def reset(self, robot: Robot, controller: SlaveController,  # noqa: B027 - optional hook
+              dt: float) -> None:
+        """Called before the first control period (and on every restart at k = 0).
+
+        Args:
+            robot: the slave's model.
+            controller: the slave controller (5) that applies ``J^T F_PID + tau_o``, its
+                gains and effort limits.
+            dt: the control period T [s].
+        """
 
     @abstractmethod
     def command(self, u: ControlInput) -> np.ndarray:

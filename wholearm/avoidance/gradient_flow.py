@@ -30,6 +30,7 @@ import pinocchio as pin
 
 from .. import _fast
 from ..closed_loop import ClosedLoop
+from ..controller import SlaveController
 from ..estimation import ObstacleEstimator
 from ..exceptions import ParameterError, ScenarioError
 from ..objective import (
@@ -39,6 +40,7 @@ from ..objective import (
     SelfMotionTerm,
     TrackingTerm,
 )
+from ..robot import Robot
 from ..sensitivity import SensitivitySystem
 from . import register
 from .base import Avoidance
@@ -154,13 +156,13 @@ class GradientFlow(Avoidance):
         return out
 
     # -- the loop's interface ------------------------------------------------------------
-    def reset(self, sim) -> None:
-        """Build the closed-loop model, the sensitivity system and the objective."""
+    def reset(self, robot: Robot, controller: SlaveController, dt: float) -> None:
+        """Build the closed-loop model of ``controller`` (13), the sensitivity system (14)
+        and the objective (20)."""
         o = self.options
-        robot, ctl = sim.robot, sim.controller
+        ctl = controller
         self.robot = robot
-        self.loop = ClosedLoop(robot, ctl.pid.gains, ctl.limit, ctl.gravity_compensation,
-                               ctl.pid.anti_windup, ctl.joint_damping)
+        self.loop = ClosedLoop(robot, ctl)
         self.sens = SensitivitySystem(self.loop.k, robot.n, o["forgetting"], o["sensitivity"])
         try:
             self.track = TrackingTerm(o["tracking_weight"])
@@ -436,13 +438,13 @@ class GradientFlow(Avoidance):
         this vector and stay as they are across :meth:`set_state`.
         """
         if not hasattr(self, "sens"):
-            raise ParameterError("gradient-flow: the state exists after reset(sim)")
+            raise ParameterError("gradient-flow: the state exists after reset()")
         return np.concatenate([self.tau_o, self.sens.S.ravel()])
 
     def set_state(self, x: np.ndarray) -> None:
         """Restore a state from :meth:`get_state` (copied; the layout is documented there)."""
         if not hasattr(self, "sens"):
-            raise ParameterError("gradient-flow: the state exists after reset(sim)")
+            raise ParameterError("gradient-flow: the state exists after reset()")
         n, k = self.n, self.sens.k
         x = np.asarray(x, dtype=float)
         if x.shape != (n + k * n,) or not np.all(np.isfinite(x)):

@@ -20,8 +20,10 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from ..controller import SlaveController
 from ..exceptions import MeasurementError, ParameterError, ScenarioError
 from ..objective import JointLimitBarrier, ObjectiveContext, ObstacleTerm
+from ..robot import Robot
 from . import register
 from .base import Avoidance
 
@@ -66,18 +68,18 @@ class PotentialField(Avoidance):
             out[k] = v if k == "null_space" else float(v)
         return out
 
-    def reset(self, sim) -> None:
+    def reset(self, robot: Robot, controller: SlaveController, dt: float) -> None:
         """Distances, barrier and a data for the mass matrix."""
         o = self.options
-        self.robot = sim.robot
+        self.robot = robot
         try:
-            self.obst = ObstacleTerm(sim.robot, 0.0, 1.0, "whole-arm")
-            self.barrier = JointLimitBarrier(sim.robot.n, o["mu"], o["q_star"])
+            self.obst = ObstacleTerm(robot, 0.0, 1.0, "whole-arm")
+            self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
         except ParameterError as exc:
             raise ScenarioError("controller.potential_field", str(exc)) from None
-        self.data = sim.robot.model.createData()
-        self.tau_max = o["tau_max"] * sim.controller.limit
-        self.tau_o = np.zeros(sim.robot.n)
+        self.data = robot.model.createData()
+        self.tau_max = o["tau_max"] * controller.limit
+        self.tau_o = np.zeros(robot.n)
 
     def command(self, u) -> np.ndarray:
         """tau_o at this instant (computed from the state, no internal dynamics)."""

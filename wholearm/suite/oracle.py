@@ -311,7 +311,7 @@ def nominal_run(scenario: dict) -> Nominal:
            if not isinstance(v, dict)}
     raw["controller"] = {**ctl, "avoidance": "none"}
     s = resolve(raw)
-    res = build(s).run(progress=False)
+    res = build(s).run()
     if res.error == "interrupted":
         raise KeyboardInterrupt
     if not res.completed:

@@ -178,7 +178,7 @@ def _run_one(job) -> dict:
     name, s, run_dir, index_row, method, ov_text = job
     try:
         sim = build(s)
-        res = sim.run(progress=False, label=name)
+        res = sim.run()
     except KeyboardInterrupt:
         return {"scenario": name, "_interrupted": True}
     except WholearmError as exc:

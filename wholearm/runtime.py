@@ -1,0 +1,301 @@
+"""The controller as one component, with no simulator: what runs on the testbed's PC.
+
+A :class:`Controller` owns the slave's model, the slave controller (5)-(8), the avoidance
+part that gives tau_o, the PID integral q_I and the control clock. It is built from a
+:class:`~wholearm.robot.Robot` and a :class:`ControllerConfig`. Each control period is one
+call of :meth:`Controller.step` with what the sensors give (the measured q and v, the
+reference and, when there is one, a new obstacle measurement); it returns a
+:class:`StepResult` with the torque to apply and a record of what was done::
+
+    ctl = Controller(robot, ControllerConfig(avoidance="gradient-flow"), obstacle_radii=[0.02])
+    while running:                                    # every 1 / rate_hz seconds
+        r = ctl.step(q, v, x_ref, obstacles, stamps=stamps)
+        send(r.tau)
+        ctl.advance()                                 # optional: see below
+
+Within a period the order is the paper's: the kinematics of the instant are computed once,
+tau_o comes from the avoidance part, (5) saturates ``J^T F_PID + tau_o`` at the effort
+limits and the torque is held for the period. The integration of the internal states over
+the period (q_I' = e of (6), the avoidance method's state: for the gradient flow (10) and
+(14)) needs only what this period computed; :meth:`Controller.advance` does it, and
+:meth:`Controller.step` calls it first if it has not been called since the last step. A
+loop that calls ``advance()`` after sending the torque takes that work, the larger part
+of the period's computation, out of the torque's latency.
+
+Why a module of its own: :mod:`wholearm.controller` holds the control law (5)-(8), which
+the avoidance methods themselves use (:class:`~wholearm.controller.ControlInput`,
+:class:`~wholearm.controller.SlaveController`); the object that owns both the law and an
+avoidance method must import :mod:`wholearm.avoidance`, which imports that module.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .avoidance import REGISTRY, choices
+from .avoidance.base import Avoidance
+from .controller import CartesianPID, ControlInput, ControlOutput, PIDGains, SlaveController
+from .exceptions import MeasurementError, ParameterError
+from .robot import Robot
+
+Gain = float | Sequence[float]
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """What the controller is, apart from the robot: gains, options, avoidance method.
+
+    The fields mirror the scenario's ``[controller]`` table (README): ``kp``, ``kd``,
+    ``ki`` are the diagonal gains of (6), one value or one per task axis; ``joint_damping``
+    D [N m s/rad] and ``gravity_compensation`` are the two documented additions to (5);
+    ``anti_windup`` freezes q_I while a joint is saturated; ``avoidance`` names a method
+    of :data:`wholearm.avoidance.REGISTRY` and ``options`` are its options (for
+    ``gradient-flow``, the ``[controller.gradient_flow]`` table, preset included).
+
+    Raises:
+        ParameterError: a rate that is not positive and finite, or an unknown method.
+    """
+
+    kp: Gain = 1000.0  # [N/m]
+    kd: Gain = 60.0  # [N s/m]
+    ki: Gain = 50.0  # [N/(m s)]
+    anti_windup: bool = True
+    gravity_compensation: bool = True
+    joint_damping: Gain = 0.0  # [N m s/rad]
+    rate_hz: float = 500.0  # [Hz]
+    avoidance: str = "none"
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        rate = self.rate_hz
+        if isinstance(rate, bool) or not isinstance(rate, int | float) or not rate > 0 \
+                or not np.isfinite(rate):
+            raise ParameterError(f"rate_hz must be a positive, finite number, got {rate!r}")
+        if self.avoidance not in REGISTRY:
+            raise ParameterError(f"unknown avoidance method '{self.avoidance}'; choices: "
+                                 f"{', '.join(choices())}")
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+    def pid_gains(self, m: int) -> PIDGains:
+        """The gains of (6) for a task of dimension ``m`` (validated)."""
+        return PIDGains.make(self.kp, self.kd, self.ki, m)
+
+    def slave_controller(self, robot: Robot) -> SlaveController:
+        """The slave controller (5)-(8) of this configuration for ``robot``."""
+        return SlaveController(CartesianPID(self.pid_gains(robot.m), self.anti_windup),
+                               robot.effort_limit, self.gravity_compensation, robot,
+                               self.joint_damping)
+
+    def avoidance_method(self, n: int) -> Avoidance:
+        """A new instance of the avoidance method with this configuration's options."""
+        return REGISTRY[self.avoidance](n, **self.options)
+
+
+class StepResult(NamedTuple):
+    """What one control period did (read-only arrays, the caller may keep them).
+
+    ``tau`` is the torque of (5) to apply over the period, after saturation; ``tau_cmd``
+    the command before it; ``tau_o`` the avoidance part's torque in it (for the gradient
+    flow with null-space damping, tau_o of (10) minus that damping). ``saturated`` flags
+    the joints at their effort limit, ``integrating`` says whether q_I integrates e over
+    this period (not with anti-windup while a joint is saturated). ``x`` is the tip on the
+    task axes, ``e`` the error (7), ``q_int`` the integral q_I used in (6).
+    """
+
+    k: int  # control step index since the last reset
+    t: float  # [s] controller time, k / rate_hz
+    tau: np.ndarray  # (n,) [N m]
+    tau_cmd: np.ndarray  # (n,) [N m]
+    tau_o: np.ndarray  # (n,) [N m]
+    saturated: np.ndarray  # (n,) bool
+    integrating: bool
+    x: np.ndarray  # (m,) [m]
+    e: np.ndarray  # (m,) [m]
+    q_int: np.ndarray  # (m,) [m s]
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+class Controller:
+    """The slave's controller: (5)-(8), the avoidance part's tau_o, q_I and the clock.
+
+    Args:
+        robot: the slave's model. The controller computes its kinematics in
+            ``robot.data``; between a :meth:`step` and the next :meth:`advance`, that data
+            must not be used for anything else.
+        config: gains, options and the avoidance method.
+        obstacle_radii: radius [m] of each obstacle whose centre the measurements give,
+            ``(K,)``; empty with no obstacle.
+
+    Raises:
+        ParameterError: an impossible gain, damping or radius, or an avoidance option that
+            does not fit the robot.
+    """
+
+    def __init__(self, robot: Robot, config: ControllerConfig,
+                 obstacle_radii: Sequence[float] | np.ndarray = ()):
+        self.robot = robot
+        self.config = config
+        self.slave = config.slave_controller(robot)
+        self.avoidance = config.avoidance_method(robot.n)
+        self.rate_hz = float(config.rate_hz)
+        self.dt = 1.0 / self.rate_hz
+        radii = np.asarray(obstacle_radii, dtype=float)
+        if radii.ndim != 1 or not np.all(np.isfinite(radii)) or np.any(radii <= 0):
+            raise ParameterError(f"obstacle_radii must be positive, finite radii [m], one per "
+                                 f"obstacle, got {obstacle_radii!r}")
+        self.radii = _frozen(radii.copy())
+        n, m, K = robot.n, robot.m, len(radii)
+        self.n, self.m, self.n_obstacles = n, m, K
+        self._qv = np.zeros(2 * n)  # measured (q, v) of the period
+        self._q, self._v = self._qv[:n], self._qv[n:]
+        self._x_ref = np.zeros(m)
+        self._xd_ref = np.zeros(m)
+        self._q_int = np.zeros(m)
+        self._obstacles = np.zeros((K, 3))
+        self._stamps = np.full(K, -np.inf)
+        self.reset()
+
+    # -- state -----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Start again at k = 0.
+
+        q_I = 0, no reference or measurement yet, the avoidance method rebuilt for this
+        robot and slave controller.
+        """
+        self.avoidance.reset(self.robot, self.slave, self.dt)
+        self._k = 0
+        self._q_int[:] = 0.0
+        self._pending: tuple[ControlInput, ControlOutput] | None = None
+        self._have_ref = False
+        self._have_obstacles = False
+        self._have_stamps = False
+
+    @property
+    def k(self) -> int:
+        """Index of the next control step."""
+        return self._k
+
+    @property
+    def t(self) -> float:
+        """Time of the next control step [s]."""
+        return self._k * self.dt
+
+    @property
+    def q_int(self) -> np.ndarray:
+        """A copy of the PID integral q_I ``(m,)`` [m s].
+
+        After :meth:`advance`, the value the next step uses.
+        """
+        return self._q_int.copy()
+
+    def reference_rate(self, x_ref: np.ndarray) -> np.ndarray:
+        """The reference's velocity ``(m,)`` [m/s] the next step takes when none is given.
+
+        The backward difference from the last step's reference (zero at the first step),
+        as the master's velocity is not measured.
+        """
+        out = np.zeros(self.m)
+        if self._have_ref:
+            np.subtract(x_ref, self._x_ref, out=out)
+            out /= self.dt
+        return out
+
+    # -- the control period ----------------------------------------------------------------
+    def step(self, q: np.ndarray, v: np.ndarray, x_ref: np.ndarray,
+             obstacles: np.ndarray | None = None, *, stamps: np.ndarray | None = None,
+             xd_ref: np.ndarray | None = None) -> StepResult:
+        """One control period: the torque (5) at the measured state, and its record.
+
+        Args:
+            q: measured joint positions ``(n,)`` [rad].
+            v: measured joint velocities ``(n,)`` [rad/s].
+            x_ref: the reference on the task axes ``(m,)`` [m] (the master's sample through
+                its DK (3) and the workspace map).
+            obstacles: the latest measured obstacle centres ``(K, 3)`` [m], or None to keep
+                the last ones (the camera is slower than the controller). The first step
+                needs one when there are obstacles.
+            stamps: exposure time [s] of each measurement ``(K,)``, for the methods that
+                compensate the camera's latency; None keeps the last ones.
+            xd_ref: the reference's velocity ``(m,)`` [m/s]; None takes
+                :meth:`reference_rate`.
+
+        Raises:
+            ParameterError: an input of the wrong shape.
+            MeasurementError: a non-finite state or obstacle measurement, or no obstacle
+                measurement yet.
+        """
+        self.advance()
+        k, t = self._k, self._k * self.dt
+        self._put(self._q, q, "q")
+        self._put(self._v, v, "v")
+        if not np.isfinite(self._qv).all():
+            raise MeasurementError(f"the measured joint state is not finite at t = {t:.3f} s")
+        if xd_ref is None:
+            if self._have_ref:
+                np.subtract(x_ref, self._x_ref, out=self._xd_ref)
+                self._xd_ref /= self.dt
+            else:
+                self._xd_ref[:] = 0.0
+        else:
+            self._put(self._xd_ref, xd_ref, "xd_ref")
+        self._put(self._x_ref, x_ref, "x_ref")
+        self._have_ref = True
+        if not (np.isfinite(self._x_ref).all() and np.isfinite(self._xd_ref).all()):
+            raise MeasurementError(f"the reference is not finite at t = {t:.3f} s")
+        if obstacles is not None:
+            self._put(self._obstacles, obstacles, "obstacles")
+            if not np.isfinite(self._obstacles).all():
+                raise MeasurementError(f"obstacle measurement is not finite at t = {t:.3f} s")
+            self._have_obstacles = True
+        elif self.n_obstacles and not self._have_obstacles:
+            raise MeasurementError(f"no obstacle measurement yet at t = {t:.3f} s: the first "
+                                   f"step needs the {self.n_obstacles} obstacles' centres")
+        if stamps is not None:
+            self._put(self._stamps, stamps, "stamps")
+            self._have_stamps = True
+        kin = self.robot.kinematics(self._q, self._v)
+        u = ControlInput(t, kin, self._x_ref, self._xd_ref, self._q_int, self._obstacles,
+                         self.radii, self._stamps if self._have_stamps else None)
+        tau_o = self.avoidance.command(u)
+        out = self.slave.compute(u, tau_o)
+        self._pending = (u, out)
+        self._k = k + 1
+        # Copies: the originals are still read by advance().
+        return StepResult(k, t, _frozen(out.tau.copy()), _frozen(out.tau_cmd.copy()),
+                          _frozen(tau_o.copy()), _frozen(out.saturated.copy()),
+                          self.slave.integrating(out), _frozen(kin.x.copy()),
+                          _frozen(out.e.copy()), _frozen(self._q_int.copy()))
+
+    def advance(self) -> None:
+        """Integrate the internal states over the period of the last :meth:`step`.
+
+        The avoidance method advances its own state (for the gradient flow: (14), then (10))
+        and q_I takes ``q_I += T e`` (6), or stays while saturated with anti-windup. Does
+        nothing if there is no step to integrate; :meth:`step` calls it first. After an
+        exception, call :meth:`reset`.
+        """
+        if self._pending is None:
+            return
+        u, out = self._pending
+        self._pending = None
+        self.avoidance.advance(u, out, self.dt)
+        self._q_int += self.dt * self.slave.integral_rate(out)
+
+    def diagnostics(self) -> dict[str, float]:
+        """The avoidance method's scalars (:meth:`Avoidance.diagnostics`) at this point."""
+        return self.avoidance.diagnostics()
+
+    @staticmethod
+    def _put(buf: np.ndarray, value, name: str) -> None:
+        if np.shape(value) != buf.shape:
+            raise ParameterError(f"{name} must have shape {buf.shape}, got {np.shape(value)}")
+        buf[...] = value
