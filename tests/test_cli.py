@@ -279,11 +279,16 @@ def test_bench_json_quick_prints_one_object_of_positive_numbers(cli):
     for k in ("plant_step_us", "controller_step_us", "realtime_factor",
               "jacobians_analytic_us", "jacobians_fd_us", "jacobians_speedup",
               "jacobians_fd_forward_us", "jacobians_speedup_forward",
-              "pinocchio_floor_us", "step_over_floor"):
+              "pinocchio_floor_us", "step_over_floor", "step_p50_us", "step_p99_us",
+              "step_latency_p50_us", "step_latency_p99_us", "advance_p50_us", "advance_p99_us"):
         v = res[k]
         assert isinstance(v, int | float) and not isinstance(v, bool), (k, v)
         assert math.isfinite(v) and v > 0, (k, v)
     assert res["quick"] is True
+    # The per-call figures come from driving the controller with a recorded run, which it
+    # reproduces exactly; a percentile of 10 000 calls, p99 at least p50.
+    assert res["step_replay_exact"] is True and res["step_calls"] == 10_000
+    assert res["step_p99_us"] >= res["step_p50_us"]
     # The evaluation counts (22 central, 12 forward) are counted in test_bench.py; their
     # timing ratio is a benchmark figure, not asserted here (it follows the machine's load).
     assert res["jacobians_speedup_forward"] == pytest.approx(

@@ -69,6 +69,59 @@ def jacobians_forward(loop, xi: np.ndarray, tau_o: np.ndarray, x_ref: np.ndarray
     return A, B
 
 
+def step_percentiles(calls: int = 100_000, duration: float = 60.0) -> dict:
+    """Per-call cost of :meth:`Controller.step` along the paper's run [us], percentiles.
+
+    One run of the recommended preset records the states; its controller is then driven
+    with them call by call (reset at the end of the run and driven again until ``calls``
+    calls), each call timed. The replay gives the run's torques bit for bit
+    (``step_replay_exact``). ``step_*`` time the one-call API (the step integrates the
+    previous period first) with ``perf_counter_ns``; ``step_cpu_*`` time the same calls
+    with the thread's CPU clock, which a busy machine's preemptions do not reach;
+    ``step_latency_*`` time the step alone when :meth:`Controller.advance` is called after
+    it, out of the torque's path, and ``advance_*`` that call.
+    """
+    sim = build(resolve({**paper_runs()["obstacle-recommended"], "duration": duration}))
+    a = sim.run().arrays
+    ctl = sim.controller
+    N = len(a["t"])
+    rows = [(a["q"][k], a["v"][k], a["x_master"][k], a["obstacle_measured"][k])
+            for k in range(N)]
+    exact = True
+
+    def drive(clock, split: bool):
+        nonlocal exact
+        took, adv = np.empty(calls, np.int64), np.empty(calls, np.int64)
+        i = 0
+        while i < calls:
+            ctl.reset()
+            for k, (q, v, x, o) in enumerate(rows[: calls - i]):
+                t0 = clock()
+                r = ctl.step(q, v, x, o)
+                t1 = clock()
+                if split:
+                    ctl.advance()
+                    adv[i + k] = clock() - t1
+                took[i + k] = t1 - t0
+                if i == 0:
+                    exact = exact and bool(np.array_equal(r.tau, a["tau"][k]))
+            i += min(N, calls - i)
+        return took, adv
+
+    step, _ = drive(time.perf_counter_ns, False)
+    cpu, _ = drive(time.thread_time_ns, False)
+    alone, adv = drive(time.perf_counter_ns, True)
+    res = {}
+    for key, x in (("step", step), ("step_cpu", cpu), ("step_latency", alone),
+                   ("advance", adv)):
+        p50, p99 = np.percentile(x, [50, 99]) / 1e3
+        res[f"{key}_p50_us"], res[f"{key}_p99_us"] = float(p50), float(p99)
+    res["step_p99_over_p50"] = res["step_p99_us"] / res["step_p50_us"]
+    res["step_calls"] = int(calls)
+    res["step_replay_exact"] = exact
+    return res
+
+
 def run_bench(quick: bool = False) -> dict:
     """Measure and return the figures (see the README for each key)."""
     reps = 200 if quick else 2000
@@ -232,5 +285,6 @@ def run_bench(quick: bool = False) -> dict:
     res["plant_halving_tip_diff_m"] = float(np.max(np.abs(traj[0]["x_slave"]
                                                          - traj[1]["x_slave"])))
     res["plant_halving_joint_diff_rad"] = float(np.max(np.abs(traj[0]["q"] - traj[1]["q"])))
+    res.update(step_percentiles(10_000 if quick else 100_000, 10.0 if quick else 60.0))
     res["quick"] = bool(quick)
     return {k: (float(f"{v:.4g}") if isinstance(v, float) else v) for k, v in res.items()}
