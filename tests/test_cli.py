@@ -539,3 +539,28 @@ def test_the_wheel_holds_what_the_package_loads(tmp_path):
             f"{got['scenario']!r}, '--duration', '6', '--out', {str(out)!r}, '--no-progress']))")
     _python_in(cwd, code, env)
     assert json.loads((out / "metrics.json").read_text())["completed"] is True
+
+
+# -- progress bar -----------------------------------------------------------------------------
+def test_progress_bar_comes_from_the_command_line_through_the_step_callback(tmp_path, capsys,
+                                                                           monkeypatch):
+    """--progress shows tqdm's bar counting the run's control steps to the end; without a
+    terminal, and with --no-progress, stderr stays empty; Simulation.run prints nothing."""
+    from wholearm.cli import main
+    from wholearm.sim import Simulation
+
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT)
+    seen = []
+    run = Simulation.run
+    monkeypatch.setattr(Simulation, "run",
+                        lambda self, on_step=None: seen.append(on_step) or run(self, on_step))
+    assert main(["simulate", str(sc), "--out", str(tmp_path / "a"), "--duration", "2.5",
+                 "--progress"]) == 0
+    err = capsys.readouterr().err
+    assert "short" in err and "1251/1251" in err and "100%" in err, err
+    assert main(["simulate", str(sc), "--out", str(tmp_path / "b"), "--duration", "2.5",
+                 "--no-progress"]) == 0
+    assert main(["simulate", str(sc), "--out", str(tmp_path / "c"), "--duration", "2.5"]) == 0
+    assert capsys.readouterr().err == ""  # pytest's stderr is not a terminal
+    assert callable(seen[0]) and seen[1:] == [None, None]
