@@ -150,6 +150,10 @@ def test_bad_inputs_raise_the_package_errors(planar):
         ctl.step(np.zeros(2), q, x)
     with pytest.raises(ParameterError, match=r"obstacles must have shape \(1, 3\)"):
         ctl.step(q, q, x, np.zeros(3))
+    ctl.step(q, q, x, np.zeros((1, 3)))
+    with pytest.raises(ParameterError, match=r"x_ref must have shape \(2,\)"):
+        ctl.step(q, q, np.zeros(3))  # after a first step: checked before the difference
+    ctl.reset()
     with pytest.raises(MeasurementError, match="no obstacle measurement yet"):
         ctl.step(q, q, x)
     with pytest.raises(MeasurementError, match="joint state is not finite"):

@@ -239,6 +239,9 @@ class Controller:
         self._put(self._v, v, "v")
         if not np.isfinite(self._qv).all():
             raise MeasurementError(f"the measured joint state is not finite at t = {t:.3f} s")
+        if np.shape(x_ref) != self._x_ref.shape:
+            raise ParameterError(f"x_ref must have shape {self._x_ref.shape}, got "
+                                 f"{np.shape(x_ref)}")
         if xd_ref is None:
             if self._have_ref:
                 np.subtract(x_ref, self._x_ref, out=self._xd_ref)
