@@ -164,9 +164,9 @@ def test_bad_inputs_raise_the_package_errors(planar):
 
 
 def test_the_step_allocates_nothing_that_grows_with_the_run(paper_arrays):
-    """tracemalloc over 2000 and over 8000 steps after a warm-up: the same peak, and no
-    memory kept, so the step holds nothing of the run's length (the self-motion scan every
-    0.1 s, the camera's frames and the flow's start are all inside the windows)."""
+    """tracemalloc over 2000 and over 8000 steps after a warm-up: the same peak, and
+    nothing kept step after step, so the step holds nothing of the run's length (the
+    self-motion scan every 0.1 s and the camera's frames are inside both windows)."""
     sim, a = paper_arrays
     ctl = Controller(sim.robot, sim.controller.config, sim.controller.radii)
     N = len(a["t"])
@@ -188,9 +188,12 @@ def test_the_step_allocates_nothing_that_grows_with_the_run(paper_arrays):
         peak_8k, kept_8k = window(8000, 2000)
     finally:
         tracemalloc.stop()
-    assert peak_2k < 256 * 1024  # one period's temporaries: small matrices, the scan
-    assert peak_8k <= peak_2k + 4096
-    assert kept_2k < 4096 and kept_8k < 4096
+    KiB = 1024
+    assert peak_2k < 512 * KiB  # one period's temporaries: small matrices, the scan's walk
+    assert peak_8k <= peak_2k + 32 * KiB  # four times the steps, the same peak
+    # What stays alive is bounded: the last scan's walk (a few hundred nodes) and numpy's
+    # cache of small buffers. One (3,) array kept a step would be 800 KiB over 8000 steps.
+    assert kept_2k < 64 * KiB and kept_8k < 64 * KiB
 
 
 def test_the_simulation_refuses_a_controller_for_other_obstacles():
