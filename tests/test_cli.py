@@ -307,11 +307,16 @@ def test_bench_json_quick_prints_one_object_of_positive_numbers(cli):
     for k in ("plant_step_us", "controller_step_us", "realtime_factor",
               "jacobians_analytic_us", "jacobians_fd_us", "jacobians_speedup",
               "jacobians_fd_forward_us", "jacobians_speedup_forward",
-              "pinocchio_floor_us", "step_over_floor"):
+              "pinocchio_floor_us", "step_over_floor", "step_p50_us", "step_p99_us",
+              "step_latency_p50_us", "step_latency_p99_us", "advance_p50_us", "advance_p99_us"):
         v = res[k]
         assert isinstance(v, int | float) and not isinstance(v, bool), (k, v)
         assert math.isfinite(v) and v > 0, (k, v)
     assert res["quick"] is True
+    # The per-call figures come from driving the controller with a recorded run, which it
+    # reproduces exactly; a percentile of 10 000 calls, p99 at least p50.
+    assert res["step_replay_exact"] is True and res["step_calls"] == 10_000
+    assert res["step_p99_us"] >= res["step_p50_us"]
     # The evaluation counts (22 central, 12 forward) are counted in test_bench.py; their
     # timing ratio is a benchmark figure, not asserted here (it follows the machine's load).
     assert res["jacobians_speedup_forward"] == pytest.approx(
@@ -406,7 +411,7 @@ def _fails(where: str, t_fail: float):
     orig = getattr(GradientFlow, where)
 
     def failing(self, *args):
-        t = args[0].t if where == "advance" else 0.0  # advance(u, out, dt); reset(sim)
+        t = args[0].t if where == "advance" else 0.0  # advance(u, out, dt); reset(...)
         if t >= t_fail:
             raise RuntimeError("planted failure\nover two lines")
         return orig(self, *args)
@@ -564,3 +569,28 @@ def test_the_wheel_holds_what_the_package_loads(tmp_path):
             f"{got['scenario']!r}, '--duration', '6', '--out', {str(out)!r}, '--no-progress']))")
     _python_in(cwd, code, env)
     assert json.loads((out / "metrics.json").read_text())["completed"] is True
+
+
+# -- progress bar -----------------------------------------------------------------------------
+def test_progress_bar_comes_from_the_command_line_through_the_step_callback(tmp_path, capsys,
+                                                                           monkeypatch):
+    """--progress shows tqdm's bar counting the run's control steps to the end; without a
+    terminal, and with --no-progress, stderr stays empty; Simulation.run prints nothing."""
+    from wholearm.cli import main
+    from wholearm.sim import Simulation
+
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT)
+    seen = []
+    run = Simulation.run
+    monkeypatch.setattr(Simulation, "run",
+                        lambda self, on_step=None: seen.append(on_step) or run(self, on_step))
+    assert main(["simulate", str(sc), "--out", str(tmp_path / "a"), "--duration", "2.5",
+                 "--progress"]) == 0
+    err = capsys.readouterr().err
+    assert "short" in err and "1251/1251" in err and "100%" in err, err
+    assert main(["simulate", str(sc), "--out", str(tmp_path / "b"), "--duration", "2.5",
+                 "--no-progress"]) == 0
+    assert main(["simulate", str(sc), "--out", str(tmp_path / "c"), "--duration", "2.5"]) == 0
+    assert capsys.readouterr().err == ""  # pytest's stderr is not a terminal
+    assert callable(seen[0]) and seen[1:] == [None, None]

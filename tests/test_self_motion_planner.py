@@ -97,7 +97,8 @@ NEAR = {
     "master": {"waypoints": [[0.0, 0.25, -0.26], [1.5, 0.22, -0.28]]},
     "obstacle": [{"radius": 0.02, "start": [0.05, -0.12], "velocity": [0.0, -0.1]}],
     "controller": {"avoidance": "gradient-flow",
-                   "gradient_flow": {"self_motion_mode": "plan", "start_s": 0.2}},
+                   "gradient_flow": {"self_motion_mode": "plan", "start_s": 0.2,
+                                     "self_motion_drive": "damping"}},
 }
 
 
@@ -105,7 +106,7 @@ def test_the_damping_tracks_the_plans_velocity_in_the_null_space_only():
     """With a plan the command is tau_o - b M N (v - v_ref): v_ref lies in ker J and points
     toward the plan's target, and the torque it adds does not accelerate the tip."""
     sim = build(resolve(NEAR))
-    sim.run(progress=False)
+    sim.run()
     flow = sim.avoidance
     term = flow.drive
     assert term is not None and term.plan is not None and term.scans > 5
@@ -117,7 +118,7 @@ def test_the_damping_tracks_the_plans_velocity_in_the_null_space_only():
     assert np.abs(kin.J @ vref).max() < 1e-9 * max(1.0, np.abs(vref).max())
     d = term.plan.target - q
     assert float(vref @ d) > 0.0  # toward the target
-    assert np.linalg.norm(vref) <= term.planner.max_joint_speed + 1e-12
+    assert np.linalg.norm(vref) <= term.drive_speed + 1e-12
     D = flow.null_space_damping_matrix(kin)
     import pinocchio as pin
 

@@ -102,20 +102,73 @@ def distance_model(robot: Robot, radii: np.ndarray) -> tuple[Any, Any, list[Any]
     return gm, gd, [gm.geometryObjects[i] for i in ids]
 
 
+def step_percentiles(calls: int = 100_000, duration: float = 60.0) -> dict[str, float | bool]:
+    """Per-call cost of :meth:`Controller.step` along the paper's run [us], percentiles.
+
+    One run of the recommended preset records the states; its controller is then driven
+    with them call by call (reset at the end of the run and driven again until ``calls``
+    calls), each call timed. The replay gives the run's torques bit for bit
+    (``step_replay_exact``). ``step_*`` time the one-call API (the step integrates the
+    previous period first) with ``perf_counter_ns``; ``step_cpu_*`` time the same calls
+    with the thread's CPU clock, which a busy machine's preemptions do not reach;
+    ``step_latency_*`` time the step alone when :meth:`Controller.advance` is called after
+    it, out of the torque's path, and ``advance_*`` that call.
+    """
+    sim = build(resolve({**paper_runs()["obstacle-recommended"], "duration": duration}))
+    a = sim.run().arrays
+    ctl = sim.controller
+    N = len(a["t"])
+    rows = [(a["q"][k], a["v"][k], a["x_master"][k], a["obstacle_measured"][k])
+            for k in range(N)]
+    exact = True
+
+    def drive(clock: Callable[[], int], split: bool) -> tuple[np.ndarray, np.ndarray]:
+        nonlocal exact
+        took, adv = np.empty(calls, np.int64), np.empty(calls, np.int64)
+        i = 0
+        while i < calls:
+            ctl.reset()
+            for k, (q, v, x, o) in enumerate(rows[: calls - i]):
+                t0 = clock()
+                r = ctl.step(q, v, x, o)
+                t1 = clock()
+                if split:
+                    ctl.advance()
+                    adv[i + k] = clock() - t1
+                took[i + k] = t1 - t0
+                if i == 0:
+                    exact = exact and bool(np.array_equal(r.tau, a["tau"][k]))
+            i += min(N, calls - i)
+        return took, adv
+
+    step, _ = drive(time.perf_counter_ns, False)
+    cpu, _ = drive(time.thread_time_ns, False)
+    alone, adv = drive(time.perf_counter_ns, True)
+    res = {}
+    for key, x in (("step", step), ("step_cpu", cpu), ("step_latency", alone),
+                   ("advance", adv)):
+        p50, p99 = np.percentile(x, [50, 99]) / 1e3
+        res[f"{key}_p50_us"], res[f"{key}_p99_us"] = float(p50), float(p99)
+    res["step_p99_over_p50"] = res["step_p99_us"] / res["step_p50_us"]
+    res["step_calls"] = int(calls)
+    res["step_replay_exact"] = exact
+    return res
+
+
 def run_bench(quick: bool = False) -> dict[str, float | bool]:
     """Measure and return the figures (see the README for each key)."""
     reps = 200 if quick else 2000
     raw = paper_runs()["obstacle-recommended"]
     sim = build(resolve(raw))
-    robot, ctl, av = sim.robot, sim.controller, sim.avoidance
+    robot, ctl, av = sim.robot, sim.controller.slave, sim.avoidance
     if not isinstance(av, GradientFlow):
         raise WholearmError(f"the paper's recommended run avoids with {type(av).__name__}, "
                             "not the gradient flow this benchmark measures")
     model = robot.model
-    av.reset(sim)
+    sim.controller.reset()
     # A representative state: mid-run of a short PID simulation.
     pre = build(resolve({**raw, "duration": 12.0}))
-    r0 = pre.run(progress=False)
+    r0 = pre.run()
     k = len(r0.arrays["t"]) - 1
     q, v = r0.arrays["q"][k].copy(), r0.arrays["v"][k].copy()
     q_int = r0.arrays["q_int"][k].copy()
@@ -145,7 +198,7 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     def old_step() -> None:
         kin = robot.kinematics(q, v)
         uu = ControlInput(10.0, kin, x_ref, xd_ref, q_int, obs, radii)
-        o = old.controller.compute(uu, old_av.command(uu))
+        o = old.controller.slave.compute(uu, old_av.command(uu))
         old_av.advance(uu, o, sim.dt)
 
     # The self-motion scan runs once every self_motion_period, not every step: its cost is
@@ -252,7 +305,7 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
                       ("realtime_factor_pid_only", "obstacle-no-avoidance")):
         s = build(resolve({**paper_runs()[name], "duration": dur}))
         t0 = time.perf_counter()
-        s.run(progress=False)
+        s.run()
         res[key] = dur / (time.perf_counter() - t0)
     res["realtime_run_s"] = dur
 
@@ -262,9 +315,10 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     for sub in (4, 8):
         s = build(resolve({**paper_runs()["obstacle-no-avoidance"], "duration": 10.0,
                            "simulation": {"plant_substeps": sub}}))
-        traj.append(s.run(progress=False).arrays)
+        traj.append(s.run().arrays)
     res["plant_halving_tip_diff_m"] = float(np.max(np.abs(traj[0]["x_slave"]
                                                          - traj[1]["x_slave"])))
     res["plant_halving_joint_diff_rad"] = float(np.max(np.abs(traj[0]["q"] - traj[1]["q"])))
+    res.update(step_percentiles(10_000 if quick else 100_000, 10.0 if quick else 60.0))
     res["quick"] = bool(quick)
     return {k: (float(f"{v:.4g}") if isinstance(v, float) else v) for k, v in res.items()}

@@ -378,7 +378,7 @@ class SelfMotionTerm(Term):
 
     def __init__(self, robot: Robot, weight: float, period: float = 0.1, d0: float = 0.3,
                  q_limit=None, mode: str = "scan", planner: dict | None = None,
-                 sweep_s: float = 0.0, sweep_samples: int = 6):
+                 drive_speed: float = 1.5, drive_lead: float = 0.5):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -395,11 +395,10 @@ class SelfMotionTerm(Term):
         if mode not in ("scan", "plan"):
             raise ParameterError(f"self-motion mode must be 'scan' or 'plan', got {mode!r}")
         self.mode = mode
-        if not (math.isfinite(sweep_s) and sweep_s >= 0):
-            raise ParameterError(f"self-motion sweep must be non-negative, got {sweep_s!r}")
-        #: the scan sees each obstacle along its predicted path over this horizon [s]
-        self.sweep = np.linspace(0.0, float(sweep_s), max(int(sweep_samples), 2)) \
-            if sweep_s > 0 else None
+        if not (math.isfinite(drive_speed) and drive_speed > 0 and math.isfinite(drive_lead)
+                and drive_lead > 0):
+            raise ParameterError("self-motion drive_speed and drive_lead must be positive")
+        self.drive_speed, self.drive_lead = float(drive_speed), float(drive_lead)
         self.scanner = SelfMotionScan(arm, q_limit=q_limit)
         self.planner = (SelfMotionPlanner(arm, q_limit=q_limit, **(planner or {}))
                         if mode == "plan" else None)
@@ -424,11 +423,7 @@ class SelfMotionTerm(Term):
         if self.planner is not None:
             self._follow_plan(ctx)
             return
-        obstacles = ctx.obstacles
-        if self.sweep is not None and ctx.estimate is not None:
-            pos, vel = ctx.estimate
-            obstacles = pos[None] + self.sweep[:, None, None] * vel[None]
-        r = self.scanner.scan(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii)
+        r = self.scanner.scan(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii)
         n = self._null(ctx.kin.J)
         align = float(np.sign(n @ r.tangent))  # the scan's +1 direction against n(q)
         direction, self.dist = r.choose(int(self.sign * align), self.scanner.margin)
@@ -454,15 +449,14 @@ class SelfMotionTerm(Term):
         self.dist = abs(along)
 
     def velocity_reference(self, kin: Kinematics) -> np.ndarray:
-        """The self-motion velocity toward the plan's target ``(n,)`` [rad/s]:
-        ``s n(q) min(v_max, d / lead)`` with d the arc still to go (zero without a plan)."""
-        if self.sign == 0.0 or self.planner is None:
+        """The self-motion velocity toward the chosen posture ``(n,)`` [rad/s]:
+        ``s n(q) min(drive_speed, d / drive_lead)`` with d the arc still to go (zero when
+        the scan or the plan chose to stay)."""
+        if self.sign == 0.0:
             return np.zeros(len(kin.q))
         n = self._null(kin.J)
         left = max(self.dist - abs(float(n @ (kin.q - self.q_scan))), 0.0)
-        pl = self.planner
-        speed = min(pl.max_joint_speed, left / max(pl.lead, 1e-3))
-        return (self.sign * speed) * n
+        return (self.sign * min(self.drive_speed, left / self.drive_lead)) * n
 
     def value_grad_hess_q(self, ctx: ObjectiveContext):
         """Value ``w d``, the pull and its Gauss-Newton model."""

@@ -5,7 +5,8 @@ from __future__ import annotations
 import copy
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -102,9 +103,12 @@ def summary_table(results: dict[str, dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def reproduce(out: str | Path, progress: bool | None = None, only: list[str] | None = None,
+def reproduce(out: str | Path, progress: Callable[[str, int], Any] | None = None,
+              only: list[str] | None = None,
               duration: float | None = None) -> dict[str, dict]:
     """Run the reproduction into ``out``; returns name -> metrics.
+
+    ``progress(label, steps)``, if given, returns the ``on_step`` callback of each run.
 
     A run interrupted with Ctrl-C or failing half way keeps its folder; the summary and the
     figures are still written for the runs done.
@@ -134,7 +138,7 @@ def reproduce(out: str | Path, progress: bool | None = None, only: list[str] | N
         except KeyboardInterrupt:
             break
         robot = sim.robot
-        res = sim.run(progress=progress, label=f"{name:>26s}")
+        res = sim.run(on_step=progress(f"{name:>26s}", sim.steps) if progress else None)
         write_run(out / name, sc, res)
         results[name] = res.metrics
         arrays[name] = res.arrays

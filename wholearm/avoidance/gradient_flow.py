@@ -30,6 +30,7 @@ import pinocchio as pin
 
 from .. import _fast
 from ..closed_loop import ClosedLoop
+from ..controller import SlaveController
 from ..estimation import ObstacleEstimator
 from ..exceptions import ParameterError, ScenarioError
 from ..objective import (
@@ -39,6 +40,7 @@ from ..objective import (
     SelfMotionTerm,
     TrackingTerm,
 )
+from ..robot import Robot
 from ..sensitivity import SensitivitySystem
 from . import register
 from .base import Avoidance
@@ -83,16 +85,15 @@ COMMON = {
     "self_motion_period": 0.1,  # [s] how often the self-motion curve is scanned
     "self_motion_mode": "scan",  # "scan": obstacles as seen now; "plan": predicted
                                  # (wholearm.self_motion.SelfMotionPlanner)
-    "self_motion_sweep_s": 0.0,  # [s] with "scan": each obstacle seen along its predicted
-                                 # (Kalman) path over this horizon, not only where it is
     "plan_horizon_s": 1.5,    # [s] the planner's horizon
     "plan_lead_s": 0.5,       # [s] the arm is pulled toward the plan's posture this far ahead
     "plan_joint_speed": 1.5,  # [rad/s] joint speed bound of the planned paths
     "plan_spread": 0.5,       # [-] the planned obstacle may be this much slower than estimated
-    "plan_objective": "sum",  # "sum" of capped-clearance penalties, or "lexicographic":
-                              # the path's smallest clearance first, then its travel
-    "plan_drive": "damping",  # "damping": the null-space damping tracks the plan's
-                              # self-motion velocity; "flow": the flow's pull alone
+    "self_motion_drive": "flow",  # "flow": the flow's pull moves the arm along the self-
+                              # motion; "damping": the null-space damping tracks a velocity
+                              # toward the chosen posture (up to drive_speed, over drive_lead_s)
+    "drive_speed": 1.5,       # [rad/s] with "damping"
+    "drive_lead_s": 0.5,      # [s] with "damping": v = distance left / drive_lead_s
     "obstacles": "held",      # the camera's held samples, or "kalman" (wholearm.estimation)
     "lookahead_s": 0.0,       # [s] with "kalman": obstacles predicted this far ahead
 }
@@ -101,7 +102,8 @@ PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED}
 _NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgetting",
             "tau_o_max", "tau_o_leak", "start_s", "null_space_damping", "relative_leak",
             "lm_mu", "lm_step_max", "self_motion", "self_motion_period", "lookahead_s",
-            "plan_horizon_s", "plan_lead_s", "plan_joint_speed", "self_motion_sweep_s",
+            "plan_horizon_s", "plan_lead_s", "plan_joint_speed",
+            "drive_speed", "drive_lead_s",
             "plan_spread")
 #: Options given as a scalar or one value per joint, or one value per link frame; the
 #: scenario checks their lengths against the robot before the run. The others are scalars.
@@ -109,8 +111,7 @@ PER_JOINT = ("gamma", "mu", "q_star", "tau_o_max", "tau_o_leak")
 PER_LINK = ("alpha", "rho")
 _CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"),
             "flow": ("gradient", "levenberg-marquardt"), "obstacles": ("held", "kalman"),
-            "self_motion_mode": ("scan", "plan"), "plan_drive": ("damping", "flow"),
-            "plan_objective": ("sum", "lexicographic"),
+            "self_motion_mode": ("scan", "plan"), "self_motion_drive": ("flow", "damping"),
             "sensitivity": ("implicit-euler", "explicit-euler"),
             "whole_arm_form": ("linear", "squared"), "joint_limits": ("q_star", "model")}
 
@@ -170,13 +171,13 @@ class GradientFlow(Avoidance):
         return out
 
     # -- the loop's interface ------------------------------------------------------------
-    def reset(self, sim) -> None:
-        """Build the closed-loop model, the sensitivity system and the objective."""
+    def reset(self, robot: Robot, controller: SlaveController, dt: float) -> None:
+        """Build the closed-loop model of ``controller`` (13), the sensitivity system (14)
+        and the objective (20)."""
         o = self.options
-        robot, ctl = sim.robot, sim.controller
+        ctl = controller
         self.robot = robot
-        self.loop = ClosedLoop(robot, ctl.pid.gains, ctl.limit, ctl.gravity_compensation,
-                               ctl.pid.anti_windup, ctl.joint_damping)
+        self.loop = ClosedLoop(robot, ctl)
         self.sens = SensitivitySystem(self.loop.k, robot.n, o["forgetting"], o["sensitivity"])
         try:
             self.track = TrackingTerm(o["tracking_weight"])
@@ -219,23 +220,24 @@ class GradientFlow(Avoidance):
                 planner = {"horizon": float(o["plan_horizon_s"]),
                            "lead": float(o["plan_lead_s"]),
                            "max_joint_speed": float(o["plan_joint_speed"]),
-                           "objective": o["plan_objective"],
                            "spread": float(o["plan_spread"])}
                 self.extra.append(SelfMotionTerm(robot, float(o["self_motion"]),
                                                  float(o["self_motion_period"]), q_limit=lim,
                                                  mode=o["self_motion_mode"], planner=planner,
-                                                 sweep_s=float(o["self_motion_sweep_s"])))
+                                                 drive_speed=float(o["drive_speed"]),
+                                                 drive_lead=float(o["drive_lead_s"])))
             except ParameterError as exc:
                 raise ScenarioError("controller.gradient_flow.self_motion",
                                     f"{exc}; set self_motion = 0 for this robot") from None
         self.drive = None  # the self-motion term whose velocity the damping tracks
-        if (self.extra and o["self_motion_mode"] == "plan" and o["plan_drive"] == "damping"
-                and self.nsd > 0):
+        if self.extra and o["self_motion_drive"] == "damping":
+            if self.nsd <= 0:
+                raise ScenarioError("controller.gradient_flow.self_motion_drive",
+                                    "'damping' needs null_space_damping > 0")
             self.drive = self.extra[-1]
         self.kalman = o["obstacles"] == "kalman"
         # the planner predicts with the estimator's velocities, whatever the objective sees
-        self.estimate = self.kalman or (o["self_motion"] > 0 and (
-            o["self_motion_mode"] == "plan" or o["self_motion_sweep_s"] > 0))
+        self.estimate = self.kalman or (o["self_motion"] > 0 and o["self_motion_mode"] == "plan")
         self._estimate: tuple[np.ndarray, np.ndarray] | None = None
         self.lookahead = float(o["lookahead_s"])
         self.estimator: ObstacleEstimator | None = None
@@ -475,13 +477,13 @@ class GradientFlow(Avoidance):
         this vector and stay as they are across :meth:`set_state`.
         """
         if not hasattr(self, "sens"):
-            raise ParameterError("gradient-flow: the state exists after reset(sim)")
+            raise ParameterError("gradient-flow: the state exists after reset()")
         return np.concatenate([self.tau_o, self.sens.S.ravel()])
 
     def set_state(self, x: np.ndarray) -> None:
         """Restore a state from :meth:`get_state` (copied; the layout is documented there)."""
         if not hasattr(self, "sens"):
-            raise ParameterError("gradient-flow: the state exists after reset(sim)")
+            raise ParameterError("gradient-flow: the state exists after reset()")
         n, k = self.n, self.sens.k
         x = np.asarray(x, dtype=float)
         if x.shape != (n + k * n,) or not np.all(np.isfinite(x)):
