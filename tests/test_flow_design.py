@@ -238,3 +238,39 @@ def test_estimator_ignores_old_and_non_finite_frames():
     assert grows[0] < grows[1] < grows[2]  # the uncertainty grows while no frame arrives
     with pytest.raises(ParameterError):
         ObstacleEstimator(np.zeros((1, 3)), sigma_m=0.0)
+
+
+def _walk_reference(P, b, i, step, reached):
+    """The scan's walk, node by node (the definition the run-by-run walk must match)."""
+    out = []
+    for _ in range(2 * P):
+        j = (i + step) % P
+        if reached[b, j]:
+            i = j
+        else:
+            if not reached[1 - b, i]:
+                break
+            b, step = 1 - b, -step
+        out.append((b, i))
+        if len(out) > 2 and out[-1] == out[0]:
+            break
+    return out
+
+
+def test_the_scans_walk_matches_the_node_by_node_definition(arm, rng):
+    sc = SelfMotionScan(arm, samples=24, q_limit=2.618)
+    masks = [np.ones((2, 24), bool), np.zeros((2, 24), bool)]
+    for _ in range(300):
+        m = np.zeros((2, 24), bool)
+        a, w = rng.integers(0, 24), rng.integers(1, 25)
+        m[:, (a + np.arange(w)) % 24] = True  # one arc, as the self-motion's reach is
+        if rng.random() < 0.3:
+            m[rng.integers(0, 2), rng.integers(0, 24)] ^= True  # and broken ones
+        masks.append(m)
+    for m in masks:
+        for b in range(2):
+            for i in np.nonzero(m[b])[0][:6]:
+                for step in (1, -1):
+                    ref = _walk_reference(24, b, int(i), step, m)
+                    got = sc._walk(b, int(i), step, m)
+                    assert [tuple(x) for x in got.tolist()] == ref

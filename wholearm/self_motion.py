@@ -110,27 +110,38 @@ class SelfMotionScan:
             jm = np.minimum(jm, c)
         return np.minimum(jm, self.cap)
 
-    def _walk(self, b: int, i: int, step: int, reached: np.ndarray):
+    def _walk(self, b: int, i: int, step: int, reached: np.ndarray) -> np.ndarray:
         """Nodes met walking the curve from (b, i) with phi moving by ``step`` ``(M, 2)``.
 
         Past the last reached sample of a branch the walk turns onto the other branch,
         which meets it there (stretched or folded elbow), going back; it stops where it
-        would revisit its start or after ``2 P`` nodes.
+        would revisit its start or after ``2 P`` nodes. Run by run: each stretch of reached
+        samples of one branch is taken at once.
         """
         P = self.P
-        out = []
-        for _ in range(2 * P):
-            j = (i + step) % P
-            if reached[b, j]:
-                i = j
-            else:  # the end of this branch's arc: the other branch continues it
-                if not reached[1 - b, i]:
-                    break
-                b, step = 1 - b, -step
-            out.append((b, i))
-            if len(out) > 2 and out[-1] == out[0]:
+        ar = np.arange(1, P + 1)
+        parts = []
+        count = 0
+        while count < 2 * P:
+            idx = (i + step * ar) % P
+            run = reached[b, idx]
+            m = P if run.all() else int(np.argmin(run))  # reached samples in a row
+            if m:
+                parts.append(np.stack([np.full(m, b), idx[:m]], axis=1))
+                count += m
+                i = int(idx[m - 1])
+            if m == P:
+                continue
+            if not reached[1 - b, i]:  # the end of both branches' arcs
                 break
-        return out
+            b, step = 1 - b, -step  # the other branch continues the curve, going back
+            parts.append(np.array([[b, i]]))
+            count += 1
+        if not parts:
+            return np.zeros((0, 2), np.int64)
+        out = np.concatenate(parts)[: 2 * P]
+        back = np.nonzero((out[2:, 0] == out[0, 0]) & (out[2:, 1] == out[0, 1]))[0]
+        return out[: back[0] + 3] if len(back) else out
 
     def scan(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
              radii: np.ndarray) -> ScanResult:
@@ -151,9 +162,9 @@ class SelfMotionScan:
         options = []
         for sign in (1, -1):
             nodes = self._walk(int(b0), int(i0), sign, reached)
-            if not nodes:
+            if not len(nodes):
                 continue
-            bb, ii = np.array(nodes).T
+            bb, ii = nodes.T
             v = V[bb, ii]
             ok = np.minimum.accumulate(v) >= floor  # the path so far keeps the floor
             if not ok[0]:
