@@ -308,7 +308,8 @@ def test_bench_json_quick_prints_one_object_of_positive_numbers(cli):
               "jacobians_analytic_us", "jacobians_fd_us", "jacobians_speedup",
               "jacobians_fd_forward_us", "jacobians_speedup_forward",
               "pinocchio_floor_us", "step_over_floor", "step_p50_us", "step_p99_us",
-              "step_latency_p50_us", "step_latency_p99_us", "advance_p50_us", "advance_p99_us"):
+              "step_latency_p50_us", "step_latency_p99_us", "advance_p50_us", "advance_p99_us",
+              "self_motion_scan_us", "self_motion_plan_us"):
         v = res[k]
         assert isinstance(v, int | float) and not isinstance(v, bool), (k, v)
         assert math.isfinite(v) and v > 0, (k, v)

@@ -208,6 +208,19 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     def scan() -> None:
         scans[0].scanner.scan(q, x_ref, obs, radii)
 
+    # The self-motion plan (self_motion_mode = "plan", an option), at the same state with
+    # the obstacles moving at 0.1 m/s toward the base.
+    planner = None
+    if scans:
+        from .self_motion import SelfMotionPlanner
+
+        planner = SelfMotionPlanner(scans[0].scanner.arm, q_limit=av.options["q_star"])
+    toward = -0.1 * obs / np.maximum(np.linalg.norm(obs, axis=1, keepdims=True), 1e-9)
+
+    def plan() -> None:
+        assert planner is not None
+        planner.plan(q, x_ref, obs, toward, radii)
+
     res = {}
     res["plant_step_us"] = _mean_us(lambda: sim.plant.step(q, v, tau, sim.dt), reps)
     res["controller_step_us"] = _mean_us(controller_step, reps)
@@ -275,6 +288,7 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     }
     if scans:
         fns["self_motion_scan_us"] = (scan, max(reps // 20, 10))
+        fns["self_motion_plan_us"] = (plan, max(reps // 100, 5))
     if _fast.enabled:  # the numpy reference path, in the same blocks
         fns["avoidance_controller_step_numpy_us"] = (numpy_path(full_step), reps)
         fns["jacobians_analytic_numpy_us"] = (
