@@ -115,10 +115,13 @@ def test_potential_field_alternative_runs_and_validates():
     from wholearm.avoidance.potential_field import PotentialField
     from wholearm.exceptions import ScenarioError
 
+    options = PotentialField.option_table
+    assert options is not None
     with pytest.raises(ScenarioError, match="valid keys"):
-        PotentialField.resolve_options({"etta": 1.0}, "controller.potential_field")
-    with pytest.raises(ScenarioError, match="impossible"):
-        PotentialField.resolve_options({"influence": 0.0}, "controller.potential_field")
+        options.from_table({"etta": 1.0}, "controller.potential_field")
+    with pytest.raises(ScenarioError, match="must be positive, got 0.0") as err:
+        options.from_table({"influence": 0.0}, "controller.potential_field")
+    assert err.value.key == "controller.potential_field.influence"
     raw = paper_runs()["obstacle-no-avoidance"]
     raw["controller"] = {**raw["controller"], "avoidance": "potential-field"}
     _, res = run(raw)

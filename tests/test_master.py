@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from wholearm.exceptions import ParameterError, ScenarioError
+from wholearm.exceptions import ParameterError
 from wholearm.mapping import WorkspaceMap
 from wholearm.master import ParallelMaster3
 
@@ -47,8 +47,9 @@ def test_unreachable_and_bad_parameters():
         m.ik(np.array([0.6, 0.0, 0.0]), m.q0)
     with pytest.raises(ParameterError):
         ParallelMaster3(l2=-1)
-    with pytest.raises(ScenarioError, match="consistent, printed"):
+    with pytest.raises(ParameterError, match="consistent, printed") as err:
         ParallelMaster3(form="other")
+    assert err.value.parameter == "form"  # the library names its parameter, not a TOML key
 
 
 def test_workspace_map():

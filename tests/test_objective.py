@@ -174,15 +174,16 @@ def test_theorem_1_objective_non_increasing_with_frozen_state(planar):
 
 
 def test_bad_gradient_flow_options():
+    options = GradientFlow.option_table
     with pytest.raises(ScenarioError, match="choices: paper, gradient, recommended"):
-        GradientFlow.resolve_options({"preset": "fast"}, "controller.gradient_flow")
+        options.from_table({"preset": "fast"}, "controller.gradient_flow")
     with pytest.raises(ScenarioError, match="valid keys"):
-        GradientFlow.resolve_options({"gama": 1.0}, "controller.gradient_flow")
+        options.from_table({"gama": 1.0}, "controller.gradient_flow")
     with pytest.raises(ScenarioError, match="positive"):
-        GradientFlow.resolve_options({"rho": 0.0}, "controller.gradient_flow")
+        options.from_table({"rho": 0.0}, "controller.gradient_flow")
     with pytest.raises(ScenarioError, match="link-ends, whole-arm"):
-        GradientFlow.resolve_options({"distance": "mesh"}, "controller.gradient_flow")
-    paper = GradientFlow.resolve_options({"preset": "paper"}, "k")
+        options.from_table({"distance": "mesh"}, "controller.gradient_flow")
+    paper = options.from_table({"preset": "paper"}, "k").to_dict()
     assert (paper["gamma"], paper["alpha"], paper["rho"], paper["mu"], paper["q_star"]) == \
         (0.1, 0.002, 0.001, 0.01, 2.618)
 

@@ -21,7 +21,7 @@ def _gain(value, m: int, what: str) -> np.ndarray:
     if g.ndim == 0:
         g = np.full(m, float(g))
     if g.shape != (m,) or not np.all(np.isfinite(g)) or np.any(g < 0):
-        raise ParameterError(f"controller.{what} must be non-negative, scalar or {m} values")
+        raise ParameterError(f"{what} must be non-negative, scalar or {m} values", parameter=what)
     return g
 
 
@@ -98,15 +98,18 @@ class SlaveController:
         self.limit = np.asarray(effort_limit, float)
         jd = np.broadcast_to(np.asarray(joint_damping, float), self.limit.shape).copy()
         if not np.all(np.isfinite(jd)) or np.any(jd < 0):
-            raise ParameterError(f"joint_damping must be non-negative, got {joint_damping!r}")
+            raise ParameterError(f"joint_damping must be non-negative, got {joint_damping!r}",
+                                 parameter="joint_damping")
         self.joint_damping = jd  # (n,) [N m s/rad]
         self._damped = bool(np.any(jd > 0))
         if np.any(self.limit <= 0) or not np.all(np.isfinite(self.limit)):
-            raise ParameterError("effort limits must be positive and finite")
+            raise ParameterError("effort limits must be positive and finite",
+                                 parameter="effort_limit")
         self._neg_limit = -self.limit
         self.gravity_compensation = bool(gravity_compensation)
         if self.gravity_compensation and robot is None:
-            raise ParameterError("gravity compensation needs the robot model")
+            raise ParameterError("gravity compensation needs the robot model",
+                                 parameter="gravity_compensation")
         self.robot = robot
         if robot is not None:
             self._data = robot.model.createData()

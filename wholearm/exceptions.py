@@ -36,7 +36,16 @@ class ScenarioError(WholearmError):
 
 
 class ParameterError(WholearmError):
-    """An impossible parameter passed through the Python API."""
+    """An impossible parameter passed through the Python API.
+
+    ``parameter`` names the parameter at fault as the raising class knows it (an option's
+    name, ``"kp"``, ``"effort_limit"``), or is None; it is never a scenario's key:
+    :func:`wholearm.scenario.build` maps it to one.
+    """
+
+    def __init__(self, message: str, parameter: str | None = None):
+        self.parameter = parameter
+        super().__init__(message)
 
 
 class MeasurementError(WholearmError):

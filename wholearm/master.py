@@ -12,7 +12,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from .exceptions import ParameterError, ScenarioError
+from .exceptions import ParameterError
 
 
 class MasterDevice(ABC):
@@ -54,9 +54,11 @@ class ParallelMaster3(MasterDevice):
 
     def __init__(self, l2: float = 0.25, l3: float = 0.26, form: str = "consistent"):
         if not (l2 > 0 and l3 > 0 and math.isfinite(l2) and math.isfinite(l3)):
-            raise ParameterError(f"master link lengths must be positive, got {l2}, {l3}")
+            raise ParameterError(f"master link lengths must be positive, got {l2}, {l3}",
+                                 parameter="lengths")
         if form not in ("consistent", "printed"):
-            raise ScenarioError("master.dk", f"unknown form '{form}'; choices: consistent, printed")
+            raise ParameterError(f"unknown form '{form}'; choices: consistent, printed",
+                                 parameter="form")
         self.l2, self.l3, self.form = float(l2), float(l3), form
         self.q0 = np.array([0.0, 0.0, -math.pi / 2])
 
@@ -89,7 +91,8 @@ class ParallelMaster3(MasterDevice):
         q1 = math.atan2(-x[2], -x[1]) if rr > 1e-12 else float(q_guess[0])
         d = math.hypot(x[0], r)
         if not self.reachable(x):
-            raise ParameterError(f"master cannot reach {np.round(x, 4).tolist()} (|x| = {d:.3f} m)")
+            raise ParameterError(f"master cannot reach {np.round(x, 4).tolist()} "
+                                 f"(|x| = {d:.3f} m)", parameter="position")
         phi = math.atan2(r, x[0])
         beta = math.acos(max(-1.0, min(1.0, (l2 * l2 + d * d - l3 * l3) / (2 * l2 * d))))
         q2 = phi + beta
@@ -112,5 +115,6 @@ class ParallelMaster3(MasterDevice):
                 J[:, j] = (self.dk(q + dq) - self.dk(q - dq)) / (2 * h)
             q = q + np.linalg.lstsq(J, err, rcond=None)[0]
         if np.linalg.norm(x - self.dk(q)) > 1e-9:
-            raise ParameterError(f"printed-form master cannot reach {np.round(x, 4).tolist()}")
+            raise ParameterError(f"printed-form master cannot reach {np.round(x, 4).tolist()}",
+                                 parameter="position")
         return q

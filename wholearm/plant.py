@@ -22,7 +22,8 @@ class Plant:
         if int(substeps) < 1:
             from .exceptions import ParameterError
 
-            raise ParameterError(f"plant substeps must be >= 1, got {substeps}")
+            raise ParameterError(f"plant substeps must be >= 1, got {substeps}",
+                                 parameter="substeps")
         self.robot = robot
         self.model = robot.model
         self.data = robot.model.createData()

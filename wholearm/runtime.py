@@ -75,10 +75,11 @@ class ControllerConfig:
         rate = self.rate_hz
         if isinstance(rate, bool) or not isinstance(rate, int | float) or not rate > 0 \
                 or not np.isfinite(rate):
-            raise ParameterError(f"rate_hz must be a positive, finite number, got {rate!r}")
+            raise ParameterError(f"rate_hz must be a positive, finite number, got {rate!r}",
+                                 parameter="rate_hz")
         if self.avoidance not in REGISTRY:
             raise ParameterError(f"unknown avoidance method '{self.avoidance}'; choices: "
-                                 f"{', '.join(choices())}")
+                                 f"{', '.join(choices())}", parameter="avoidance")
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
     def pid_gains(self, m: int) -> PIDGains:
@@ -152,7 +153,7 @@ class Controller:
         radii = np.asarray(obstacle_radii, dtype=float)
         if radii.ndim != 1 or not np.all(np.isfinite(radii)) or np.any(radii <= 0):
             raise ParameterError(f"obstacle_radii must be positive, finite radii [m], one per "
-                                 f"obstacle, got {obstacle_radii!r}")
+                                 f"obstacle, got {obstacle_radii!r}", parameter="obstacle_radii")
         self.radii = _frozen(radii.copy())
         n, m, K = robot.n, robot.m, len(radii)
         self.n, self.m, self.n_obstacles = n, m, K

@@ -105,7 +105,8 @@ class Simulation:
         radii = [o.radius for o in self.obstacles]
         if not np.array_equal(controller.radii, radii):
             raise ParameterError(f"the controller knows obstacles of radii "
-                                 f"{controller.radii.tolist()} m, the scene has {radii}")
+                                 f"{controller.radii.tolist()} m, the scene has {radii}",
+                                 parameter="obstacles")
         self.camera = camera or Camera()
         self.duration = float(duration)
         self.rate_hz = controller.rate_hz

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import ClassVar
 
 import numpy as np
 
+from ..schema import Options
 from ..controller import ControlInput, ControlOutput, SlaveController
 from ..exceptions import ParameterError
 from ..robot import Robot
@@ -20,10 +22,9 @@ class Avoidance(ABC):
     """
 
     name: str = ""
-    #: Options that take a scalar or one value per joint (``per_joint``) or per link frame
-    #: (``per_link``); :func:`wholearm.scenario.build` checks their lengths before the run.
-    per_joint: tuple[str, ...] = ()
-    per_link: tuple[str, ...] = ()
+    #: The method's options, their defaults and checks (:class:`wholearm.config.Options`);
+    #: the scenario's ``[controller.<name>]`` table is validated with it. None: no options.
+    option_table: ClassVar[type[Options] | None] = None
 
     def reset(self, robot: Robot, controller: SlaveController,  # noqa: B027 - optional hook
               dt: float) -> None:

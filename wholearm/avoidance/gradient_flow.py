@@ -24,6 +24,7 @@ Beyond the printed scheme (paper notes 8, 9; README "Deviations from the paper")
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -32,7 +33,8 @@ from .. import _fast
 from ..closed_loop import ClosedLoop
 from ..controller import SlaveController
 from ..estimation import ObstacleEstimator
-from ..exceptions import ParameterError, ScenarioError
+from ..schema import Gain, Options, choice_key, option_key
+from ..exceptions import ParameterError
 from ..objective import (
     JointLimitBarrier,
     ObjectiveContext,
@@ -65,55 +67,80 @@ RECOMMENDED = {
     "self_motion": 0.5,
 }
 
-#: Design parameters the paper does not print: defaults and reasons.
-COMMON = {
-    "tracking_weight": 1.0,   # w of I_c = 1/2 w |e_c|^2 (paper note 10)
-    "forgetting": 2.0,        # [1/s] leak of (14): S bounded in the null space (note 8)
-    "tau_o_max": 1.0,         # fraction of each effort limit: |tau_o| bound (note 9)
-    "tau_o_leak": 2.0,        # [1/s] damping of the flow: without it the null space is an
-                              # undamped oscillator under (10) (README)
-    "start_s": 1.0,           # [s] the flow starts after the saturated start (note 6)
-    "sensitivity": "implicit-euler",  # A-stable for the stiff loop (note 7)
-    "whole_arm_form": "linear",  # e_o = c (README: the square's slope vanishes at contact)
-    "joint_limits": "q_star",  # barrier on +-q* (20), or "model": each joint's URDF limits
-    "flow": "gradient",       # (10) as printed, or "levenberg-marquardt" (README)
-    "null_space_damping": 0.0,  # [1/s] b of -b M N v: damps the self-motion only
-    "relative_leak": 0.5,     # [-] kappa: the LM flow's leak is kappa * gamma
-    "lm_mu": 10.0,            # [1/rad^2] LM damping of the model, in joint space
-    "lm_step_max": 0.3,       # [rad] trust region: largest self-motion a step may predict
-    "self_motion": 0.0,       # weight of the self-motion scan's pull (0: off; planar 3R)
-    "self_motion_period": 0.1,  # [s] how often the self-motion curve is scanned
-    "self_motion_mode": "scan",  # "scan": obstacles as seen now; "plan": predicted
-                                 # (wholearm.self_motion.SelfMotionPlanner)
-    "plan_horizon_s": 1.5,    # [s] the planner's horizon
-    "plan_lead_s": 0.5,       # [s] the arm is pulled toward the plan's posture this far ahead
-    "plan_joint_speed": 1.5,  # [rad/s] joint speed bound of the planned paths
-    "plan_spread": 0.5,       # [-] the planned obstacle may be this much slower than estimated
-    "self_motion_drive": "flow",  # "flow": the flow's pull moves the arm along the self-
-                              # motion; "damping": the null-space damping tracks a velocity
-                              # toward the chosen posture (up to drive_speed, over drive_lead_s)
-    "drive_speed": 1.5,       # [rad/s] with "damping"
-    "drive_lead_s": 0.5,      # [s] with "damping": v = distance left / drive_lead_s
-    "obstacles": "held",      # the camera's held samples, or "kalman" (wholearm.estimation)
-    "lookahead_s": 0.0,       # [s] with "kalman": obstacles predicted this far ahead
-}
-
 PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED}
-_NUMERIC = ("gamma", "alpha", "rho", "mu", "q_star", "tracking_weight", "forgetting",
-            "tau_o_max", "tau_o_leak", "start_s", "null_space_damping", "relative_leak",
-            "lm_mu", "lm_step_max", "self_motion", "self_motion_period", "lookahead_s",
-            "plan_horizon_s", "plan_lead_s", "plan_joint_speed",
-            "drive_speed", "drive_lead_s",
-            "plan_spread")
-#: Options given as a scalar or one value per joint, or one value per link frame; the
-#: scenario checks their lengths against the robot before the run. The others are scalars.
-PER_JOINT = ("gamma", "mu", "q_star", "tau_o_max", "tau_o_leak")
-PER_LINK = ("alpha", "rho")
-_CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"),
-            "flow": ("gradient", "levenberg-marquardt"), "obstacles": ("held", "kalman"),
-            "self_motion_mode": ("scan", "plan"), "self_motion_drive": ("flow", "damping"),
-            "sensitivity": ("implicit-euler", "explicit-euler"),
-            "whole_arm_form": ("linear", "squared"), "joint_limits": ("q_star", "model")}
+
+
+@dataclass(frozen=True, kw_only=True)
+class GradientFlowOptions(Options):
+    """``[controller.gradient_flow]``: a preset, and any option below over it.
+
+    The five printed parameters and the two modes have no default of their own: the preset
+    sets them. The other defaults are the design parameters the paper does not print, each
+    with its reason. ``per="joint"`` or ``"link"``: a number or one value per joint (per
+    link frame); the others are numbers. Every number is finite and non-negative.
+    """
+
+    presets = PRESETS
+    preset: str = choice_key(PRESETS, "recommended", "the values below this preset sets")
+    gamma: Gain = option_key(doc="gain of (10)", per="joint")
+    alpha: Gain = option_key(doc="weight of each obstacle potential (19)", per="link")
+    rho: Gain = option_key(doc="range of the potential (19)", per="link", pos=True)
+    mu: Gain = option_key(doc="weight of the joint-limit barrier (20)", per="joint")
+    q_star: Gain = option_key(doc="[rad] joint limit of the barrier (20)", per="joint",
+                              pos=True)
+    distance: str = choice_key(("link-ends", "whole-arm"), doc="e_o of (18) or coal's")
+    gradient: str = choice_key(("paper", "full"), doc="(21) decoupled, or (11) in full")
+    tracking_weight: float = option_key(1.0, "w of I_c = 1/2 w |e_c|^2 (paper note 10)")
+    forgetting: float = option_key(2.0, "[1/s] leak of (14): S bounded in the null space "
+                                   "(note 8)")
+    tau_o_max: Gain = option_key(1.0, "fraction of each effort limit: |tau_o| bound (note 9)",
+                                 per="joint", hi=1.0)
+    tau_o_leak: Gain = option_key(2.0, "[1/s] damping of the flow: without it the null space "
+                                  "is an undamped oscillator under (10) (README)", per="joint")
+    start_s: float = option_key(1.0, "[s] the flow starts after the saturated start (note 6)")
+    sensitivity: str = choice_key(("implicit-euler", "explicit-euler"), "implicit-euler",
+                                  "A-stable for the stiff loop (note 7)")
+    whole_arm_form: str = choice_key(("linear", "squared"), "linear",
+                                     "e_o = c (README: the square's slope vanishes at contact)")
+    joint_limits: str = choice_key(("q_star", "model"), "q_star",
+                                   "barrier on +-q* (20), or each joint's URDF limits")
+    flow: str = choice_key(("gradient", "levenberg-marquardt"), "gradient",
+                           "(10) as printed, or the Levenberg-Marquardt step (README)")
+    null_space_damping: float = option_key(0.0, "[1/s] b of -b M N v: damps the self-motion "
+                                           "only")
+    relative_leak: float = option_key(0.5, "[-] kappa: the LM flow's leak is kappa * gamma",
+                                      when=("flow", "levenberg-marquardt"))
+    lm_mu: float = option_key(10.0, "[1/rad^2] LM damping of the model, in joint space",
+                              when=("flow", "levenberg-marquardt"))
+    lm_step_max: float = option_key(0.3, "[rad] trust region: largest self-motion a step may "
+                                    "predict", when=("flow", "levenberg-marquardt"))
+    self_motion: float = option_key(0.0, "weight of the self-motion scan's pull (0: off; "
+                                    "planar 3R)")
+    self_motion_period: float = option_key(0.1, "[s] how often the self-motion curve is "
+                                           "scanned", when=("self_motion", ">0"))
+    self_motion_mode: str = choice_key(("scan", "plan"), "scan",
+                                       "obstacles as seen now, or predicted "
+                                       "(wholearm.self_motion.SelfMotionPlanner)")
+    plan_horizon_s: float = option_key(1.5, "[s] the planner's horizon",
+                                       when=("self_motion_mode", "plan"))
+    plan_lead_s: float = option_key(0.5, "[s] the arm is pulled toward the plan's posture "
+                                    "this far ahead", when=("self_motion_mode", "plan"))
+    plan_joint_speed: float = option_key(1.5, "[rad/s] joint speed bound of the planned paths",
+                                         when=("self_motion_mode", "plan"))
+    plan_spread: float = option_key(0.5, "[-] the planned obstacle may be this much slower "
+                                    "than estimated", when=("self_motion_mode", "plan"))
+    self_motion_drive: str = choice_key(
+        ("flow", "damping"), "flow", "the flow's pull moves the arm along the self-motion, or "
+        "the null-space damping tracks a velocity toward the chosen posture")
+    drive_speed: float = option_key(1.5, "[rad/s] with 'damping'",
+                                    when=("self_motion_drive", "damping"))
+    drive_lead_s: float = option_key(0.5, "[s] with 'damping': v = distance left / "
+                                     "drive_lead_s", when=("self_motion_drive", "damping"))
+    obstacles: str = choice_key(("held", "kalman"), "held",
+                                "the camera's held samples, or a Kalman estimate "
+                                "(wholearm.estimation)")
+    lookahead_s: float = option_key(0.0, "[s] with 'kalman': obstacles predicted this far "
+                                    "ahead", when=("obstacles", "kalman"))
 
 
 @register
@@ -121,54 +148,15 @@ class GradientFlow(Avoidance):
     """Gradient flow (10) over the closed-loop sensitivities (11)-(14), minimizing (20)."""
 
     name = "gradient-flow"
-    per_joint = PER_JOINT
-    per_link = PER_LINK
+    option_table = GradientFlowOptions
 
     def __init__(self, n: int, preset: str = "recommended", **options):
-        opts = self.resolve_options({"preset": preset, **options}, "controller.gradient_flow")
+        opts = GradientFlowOptions.resolve({"preset": preset, **options})
         self.options = opts
         self.n = n
         self.gamma = np.broadcast_to(np.asarray(opts["gamma"], float), (n,)).copy()
         self.tau_o = np.zeros(n)
         self._last = (math.nan, math.nan, math.nan, math.nan)
-
-    @classmethod
-    def resolve_options(cls, table: dict, key: str) -> dict:
-        """Validate a ``[controller.gradient_flow]`` table and fill it from its preset."""
-        valid = {"preset", *_NUMERIC, *_CHOICES}
-        for k in table:
-            if k not in valid:
-                raise ScenarioError(f"{key}.{k}",
-                                    f"unknown key; valid keys: {', '.join(sorted(valid))}")
-        preset = table.get("preset", "recommended")
-        if not isinstance(preset, str) or preset not in PRESETS:
-            raise ScenarioError(f"{key}.preset",
-                                f"unknown preset '{preset}'; choices: {', '.join(PRESETS)}")
-        out = {"preset": preset, **COMMON, **PRESETS[preset]}
-        for k, v in table.items():
-            if k == "preset":
-                continue
-            if k in _CHOICES:
-                if v not in _CHOICES[k]:
-                    raise ScenarioError(f"{key}.{k}", f"unknown value {v!r}; choices: "
-                                        f"{', '.join(_CHOICES[k])}")
-                out[k] = v
-                continue
-            if isinstance(v, list) and k not in PER_JOINT + PER_LINK:
-                raise ScenarioError(f"{key}.{k}", f"expected a number (one value, not a list), "
-                                    f"got {v!r}")
-            vals = v if isinstance(v, list) else [v]
-            if not vals or any(isinstance(x, bool) or not isinstance(x, int | float)
-                               or not math.isfinite(x) for x in vals):
-                raise ScenarioError(f"{key}.{k}", f"expected a finite number (or list), got {v!r}")
-            if k in ("rho", "q_star") and any(x <= 0 for x in vals):
-                raise ScenarioError(f"{key}.{k}", f"must be positive, got {v!r}")
-            if any(x < 0 for x in vals):
-                raise ScenarioError(f"{key}.{k}", f"must be non-negative, got {v!r}")
-            if k == "tau_o_max" and any(x > 1 for x in vals):
-                raise ScenarioError(f"{key}.{k}", "is a fraction of the effort limit, at most 1")
-            out[k] = [float(x) for x in v] if isinstance(v, list) else float(v)
-        return out
 
     # -- the loop's interface ------------------------------------------------------------
     def reset(self, robot: Robot, controller: SlaveController, dt: float) -> None:
@@ -179,21 +167,17 @@ class GradientFlow(Avoidance):
         self.robot = robot
         self.loop = ClosedLoop(robot, ctl)
         self.sens = SensitivitySystem(self.loop.k, robot.n, o["forgetting"], o["sensitivity"])
-        try:
-            self.track = TrackingTerm(o["tracking_weight"])
-            self.obst = ObstacleTerm(robot, o["alpha"], o["rho"], o["distance"],
-                                     o["whole_arm_form"])
-            if o["joint_limits"] == "model":  # asymmetric limits: centre +- half range
-                lo, hi = robot.lower, robot.upper
-                self.barrier = JointLimitBarrier(robot.n, o["mu"], (hi - lo) / 2, (hi + lo) / 2)
-            else:
-                self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
-        except ParameterError as exc:
-            raise ScenarioError("controller.gradient_flow", str(exc)) from None
+        self.track = TrackingTerm(o["tracking_weight"])
+        self.obst = ObstacleTerm(robot, o["alpha"], o["rho"], o["distance"],
+                                 o["whole_arm_form"])
+        if o["joint_limits"] == "model":  # asymmetric limits: centre +- half range
+            lo, hi = robot.lower, robot.upper
+            self.barrier = JointLimitBarrier(robot.n, o["mu"], (hi - lo) / 2, (hi + lo) / 2)
+        else:
+            self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
         if o["gradient"] == "paper" and len(robot.link_ids) != robot.n:
-            raise ScenarioError("controller.gradient_flow.gradient",
-                                "'paper' pairs link i with joint i and needs one link per "
-                                "joint; use 'full'")
+            raise ParameterError("'paper' pairs link i with joint i and needs one link per "
+                                 "joint; use 'full'", parameter="gradient")
         self.tau_max = np.asarray(o["tau_o_max"], float) * ctl.limit
         self._neg_tau_max = -self.tau_max
         self.start_s = o["start_s"]
@@ -201,20 +185,20 @@ class GradientFlow(Avoidance):
         self.decoupled = o["gradient"] == "paper"
         self.lm = o["flow"] == "levenberg-marquardt"
         if self.lm and self.decoupled:
-            raise ScenarioError("controller.gradient_flow.gradient",
-                                "the levenberg-marquardt flow uses the full gradient (11); "
-                                "set gradient = 'full'")
+            raise ParameterError("the levenberg-marquardt flow uses the full gradient (11); "
+                                 "set gradient = 'full'", parameter="gradient")
         self.kappa = float(o["relative_leak"])
         self.lm_mu = float(o["lm_mu"])
         self.lm_step_max = float(o["lm_step_max"])
         if self.lm and not self.lm_step_max > 0:
-            raise ScenarioError("controller.gradient_flow.lm_step_max", "must be positive")
+            raise ParameterError("must be positive with the levenberg-marquardt flow",
+                                 parameter="lm_step_max")
         self.nsd = float(o["null_space_damping"])
         self.extra: list = []  # further terms of (20), summed outside the compiled kernel
         if o["self_motion"] > 0:
             if not self.lm:
-                raise ScenarioError("controller.gradient_flow.self_motion",
-                                    "needs flow = 'levenberg-marquardt'")
+                raise ParameterError("needs flow = 'levenberg-marquardt'",
+                                     parameter="self_motion")
             lim = (None if o["joint_limits"] == "model" else o["q_star"])
             try:
                 planner = {"horizon": float(o["plan_horizon_s"]),
@@ -227,13 +211,13 @@ class GradientFlow(Avoidance):
                                                  drive_speed=float(o["drive_speed"]),
                                                  drive_lead=float(o["drive_lead_s"])))
             except ParameterError as exc:
-                raise ScenarioError("controller.gradient_flow.self_motion",
-                                    f"{exc}; set self_motion = 0 for this robot") from None
+                raise ParameterError(f"{exc}; set self_motion = 0 for this robot",
+                                     parameter="self_motion") from None
         self.drive = None  # the self-motion term whose velocity the damping tracks
         if self.extra and o["self_motion_drive"] == "damping":
             if self.nsd <= 0:
-                raise ScenarioError("controller.gradient_flow.self_motion_drive",
-                                    "'damping' needs null_space_damping > 0")
+                raise ParameterError("'damping' needs null_space_damping > 0",
+                                     parameter="self_motion_drive")
             self.drive = self.extra[-1]
         self.kalman = o["obstacles"] == "kalman"
         # the planner predicts with the estimator's velocities, whatever the objective sees

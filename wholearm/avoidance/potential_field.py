@@ -15,26 +15,31 @@ measured against (README, "Against a classic alternative").
 
 from __future__ import annotations
 
-import math
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 
 from ..controller import SlaveController
-from ..exceptions import MeasurementError, ParameterError, ScenarioError
+from ..schema import Options, key, option_key
+from ..exceptions import MeasurementError
 from ..objective import JointLimitBarrier, ObjectiveContext, ObstacleTerm
 from ..robot import Robot
 from . import register
 from .base import Avoidance
 
-DEFAULTS = {
-    "eta": 2e-4,         # [N m^3] strength of the FIRAS potential (gradient eta / c^2 near contact)
-    "influence": 0.10,   # [m] c0: no push beyond this clearance
-    "mu": 0.01,          # joint-limit barrier of (20)
-    "q_star": 2.618,     # [rad]
-    "null_space": True,  # project into the task's dynamically consistent null space
-    "tau_max": 1.0,      # fraction of each effort limit
-}
+@dataclass(frozen=True, kw_only=True)
+class PotentialFieldOptions(Options):
+    """``[controller.potential_field]``: every option has a default."""
+
+    eta: float = option_key(2e-4, "[N m^3] strength of the FIRAS potential (gradient eta / "
+                            "c^2 near contact)")
+    influence: float = option_key(0.10, "[m] c0: no push beyond this clearance", pos=True)
+    mu: float = option_key(0.01, "joint-limit barrier of (20)")
+    q_star: float = option_key(2.618, "[rad]", pos=True)
+    null_space: bool = key("bool", True, "project into the task's dynamically consistent "
+                           "null space")
+    tau_max: float = option_key(1.0, "fraction of each effort limit", hi=1.0)
 
 
 @register
@@ -42,41 +47,19 @@ class PotentialField(Avoidance):
     """Repulsive potentials on every link, mapped by J^T and projected into the null space."""
 
     name = "potential-field"
+    option_table = PotentialFieldOptions
 
     def __init__(self, n: int, **options):
-        self.options = self.resolve_options(options, "controller.potential_field")
+        self.options = PotentialFieldOptions.resolve(options)
         self.n = n
         self.tau_o = np.zeros(n)
-
-    @classmethod
-    def resolve_options(cls, table: dict, key: str) -> dict:
-        """Validate a ``[controller.potential_field]`` table and fill the defaults."""
-        out = dict(DEFAULTS)
-        for k, v in table.items():
-            if k not in DEFAULTS:
-                raise ScenarioError(f"{key}.{k}",
-                                    f"unknown key; valid keys: {', '.join(sorted(DEFAULTS))}")
-            if k == "null_space":
-                if not isinstance(v, bool):
-                    raise ScenarioError(f"{key}.{k}", f"expected true or false, got {v!r}")
-            elif isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
-                    or v < 0 or (k in ("influence", "q_star") and v <= 0) \
-                    or (k == "tau_max" and v > 1):
-                want = {"influence": "> 0", "q_star": "> 0", "tau_max": "in [0, 1]"}.get(k, ">= 0")
-                raise ScenarioError(f"{key}.{k}",
-                                    f"impossible value {v!r}; expected one finite number {want}")
-            out[k] = v if k == "null_space" else float(v)
-        return out
 
     def reset(self, robot: Robot, controller: SlaveController, dt: float) -> None:
         """Distances, barrier and a data for the mass matrix."""
         o = self.options
         self.robot = robot
-        try:
-            self.obst = ObstacleTerm(robot, 0.0, 1.0, "whole-arm")
-            self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
-        except ParameterError as exc:
-            raise ScenarioError("controller.potential_field", str(exc)) from None
+        self.obst = ObstacleTerm(robot, 0.0, 1.0, "whole-arm")
+        self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
         self.data = robot.model.createData()
         self.tau_max = o["tau_max"] * controller.limit
         self.tau_o = np.zeros(robot.n)
