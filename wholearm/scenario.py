@@ -131,8 +131,8 @@ def build(s: dict) -> Simulation:
         )
     except ParameterError as exc:
         if exc.parameter == "position":  # the master's inverse kinematics along the path
-            raise ScenarioError("master.origin",
-                                f"the master cannot follow the pen path: {exc}") from None
+            where = "master.waypoints" if "waypoints" in m else "master.origin"
+            raise ScenarioError(where, f"the master cannot follow the pen path: {exc}") from None
         raise _relabel(exc, {"substeps": "simulation.plant_substeps", "obstacles": "obstacle"},
                        "simulation") from None
     _check_reach(sim, robot)
@@ -152,8 +152,11 @@ def _relabel(exc: ParameterError, keys: Mapping[str, str], default: str,
     else:
         key = f"{prefix}{p}" if prefix is not None else default
     msg = str(exc)
-    if p is not None and msg.startswith(f"{p}: "):  # the option's name is in the key
-        msg = msg[len(p) + 2:]
+    if p is not None and key.endswith(p):  # the parameter's name is in the key already
+        for named in (f"{p}: ", f"{p} "):
+            if msg.startswith(named):
+                msg = msg[len(named):]
+                break
     return ScenarioError(key, msg)
 
 

@@ -1,0 +1,198 @@
+"""Configuration errors name the exact key; library classes name only their parameter.
+
+``build`` used to relabel errors coarsely: any error of the gains as ``controller``, any
+``SlaveController`` error as ``controller.joint_damping`` and any ``Simulation`` error as
+``master.origin``. One test per such error below. Most of these values are refused by
+the schema already, so the tests give ``build`` a resolved scenario changed afterwards
+(as a caller of the Python API may), or a robot whose model is changed.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+from conftest import one_line_error
+
+import wholearm.scenario as scenario
+from wholearm.avoidance.gradient_flow import GradientFlow
+from wholearm.avoidance.potential_field import PotentialField
+from wholearm.config import CircleMotion, ConstantMotion, ScenarioConfig, WaypointMotion
+from wholearm.exceptions import ParameterError, ScenarioError
+from wholearm.scenario import build, resolve
+
+PACKAGE = Path(scenario.__file__).parent
+
+
+def build_error(s: dict) -> ScenarioError:
+    with pytest.raises(ScenarioError) as err:
+        build(s)
+    return err.value
+
+
+# -- the gains of (6): was "controller" ------------------------------------------------------
+@pytest.mark.parametrize(("gain", "value"), [("kp", -1.0), ("kd", [60.0, float("nan")]),
+                                              ("ki", [50.0, -50.0])])
+def test_a_bad_gain_is_reported_as_its_own_key(gain, value):
+    s = resolve({})
+    s["controller"][gain] = value
+    e = build_error(s)
+    assert e.key == f"controller.{gain}"
+    assert str(e) == f"controller.{gain}: must be non-negative, scalar or 2 values"
+
+
+# -- the slave controller (5): was always "controller.joint_damping" -------------------------
+def test_a_bad_joint_damping_is_still_joint_damping():
+    s = resolve({})
+    s["controller"]["joint_damping"] = -0.5
+    e = build_error(s)
+    assert e.key == "controller.joint_damping"
+    assert str(e) == "controller.joint_damping: must be non-negative, got -0.5"
+
+
+def test_an_effort_limit_of_the_model_is_not_called_joint_damping(monkeypatch):
+    load = scenario.robot_from_config
+
+    def without_effort(table):
+        robot = load(table)
+        robot.model.effortLimit[1] = 0.0
+        return robot
+
+    monkeypatch.setattr(scenario, "robot_from_config", without_effort)
+    e = build_error(resolve({}))
+    assert e.key == "robot.model"
+    assert str(e) == "robot.model: effort limits must be positive and finite"
+
+
+# -- the simulation: was always "master.origin" ----------------------------------------------
+def test_plant_substeps_are_not_called_master_origin():
+    s = resolve({})
+    s["simulation"]["plant_substeps"] = 0
+    e = build_error(s)
+    assert e.key == "simulation.plant_substeps"
+    assert str(e) == "simulation.plant_substeps: plant substeps must be >= 1, got 0"
+
+
+def test_a_pen_path_the_master_cannot_follow_names_what_made_it():
+    e = build_error(resolve({"master": {"start": [0.6, 0.0]}}))
+    assert e.key == "master.origin"
+    assert str(e) == ("master.origin: the master cannot follow the pen path: master cannot "
+                      "reach [0.6, 0.0, 0.0] (|x| = 0.600 m)")
+    e = build_error(resolve({"master": {"waypoints": [[0.0, 0.25, -0.26], [1.0, 0.6, -0.26]]}}))
+    assert e.key == "master.waypoints"  # no text: the origin plays no part
+    assert "the master cannot follow the pen path: master cannot reach" in str(e)
+
+
+# -- the avoidance part's reset: was "controller.gradient_flow" with the path inside ---------
+GF = {"avoidance": "gradient-flow"}
+
+
+@pytest.mark.parametrize(("options", "key", "message"), [
+    ({"preset": "gradient", "self_motion": 0.5}, "self_motion",
+     "needs flow = 'levenberg-marquardt'"),
+    ({"self_motion_drive": "damping", "null_space_damping": 0.0}, "self_motion_drive",
+     "'damping' needs null_space_damping > 0"),
+    ({"gradient": "paper"}, "gradient",
+     "the levenberg-marquardt flow uses the full gradient (11); set gradient = 'full'"),
+    ({"lm_step_max": 0.0}, "lm_step_max", "must be positive with the levenberg-marquardt flow"),
+])
+def test_an_option_refused_at_reset_is_reported_as_that_option(options, key, message):
+    e = build_error(resolve({"controller": {**GF, "gradient_flow": options}}))
+    assert e.key == f"controller.gradient_flow.{key}"
+    assert str(e) == f"controller.gradient_flow.{key}: {message}"
+
+
+def test_the_library_raises_parameter_errors_that_name_the_option_only(planar):
+    from wholearm.runtime import ControllerConfig
+
+    with pytest.raises(ParameterError) as err:
+        GradientFlow(3, gamma=[1.0, 2.0, -3.0])
+    assert err.value.parameter == "gamma[2]"
+    assert str(err.value) == "gamma[2]: must be non-negative, got -3.0"
+    with pytest.raises(ParameterError) as err:
+        PotentialField(3, influence=0.0)
+    assert (err.value.parameter, str(err.value)) == ("influence",
+                                                     "influence: must be positive, got 0.0")
+    flow = GradientFlow(3, preset="gradient", self_motion=0.5)
+    slave = ControllerConfig().slave_controller(planar)
+    with pytest.raises(ParameterError) as err:
+        flow.reset(planar, slave, 0.002)
+    assert err.value.parameter == "self_motion" and "controller" not in str(err.value)
+
+
+LIBRARY = ["avoidance/base.py", "avoidance/gradient_flow.py", "avoidance/potential_field.py",
+           "controller.py", "runtime.py", "master.py", "sim.py", "plant.py", "camera.py",
+           "mapping.py", "obstacle.py", "task.py", "closed_loop.py", "objective.py",
+           "self_motion.py"]
+
+
+@pytest.mark.parametrize("module", LIBRARY)
+def test_library_classes_raise_no_scenario_error(module):
+    tree = ast.parse((PACKAGE / module).read_text(encoding="utf-8"))
+    raised = [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Raise) and n.exc is not None
+              and "ScenarioError" in ast.unparse(n.exc)]
+    assert not raised, f"{module} raises ScenarioError at lines {raised}"
+
+
+# -- the exact key, from the schema ----------------------------------------------------------
+@pytest.mark.parametrize(("raw", "key", "message"), [
+    ({"obstacle": [{"radius": 0.02, "waypoints": [[0.0, 0.0, 0.0]]},
+                   {"radius": -0.02, "waypoints": [[0.0, 0.0, 0.0]]}]},
+     "obstacle[1].radius", "must be positive, got -0.02"),
+    ({"controller": {**GF, "gradient_flow": {"gamma": [1.0, 2.0, -3.0]}}},
+     "controller.gradient_flow.gamma[2]", "must be non-negative, got -3.0"),
+    ({"controller": {**GF, "gradient_flow": {"tau_o_max": 2.0}}},
+     "controller.gradient_flow.tau_o_max", "must be at most 1.0, got 2.0"),
+    ({"controller": {**GF, "gradient_flow": {"gamma": []}}},
+     "controller.gradient_flow.gamma", "expected a number or a non-empty list of numbers, got []"),
+    ({"obstacle": [{"radius": 0.02, "velocity": [0.1, 0.0]}]},
+     "obstacle[0].start", "missing for a constant-velocity obstacle"),
+    ({"obstacle": [{"radius": 0.02, "center": [0.0, 0.0], "omega": 1.0}]},
+     "obstacle[0].circle_radius", "missing for a circular obstacle"),
+    ({"obstacle": [{"radius": 0.02, "waypoints": [[0.0, 0.0, 0.0]], "motion": "circle"}]},
+     "obstacle[0].motion", "is 'circle' but the keys given describe 'waypoints'; choices: "
+                           "waypoints, constant, circle"),
+    ({"camera": {"width_px": 4}}, "camera.width_px", "must lie in [8, 8192], got 4"),
+    ({"controller": {"potential_field": {}}}, "controller.potential_field",
+     "given but controller.avoidance is 'none'"),
+])
+def test_schema_errors_name_the_exact_key(raw, key, message):
+    with pytest.raises(ScenarioError) as err:
+        resolve(raw)
+    assert err.value.key == key
+    assert str(err.value) == f"{key}: {message}"
+
+
+def test_the_cli_reports_an_option_refused_at_reset_on_one_line(cli, tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text('duration = 0.5\nsettle_s = 0.1\n[controller]\navoidance = "gradient-flow"\n'
+                 '[controller.gradient_flow]\npreset = "gradient"\nself_motion = 0.5\n')
+    r = cli("simulate", str(p), "--out", str(tmp_path / "o"))
+    line = one_line_error(r, "controller.gradient_flow.self_motion: needs flow")
+    assert line == ("wholearm: error: controller.gradient_flow.self_motion: needs flow = "
+                    "'levenberg-marquardt'")
+    assert not (tmp_path / "o").exists()
+
+
+# -- the typed objects --------------------------------------------------------------------------
+def test_the_configuration_is_typed_and_frozen():
+    import dataclasses
+
+    c = ScenarioConfig.from_table({
+        "obstacle": [{"radius": 0.02, "waypoints": [[0.0, -0.2, -0.2]]},
+                     {"radius": 0.03, "start": [0.0, 0.0], "velocity": [0.1, 0.0]},
+                     {"radius": 0.04, "center": [0.0, -0.3], "circle_radius": 0.05,
+                      "omega": 0.3}],
+        "controller": {**GF, "gradient_flow": {"preset": "paper", "gamma": [0.1, 0.2, 0.3]}},
+    }, "")
+    assert [type(o.motion) for o in c.obstacle] == [WaypointMotion, ConstantMotion, CircleMotion]
+    assert c.obstacle[1].motion.t0 == 0.0 and c.obstacle[1].motion.t1 is None
+    opts = c.controller.options
+    assert opts is not None and opts.preset == "paper" and opts.gamma == (0.1, 0.2, 0.3)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.controller.kp = 1.0  # type: ignore[misc]
+    assert c.to_dict()["obstacle"][1] == {"radius": 0.03, "motion": "constant",
+                                          "start": [0.0, 0.0], "velocity": [0.1, 0.0],
+                                          "t0": 0.0}
+    assert ScenarioConfig.from_table(c.to_dict(), "") == c  # resolved: read back the same
