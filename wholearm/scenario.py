@@ -2,7 +2,7 @@
 
 :func:`load` reads a file, :func:`resolve` validates a dictionary against the schema and
 fills the defaults (every error names its key and the valid choices), :func:`build`
-assembles the objects of a run. The schema is documented in the README.
+assembles the objects of a run. The schema is :mod:`wholearm.config` (documented in the README).
 """
 
 from __future__ import annotations
