@@ -84,6 +84,27 @@ def test_a_pen_path_the_master_cannot_follow_names_what_made_it():
     assert "the master cannot follow the pen path: master cannot reach" in str(e)
 
 
+# -- the pen path, the mapping and the camera: were "master", "mapping" or unlabelled ---------
+@pytest.mark.parametrize(("section", "k", "value", "key", "message"), [
+    ("master", "height", -1.0, "master.height", "must be positive, got -1.0"),
+    ("mapping", "scale", -1.0, "mapping.scale", "must be positive and finite, got -1.0"),
+    ("mapping", "rotation_deg", float("nan"), "mapping.rotation_deg",
+     "rotation must be finite, and 0 for a spatial task"),
+    ("camera", "focal_px", -1.0, "camera.focal_px", "has an impossible value: -1.0"),
+])
+def test_path_mapping_and_camera_errors_name_their_key(section, k, value, key, message):
+    s = resolve({})
+    s[section][k] = value
+    e = build_error(s)
+    assert (e.key, str(e)) == (key, f"{key}: {message}")
+
+
+def test_a_text_with_nothing_to_draw_is_master_text():
+    e = build_error(resolve({"master": {"text": "\u00e9"}}))
+    assert (e.key, str(e)) == ("master.text",
+                               "master.text: '\u00e9' has no drawable character in font 'scripts'")
+
+
 # -- the avoidance part's reset: was "controller.gradient_flow" with the path inside ---------
 GF = {"avoidance": "gradient-flow"}
 
@@ -127,12 +148,19 @@ LIBRARY = ["avoidance/base.py", "avoidance/gradient_flow.py", "avoidance/potenti
            "self_motion.py"]
 
 
+SECTIONS = ("robot", "master", "mapping", "obstacle", "camera", "controller", "simulation")
+
+
 @pytest.mark.parametrize("module", LIBRARY)
-def test_library_classes_raise_no_scenario_error(module):
+def test_library_classes_raise_no_scenario_error_and_no_toml_path(module):
     tree = ast.parse((PACKAGE / module).read_text(encoding="utf-8"))
-    raised = [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Raise) and n.exc is not None
-              and "ScenarioError" in ast.unparse(n.exc)]
-    assert not raised, f"{module} raises ScenarioError at lines {raised}"
+    raises = [n for n in ast.walk(tree) if isinstance(n, ast.Raise) and n.exc is not None]
+    scenario_errors = [n.lineno for n in raises if "ScenarioError" in ast.unparse(n.exc)]
+    assert not scenario_errors, f"{module} raises ScenarioError at lines {scenario_errors}"
+    paths = [n.lineno for n in raises for c in ast.walk(n.exc)
+             if isinstance(c, ast.Constant) and isinstance(c.value, str)
+             and c.value.startswith(tuple(f"{s}." for s in SECTIONS))]
+    assert not paths, f"{module} puts a scenario key in an error message at lines {paths}"
 
 
 # -- the exact key, from the schema ----------------------------------------------------------

@@ -58,7 +58,7 @@ class CameraConfig:
         for key, ok in checks.items():
             val = getattr(self, key)
             if not (ok and math.isfinite(val)):
-                raise ParameterError(f"camera.{key} has an impossible value: {val}")
+                raise ParameterError(f"{key} has an impossible value: {val}", parameter=key)
 
     @property
     def metres_per_px(self) -> float:

@@ -32,11 +32,14 @@ class WorkspaceMap:
     def __post_init__(self) -> None:
         m = len(self.axes)
         if not (math.isfinite(self.scale) and self.scale > 0):
-            raise ParameterError(f"mapping.scale must be positive and finite, got {self.scale}")
+            raise ParameterError(f"scale must be positive and finite, got {self.scale}",
+                                 parameter="scale")
         if len(self.offset) != m or not all(math.isfinite(o) for o in self.offset):
-            raise ParameterError(f"mapping.offset must be {m} finite values, got {self.offset}")
+            raise ParameterError(f"offset must be {m} finite values, got {self.offset}",
+                                 parameter="offset")
         if not math.isfinite(self.rotation) or (m != 2 and self.rotation != 0.0):
-            raise ParameterError("mapping.rotation must be finite, and 0 for a spatial task")
+            raise ParameterError("rotation must be finite, and 0 for a spatial task",
+                                 parameter="rotation")
 
     @property
     def matrix(self) -> np.ndarray:

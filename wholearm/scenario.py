@@ -90,7 +90,7 @@ def build(s: dict) -> Simulation:
                 hold_start=m["hold_start"], hold_end=m["hold_end"], lift=m["lift"],
             )
     except ParameterError as exc:
-        raise ScenarioError("master", str(exc)) from None
+        raise _relabel(exc, {}, "master", "master.") from None
     mp = s["mapping"]
     axes = tuple(mp.get("axes", robot.task_axes))
     offset = list(mp["offset"])
@@ -99,11 +99,14 @@ def build(s: dict) -> Simulation:
     try:
         mapping = WorkspaceMap(axes, mp["scale"], math.radians(mp["rotation_deg"]), tuple(offset))
     except ParameterError as exc:
-        raise ScenarioError("mapping", str(exc)) from None
+        raise _relabel(exc, {"rotation": "mapping.rotation_deg"}, "mapping", "mapping.") from None
     if len(axes) != robot.m:
         raise ScenarioError("mapping.axes", f"must have {robot.m} entries (the task dimension)")
     obstacles = build_obstacles(s)
-    cam = Camera(CameraConfig(**s["camera"], seed=s["seed"]))
+    try:
+        cam = Camera(CameraConfig(**s["camera"], seed=s["seed"]))
+    except ParameterError as exc:
+        raise _relabel(exc, {}, "camera", "camera.") from None
     c = s["controller"]
     sub = option_table_name(c["avoidance"])
     try:

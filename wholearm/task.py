@@ -155,17 +155,18 @@ def text_strokes(text: str, font: str = "scripts") -> list[np.ndarray]:
     from HersheyFonts import HersheyFonts
 
     if not isinstance(text, str) or not text.strip():
-        raise ParameterError("master.text must be a non-empty string")
+        raise ParameterError("text must be a non-empty string", parameter="text")
     f = HersheyFonts()
     try:
         f.load_default_font(font)
     except Exception:
         raise ParameterError(
-            f"unknown font '{font}'; choices: {', '.join(sorted(f.default_font_names))}"
-        ) from None
+            f"unknown font '{font}'; choices: {', '.join(sorted(f.default_font_names))}",
+            parameter="font") from None
     strokes = [np.asarray(s, float) for s in f.strokes_for_text(text) if len(s) >= 2]
     if not strokes:
-        raise ParameterError(f"text {text!r} has no drawable character in font '{font}'")
+        raise ParameterError(f"text {text!r} has no drawable character in font '{font}'",
+                             parameter="text")
     return strokes
 
 
@@ -215,7 +216,7 @@ def writing_path(
     hold_start = min(hold_start, 0.25 * duration)
     hold_end = min(hold_end, 0.15 * duration)
     if not (height > 0 and math.isfinite(height)):
-        raise ParameterError(f"master.height must be positive, got {height}")
+        raise ParameterError(f"height must be positive, got {height}", parameter="height")
     strokes = text_strokes(text, font)
     allp = np.vstack(strokes)
     lo, hi = allp.min(axis=0), allp.max(axis=0)
