@@ -179,7 +179,7 @@ def robot_from_config(table: Mapping[str, Any]) -> Robot:
 
     if not isinstance(table, Mapping):
         raise ScenarioError("robot", f"expected a table, got {table!r}")
-    r = resolve({"robot": dict(table)})["robot"]
+    r = RobotConfig.from_table(dict(table), "robot").to_dict()
     try:
         return load_robot(
             r["model"], gravity=r["gravity"], armature=r["armature"],
