@@ -64,7 +64,7 @@ GRADIENT = {
 RECOMMENDED = {
     **GRADIENT, "flow": "levenberg-marquardt", "gamma": 40.0, "tau_o_leak": 0.0,
     "null_space_damping": 20.0, "relative_leak": 0.5, "lm_mu": 0.05, "lm_step_max": 0.3,
-    "self_motion": 0.5,
+    "self_motion": 0.5, "self_motion_drive": "damping",
 }
 
 PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED}
