@@ -24,6 +24,8 @@ from wholearm.suite.report import verdict
 from wholearm.suite.runner import apply_overrides, parse_overrides, read_index
 
 GF = "controller.gradient_flow"
+#: The scan's choice moved by the flow's pull (the preset before the damping drive).
+PULL = f'{GF}.self_motion_drive="flow"'
 VARIANTS = {
     'first-order flow (`preset = "gradient"`)': [f'{GF}.preset="gradient"'],
     "first-order flow with null-space damping (b = 20 1/s, `self_motion = 0`)":
@@ -32,22 +34,23 @@ VARIANTS = {
     "LM step, null-space damping, trust region, no scan (`self_motion = 0`)":
         [f"{GF}.self_motion=0.0"],
     "LM step and scan, no null-space damping (`null_space_damping = 0`)":
-        [f"{GF}.null_space_damping=0.0"],
+        [f"{GF}.null_space_damping=0.0", PULL],
     "LM step, damping and scan, no trust region (`lm_step_max = 100`)":
-        [f"{GF}.lm_step_max=100.0"],
-    "**recommended**: LM step, damping, trust region and scan": [],
+        [f"{GF}.lm_step_max=100.0", PULL],
+    "LM step, damping, trust region and scan (the scan's choice driven by the flow's pull)":
+        [PULL],
+    "**recommended**: the same, the null-space damping driving the self-motion": [],
 }
 #: How the self-motion is chosen (scan or plan) and driven (the flow's pull, or the
 #: null-space damping tracking a velocity toward the chosen posture).
 SELF_MOTION = {
-    "**recommended**: scan, the flow's pull": [],
-    "scan, damping drive (1.5 rad/s, lead 0.5 s)": [f'{GF}.self_motion_drive="damping"'],
-    "plan, the flow's pull": [f'{GF}.self_motion_mode="plan"'],
-    "plan, damping drive (1.5 rad/s, lead 0.5 s)":
-        [f'{GF}.self_motion_mode="plan"', f'{GF}.self_motion_drive="damping"'],
+    "scan, the flow's pull": [PULL],
+    "**recommended**: scan, damping drive (1.5 rad/s, lead 0.5 s)": [],
+    "plan, the flow's pull": [f'{GF}.self_motion_mode="plan"', PULL],
+    "plan, damping drive (1.5 rad/s, lead 0.5 s)": [f'{GF}.self_motion_mode="plan"'],
     "plan, damping drive (2.5 rad/s, lead 0.3 s; plans at 2.5 rad/s)":
-        [f'{GF}.self_motion_mode="plan"', f'{GF}.self_motion_drive="damping"',
-         f"{GF}.drive_speed=2.5", f"{GF}.drive_lead_s=0.3", f"{GF}.plan_joint_speed=2.5"],
+        [f'{GF}.self_motion_mode="plan"', f"{GF}.drive_speed=2.5", f"{GF}.drive_lead_s=0.3",
+         f"{GF}.plan_joint_speed=2.5"],
 }
 
 
@@ -70,13 +73,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("suite")
     ap.add_argument("--first", type=int, default=40, help="counted scenarios to run (40)")
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--group", choices=("flow", "self-motion"), default="flow",
-                    help="the flow's parts (default) or the self-motion's choice and drive")
+    ap.add_argument("--group", choices=("flow", "self-motion", "plan"), default="flow",
+                    help="the flow's parts (default), the self-motion's choice and drive, "
+                         "or only the plan's rows of the latter")
     args = ap.parse_args(argv)
     rows = [r for r in read_index(args.suite) if r["counted"]][: args.first]
     files = [str(Path(args.suite) / f"{r['scenario']}.toml") for r in rows]
-    variants = ({**VARIANTS, "potential field (null space)": None} if args.group == "flow"
-                else SELF_MOTION)
+    variants = {"flow": {**VARIANTS, "potential field (null space)": None},
+                "self-motion": SELF_MOTION,
+                "plan": {k: v for k, v in SELF_MOTION.items() if k.startswith("plan")}
+                }[args.group]
     print("| variant | success |\n|---|---|")
     with ProcessPoolExecutor(args.jobs) as ex:
         for label, sets in variants.items():

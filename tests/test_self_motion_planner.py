@@ -170,3 +170,39 @@ def test_the_causal_oracle_needs_the_arm_to_wait_for_the_obstacle_to_move():
         causal.min_clearance_m
     with pytest.raises(ParameterError):
         check(sc, nom, start="causal", reaction_s=-1.0)
+
+
+def test_the_drive_slows_to_a_stop_at_a_joint_limit():
+    """The drive's velocity is scaled down over the last LIMIT_ZONE before the limit of a
+    joint it moves toward it, to zero at the limit: it never pushes a joint out."""
+    sim = build(resolve(NEAR))
+    sim.run()
+    term = sim.avoidance.drive
+    robot = sim.robot
+    q = term.q_scan.copy()
+    kin = robot.kinematics(q, np.zeros(robot.n))
+    sc = term.scanner
+    lower, upper = sc.lower.copy(), sc.upper.copy()
+    try:
+        sc.lower, sc.upper = np.full(3, -10.0), np.full(3, 10.0)  # far: no scaling
+        free = term.velocity_reference(kin)
+        assert np.linalg.norm(free) > 0
+        j = int(np.argmax(np.abs(free)))  # the joint the drive moves most
+        for room in (0.6, 0.3, 0.15, 0.0):
+            sc.lower, sc.upper = np.full(3, -10.0), np.full(3, 10.0)
+            if free[j] > 0:
+                sc.upper[j] = q[j] + room
+            else:
+                sc.lower[j] = q[j] - room
+            v = term.velocity_reference(kin)
+            np.testing.assert_allclose(v, free * min(1.0, room / term.LIMIT_ZONE),
+                                       rtol=1e-12, atol=1e-15)
+        # a joint the drive moves away from its limit does not slow it
+        sc.lower, sc.upper = np.full(3, -10.0), np.full(3, 10.0)
+        if free[j] > 0:
+            sc.lower[j] = q[j]
+        else:
+            sc.upper[j] = q[j]
+        np.testing.assert_allclose(term.velocity_reference(kin), free, rtol=1e-12)
+    finally:
+        sc.lower, sc.upper = lower, upper

@@ -448,15 +448,27 @@ class SelfMotionTerm(Term):
         self.sign = float(np.sign(along))
         self.dist = abs(along)
 
+    #: [rad] the drive slows down over this last stretch before a joint limit
+    LIMIT_ZONE = 0.3
+
     def velocity_reference(self, kin: Kinematics) -> np.ndarray:
         """The self-motion velocity toward the chosen posture ``(n,)`` [rad/s]:
         ``s n(q) min(drive_speed, d / drive_lead)`` with d the arc still to go (zero when
-        the scan or the plan chose to stay)."""
+        the scan or the plan chose to stay), scaled down to zero as a joint it moves comes
+        within ``LIMIT_ZONE`` of its limit (the scan's limits): the drive never pushes a
+        joint out; the barrier of (20) keeps acting through the flow."""
         if self.sign == 0.0:
             return np.zeros(len(kin.q))
         n = self._null(kin.J)
-        left = max(self.dist - abs(float(n @ (kin.q - self.q_scan))), 0.0)
-        return (self.sign * min(self.drive_speed, left / self.drive_lead)) * n
+        q = kin.q
+        left = max(self.dist - abs(float(n @ (q - self.q_scan))), 0.0)
+        v = (self.sign * min(self.drive_speed, left / self.drive_lead)) * n
+        sc = self.scanner
+        moving = np.abs(v) > 1e-9
+        room = np.where(v > 0, sc.upper - q, q - sc.lower)[moving]
+        if len(room):
+            v *= float(np.clip(room.min() / self.LIMIT_ZONE, 0.0, 1.0))
+        return v
 
     def value_grad_hess_q(self, ctx: ObjectiveContext):
         """Value ``w d``, the pull and its Gauss-Newton model."""
