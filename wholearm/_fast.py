@@ -2,10 +2,13 @@
 
 The numpy code in :mod:`wholearm.closed_loop`, :mod:`wholearm.sensitivity` and
 :mod:`wholearm.avoidance.gradient_flow` is the reference implementation. When numba is
-installed, these kernels do the same arithmetic in one compiled call each, which removes
-the Python overhead of some sixty small numpy operations per control step. The Pinocchio
-and coal calls are the same either way. ``tests/test_fast.py`` checks that both paths agree
-to round-off. Set ``WHOLEARM_NO_NUMBA=1`` to use the numpy path.
+installed, these kernels do the same arithmetic in compiled calls, which removes the
+Python overhead of some sixty small numpy operations per control step: the loop's Jacobians
+(13), the sensitivity step (14), one kernel per term of the objective (20) (each term hands
+its kernel and arguments over, :meth:`wholearm.objective.Term.kernel`) and the flow's step
+(10). The Pinocchio and coal calls are the same either way. Each controller chooses its
+backend (``backend="numba"`` or ``"numpy"``); ``tests/test_fast.py`` checks that both agree
+to round-off. Set ``WHOLEARM_NO_NUMBA=1`` to make numpy the default.
 """
 
 from __future__ import annotations
@@ -38,8 +41,32 @@ def njit(cache: bool = True):
 
     return wrap
 
-#: Switch used by the classes (tests flip it to compare both paths).
+#: The default backend of the classes that take one: the compiled kernels when numba is
+#: installed. A controller chooses its own with ``backend=``; this is only the default.
 enabled = AVAILABLE
+
+#: The backends: "numba" (these kernels) and "numpy" (the reference).
+BACKENDS = ("numba", "numpy")
+
+
+def backend(name: str | None = None) -> str:
+    """The backend ``name`` checked, or the default one (``enabled``) for None.
+
+    Raises:
+        ParameterError: an unknown name, or "numba" when numba is not installed.
+    """
+    if name is None:
+        return "numba" if enabled else "numpy"
+    if name not in BACKENDS:
+        from .exceptions import ParameterError
+
+        raise ParameterError(f"unknown backend {name!r}; choices: {', '.join(BACKENDS)}")
+    if name == "numba" and not AVAILABLE:
+        from .exceptions import ParameterError
+
+        raise ParameterError("backend 'numba' needs numba (the extra 'fast'), which is not "
+                             "installed (or WHOLEARM_NO_NUMBA is set); use 'numpy'")
+    return name
 
 
 @njit(cache=True)
@@ -170,11 +197,9 @@ def _integrate(j, step, tau_o, tau_max, saturated, tau_cmd):  # pragma: no cover
 
 
 @njit(cache=True)
-def _objective(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, gq, H,
-               hessian, values):  # pragma: no cover - compiled
-    """The terms of (20) in q: adds dI/dq to ``gq`` and, if ``hessian``, the Gauss-Newton
-    model of the tracking and obstacle terms to ``H`` (the barrier enters g only); writes
-    [I, I_track, I_obstacle, I_barrier] to ``values``. See objective.py."""
+def tracking_terms(e, J, w, gq, H, hessian):  # pragma: no cover - compiled
+    """TrackingTerm: adds ``-w e^T J`` to ``gq`` and, if ``hessian``, ``w J^T J`` to ``H``;
+    returns ``1/2 w e^T e``. See objective.py."""
     m, n = J.shape
     it = 0.0
     for a in range(m):
@@ -184,9 +209,17 @@ def _objective(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2,
             if hessian:
                 for l in range(n):
                     H[j, l] += w * J[a, j] * J[a, l]
-    it *= 0.5 * w
+    return it * (0.5 * w)
+
+
+@njit(cache=True)
+def potential_terms(eo, de, alpha, rho, linear_inside, gq, H, hessian):  # pragma: no cover
+    """ObstacleTerm (19)-(20): ``sum alpha / (e + rho)`` over e_o ``(K, L)`` with de_o/dq
+    ``(K, L, n)``, continued linearly below zero if ``linear_inside``; adds dI/dq to ``gq``
+    and, if ``hessian``, the Gauss-Newton model to ``H``; returns the value."""
     io = 0.0
     K, L = eo.shape
+    n = gq.shape[0]
     for o in range(K):
         for i in range(L):
             x = eo[o, i]
@@ -204,6 +237,14 @@ def _objective(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2,
                     dj = curv * de[o, i, j]
                     for l in range(n):
                         H[j, l] += dj * de[o, i, l]
+    return io
+
+
+@njit(cache=True)
+def barrier_terms(q, qs2, q_in, c1, c2, gq, H, hessian):  # pragma: no cover - compiled
+    """JointLimitBarrier of (20) at q (measured from the centre), evaluated inside +-q_in:
+    adds its gradient to ``gq`` (it enters no Hessian model); returns the value."""
+    n = q.shape[0]
     ib = 0.0
     for j in range(n):
         qj = q[j]
@@ -214,25 +255,15 @@ def _objective(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2,
         den = qs2[j] - qj * qj
         ib += c1[j] / den
         gq[j] += c2[j] * qj / (den * den)
-    values[0] = it + io + ib
-    values[1] = it
-    values[2] = io
-    values[3] = ib
+    return ib
 
 
 @njit(cache=True)
-def flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, S, gamma,
-              leak, tau_o, tau_max, saturated, tau_cmd, dt, active, values):  # pragma: no cover
-    """The full gradient (11) of (20) and one step of (10), in place on tau_o.
-
-    ``values`` receives [I, I_track, I_obstacle, I_barrier]; returns False if non-finite.
-    """
-    m, n = J.shape
-    gq = np.zeros(n)
-    _objective(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, gq,
-               np.empty((0, 0)), False, values)
-    if not active:
-        return True
+def flow_update(gq, S, gamma, leak, tau_o, tau_max, saturated, tau_cmd,
+                dt):  # pragma: no cover - compiled
+    """One step of (10) with the full gradient (11) ``gq S_q``, in place on tau_o; returns
+    False if non-finite."""
+    n = tau_o.shape[0]
     ok = True
     for j in range(n):
         g = 0.0
@@ -289,27 +320,19 @@ def null_space_damping(Mu, J, b, eps, D):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def lm_flow_step(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, g_x, H_x,
-                 S, mu, step_max, gamma, kappa, leak, tau_o, tau_max, saturated, tau_cmd, dt,
-                 active, values):  # pragma: no cover - compiled
+def lm_update(gq, H, S, mu, step_max, gamma, kappa, leak, tau_o, tau_max, saturated, tau_cmd,
+              dt):  # pragma: no cover - compiled
     """The Levenberg-Marquardt step of the flow and one step of it, in place on tau_o.
 
-    The same arithmetic as GradientFlow.lm_step and _advance_lm: the gradient and the
-    Gauss-Newton Hessian of (20) in q, ``dtau = -(S_q^T (H + mu I) S_q)^-1 S_q^T g``,
+    The same arithmetic as GradientFlow.lm_step and _advance_lm, from the summed gradient
+    ``gq`` ``(n,)`` of the terms and their Gauss-Newton Hessian ``H`` ``(n, n)`` (in place:
+    mu is added to its diagonal): ``dtau = -(S_q^T (H + mu I) S_q)^-1 S_q^T g``,
     ``tau_o += dt (gamma (dtau - kappa tau_o) - leak tau_o)``, bounded, with anti-windup.
-    ``g_x`` ``(n,)`` and ``H_x`` ``(n, n)`` are the summed gradient and Hessian model of any
-    further terms, computed outside. ``values`` receives [I, I_track, I_obstacle,
-    I_barrier]; returns False if non-finite.
+    Returns False if non-finite.
     """
-    m, n = J.shape
-    gq = g_x.copy()
-    H = H_x.copy()
-    _objective(e, J, w, eo, de, alpha, rho, linear_inside, q, qs2, q_in, c1, c2, gq, H, True,
-               values)
+    n = tau_o.shape[0]
     for j in range(n):
-        H[j, j] += mu  # the barrier enters g only (GradientFlow.lm_step)
-    if not active:
-        return True
+        H[j, j] += mu
     # Mt = S_q^T H S_q, r = S_q^T g
     HS = np.zeros((n, n))
     for i in range(n):

@@ -15,10 +15,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
-from . import _fast
 from .avoidance.gradient_flow import GradientFlow
 from .closed_loop import ClosedLoop
 from .controller import ControlInput, ControlOutput
+from .distance import WholeArmDistance
 from .exceptions import WholearmError
 from .paper import paper_runs
 from .scenario import build, resolve
@@ -83,23 +83,11 @@ def distance_model(robot: Robot, radii: np.ndarray) -> tuple[Any, Any, list[Any]
     """The geometry of a whole-arm distance query, as the avoiding controller builds it.
 
     The arm's collision model, one sphere per obstacle radius and one signed-distance pair
-    per link geometry and obstacle. Returns the ``pin.GeometryModel``, its
-    ``pin.GeometryData`` and the spheres' ``pin.GeometryObject`` (to place them).
+    per link geometry and obstacle (:meth:`wholearm.distance.WholeArmDistance.geometry`).
+    Returns the ``pin.GeometryModel``, its ``pin.GeometryData`` and the spheres'
+    ``pin.GeometryObject`` (to place them).
     """
-    import coal
-
-    gm = robot.collision_model.copy()
-    ids = [gm.addGeometryObject(pin.GeometryObject(f"obstacle_{k}", 0, pin.SE3.Identity(),
-                                                   coal.Sphere(float(r))))
-           for k, r in enumerate(radii)]
-    for oid in ids:
-        for link in robot.link_geometry_ids():
-            for gid in link:
-                gm.addCollisionPair(pin.CollisionPair(gid, oid))
-    gd = pin.GeometryData(gm)
-    for req in gd.distanceRequests:
-        req.enable_signed_distance = True
-    return gm, gd, [gm.geometryObjects[i] for i in ids]
+    return WholeArmDistance(robot).geometry(np.asarray(radii, float))
 
 
 def step_percentiles(calls: int = 100_000, duration: float = 60.0) -> dict[str, float | bool]:
@@ -216,14 +204,16 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     xi = np.concatenate([q, v, q_int])
     to = np.zeros(robot.n)
 
+    backend = av.backend
+
     def numpy_path(fn: Callable[[], object]) -> Callable[[], object]:
+        """fn with this controller on the numpy reference backend."""
         def run() -> object:
-            enabled = _fast.enabled
-            _fast.enabled = False
+            av.backend = "numpy"
             try:
                 return fn()
             finally:
-                _fast.enabled = enabled
+                av.backend = backend
         return run
 
     # The floor: the bare Pinocchio and coal calls one avoiding controller step makes (the
@@ -275,13 +265,13 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     }
     if scans:
         fns["self_motion_scan_us"] = (scan, max(reps // 20, 10))
-    if _fast.enabled:  # the numpy reference path, in the same blocks
+    if backend == "numba":  # the numpy reference path, in the same blocks
         fns["avoidance_controller_step_numpy_us"] = (numpy_path(full_step), reps)
         fns["jacobians_analytic_numpy_us"] = (
             numpy_path(lambda: loop.jacobians_at(xi, to, x_ref, xd_ref)), reps)
     res.update(_side_by_side_us(fns))
     av.tau_o = tau_o0.copy()
-    res["fast_kernels"] = bool(_fast.enabled)
+    res["fast_kernels"] = backend == "numba"
     res["jacobians_speedup"] = res["jacobians_fd_us"] / res["jacobians_analytic_us"]
     res["jacobians_speedup_forward"] = (res["jacobians_fd_forward_us"]
                                         / res["jacobians_analytic_us"])

@@ -51,9 +51,12 @@ class ClosedLoop:
         controller: the slave controller (5)-(8) whose loop this is; its gains, effort
             limits, gravity feed-forward, joint damping and anti-windup define f, and
             :meth:`f` evaluates the torque with it.
+        backend: "numba" (compiled, :mod:`wholearm._fast`) or "numpy" (the reference) for
+            :meth:`jacobians`; None for the default.
     """
 
-    def __init__(self, robot: Robot, controller: SlaveController):
+    def __init__(self, robot: Robot, controller: SlaveController, backend: str | None = None):
+        self.backend = _fast.backend(backend)
         self.robot = robot
         self.model = robot.model
         self.data = robot.model.createData()
@@ -83,10 +86,11 @@ class ClosedLoop:
     @classmethod
     def from_gains(cls, robot: Robot, gains: PIDGains, effort_limit: np.ndarray,
                    gravity_compensation: bool = False, anti_windup: bool = True,
-                   joint_damping=0.0) -> ClosedLoop:
+                   joint_damping=0.0, backend: str | None = None) -> ClosedLoop:
         """The loop of the controller (5) with these gains and options."""
         return cls(robot, SlaveController(CartesianPID(gains, anti_windup), effort_limit,
-                                          gravity_compensation, robot, joint_damping))
+                                          gravity_compensation, robot, joint_damping),
+                   backend)
 
     def split(self, xi: np.ndarray):
         """(q, v, q_I) from xi."""
@@ -138,7 +142,7 @@ class ClosedLoop:
                                                          tau - self.friction * v)
         A, B = self._A, self._B
         Dv = self._D_diag if damping is None else self._D_diag + damping
-        if _fast.enabled:  # the same arithmetic, compiled (wholearm._fast)
+        if self.backend == "numba":  # the same arithmetic, compiled (wholearm._fast)
             integrating = _fast.loop_jacobians(J, T, F, v, self.Kp, self.Kd, self.Ki, dG,
                                                self.gc, ddq_dq, ddq_dv, Minv, unsat,
                                                self.friction, Dv, self.anti_windup, A, B)

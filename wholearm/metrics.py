@@ -2,64 +2,26 @@
 
 from __future__ import annotations
 
-import math
-
-import coal
 import numpy as np
-import pinocchio as pin
 
+from .distance import WholeArmDistance
 from .robot import Robot
-
-
-class ClearanceModel:
-    """Signed distance from obstacle spheres to each link's collision geometry (coal).
-
-    Link i owns the collision objects attached to the joint that carries link i.
-    Distances are surface to surface [m]; negative means penetration.
-    """
-
-    def __init__(self, robot: Robot):
-        self.robot = robot
-        self.gmodel = robot.collision_model
-        self.gdata = pin.GeometryData(self.gmodel)
-        self.data = robot.model.createData()
-        self.link_geoms = robot.link_geometry_ids()
-        self.req = coal.DistanceRequest()
-        self.req.enable_signed_distance = True
-        self.res = coal.DistanceResult()
-
-    def update(self, q: np.ndarray) -> None:
-        """Place the geometry at configuration q."""
-        pin.forwardKinematics(self.robot.model, self.data, q)
-        pin.updateGeometryPlacements(self.robot.model, self.data, self.gmodel, self.gdata)
-
-    def link_distances(self, center: np.ndarray, radius: float) -> np.ndarray:
-        """Signed surface distance from the sphere to each link ``(L,)`` [m] (after update)."""
-        sphere = coal.Sphere(float(radius))
-        tf = coal.Transform3s(np.eye(3), np.asarray(center, float))
-        out = np.full(len(self.link_geoms), math.inf)
-        for i, ids in enumerate(self.link_geoms):
-            for k in ids:
-                self.res.clear()
-                geom = self.gmodel.geometryObjects[k].geometry
-                M = self.gdata.oMg[k]
-                d = coal.distance(
-                    geom, coal.Transform3s(M.rotation, M.translation), sphere, tf, self.req, self.res
-                )
-                out[i] = min(out[i], d)
-        return out
 
 
 def clearances(robot: Robot, q: np.ndarray, obstacles: np.ndarray, radii: np.ndarray,
                every: int = 1) -> np.ndarray:
-    """Clearance ``(N, K, L)`` [m] along a trajectory; rows not sampled (``every``) are NaN."""
-    cm = ClearanceModel(robot)
+    """Clearance ``(N, K, L)`` [m] along a trajectory; rows not sampled (``every``) are NaN.
+
+    Signed surface-to-surface distances from the obstacle spheres to each link's collision
+    geometry (:class:`wholearm.distance.WholeArmDistance`, the query of the whole-arm
+    obstacle term); negative means penetration.
+    """
+    query = WholeArmDistance(robot)
+    radii = np.asarray(radii, float)
     N, K = len(q), len(radii)
-    out = np.full((N, K, len(cm.link_geoms)), np.nan)
+    out = np.full((N, K, query.L), np.nan)
     for k in range(0, N, every):
-        cm.update(q[k])
-        for o in range(K):
-            out[k, o] = cm.link_distances(obstacles[k, o], radii[o])
+        out[k] = query.query(obstacles[k], radii, q=q[k], gradient=False).clearance
     return out
 
 

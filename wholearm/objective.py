@@ -13,10 +13,11 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
-import coal
 import numpy as np
 import pinocchio as pin
 
+from . import _fast
+from .distance import WholeArmDistance
 from .exceptions import ParameterError
 from .robot import Kinematics, Robot
 
@@ -67,32 +68,48 @@ class ObjectiveContext:
 
 
 class Term(ABC):
-    """One term of (20). Terms here depend on q only, so dI/dxi = [dI/dq, 0, 0]."""
+    """One term of (20). Terms here depend on q only, so dI/dxi = [dI/dq, 0, 0].
 
-    @abstractmethod
-    def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
-        """Value and ``dI/dq`` ``(n,)``: the hot path of the flow."""
+    A term gives its value and ``dI/dq`` (:meth:`value_grad_q`), with a Gauss-Newton model
+    of its Hessian for the Levenberg-Marquardt flow (:meth:`value_grad_hess_q`), its
+    gradient in tau_o through the sensitivities (:meth:`tau_gradient`), and, when it has
+    one, the compiled kernel of the same arithmetic (:meth:`kernel`).
+    """
 
-    @abstractmethod
-    def value_grad_hess_q(self, ctx: ObjectiveContext):
-        """Value, ``dI/dq`` ``(n,)`` and a positive semi-definite Gauss-Newton model of the
-        Hessian ``d2I/dq2`` ``(n, n)``: for a term ``p(r(q))`` it is ``p'' dr/dq^T dr/dq``
-        (the curvature of ``r`` itself is left out, which keeps it positive)."""
+    #: the term's label in the flow's diagnostics (``I_<name>``)
+    name = "term"
+    #: whether the Levenberg-Marquardt step's model includes this term's curvature
+    curvature_in_step = True
 
-    def evaluate(self, ctx: ObjectiveContext) -> TermValue:
-        """Value and gradient with respect to xi ``(k,)`` at the instant ``ctx``."""
-        value, gq = self.value_grad_q(ctx)
-        g = np.zeros(ctx.k)
-        g[: ctx.n] = gq
-        return TermValue(value, g)
+    def kernel(self, ctx: ObjectiveContext):
+        """``(function, args)`` of the compiled kernel of this term at ``ctx``, or None.
+
+        ``function(*args, g, H, hessian)`` adds dI/dq to ``g`` ``(n,)`` and, if
+        ``hessian``, the Gauss-Newton model to ``H`` ``(n, n)``, and returns the value: the
+        arithmetic of :meth:`value_grad_hess_q` (:mod:`wholearm._fast`). A term without a
+        kernel is evaluated with numpy on the compiled path too.
+        """
+        return None
+
+    def decoupled_gradient(self, ctx: ObjectiveContext,
+                           Sq: np.ndarray) -> tuple[float, np.ndarray]:
+        """Value and the term's part of the paper's decoupled gradient (21) ``(n,)``.
+
+        Component j keeps only the parts owned by joint j ("when i != j, alpha_i and mu_i
+        were set to zero"); a term without parts is not decoupled: ``dI/dq S_q``.
+        """
+        value, g = self.value_grad_q(ctx)
+        return value, g @ Sq
 
 
 class TrackingTerm(Term):
     """Tracking: ``I_c = 1/2 w e_c^T e_c`` with e_c of (7) (the scalar form of e_c in (20)).
 
     The paper writes e_c, a vector, in a scalar objective (paper note 10); this is the
-    stated choice. ``dI_c/dq = -w e_c^T J``.
+    stated choice. ``dI_c/dq = -w e_c^T J``. w is in 1/m^2 (the value is dimensionless).
     """
+
+    name = "track"
 
     def __init__(self, weight: float = 1.0):
         if not weight >= 0:
@@ -110,156 +127,52 @@ class TrackingTerm(Term):
         J = ctx.kin.J
         return 0.5 * self.w * float(e @ e), (-self.w * e) @ J, self.w * (J.T @ J)
 
+    def kernel(self, ctx: ObjectiveContext):
+        """:func:`wholearm._fast.tracking_terms` with e_c, J and w."""
+        return _fast.tracking_terms, (ctx.x_ref - ctx.kin.x, ctx.kin.J, self.w)
+
 
 class ObstacleTerm(Term):
     """Obstacle potentials ``sum_i alpha_i / (e_o,i + rho_i)`` of (19)-(20), over all obstacles.
 
-    ``distance="link-ends"``: e_o,i of (18), the squared distance from the obstacle centre
-    to the end point of link i. ``distance="whole-arm"``: ``e_o,i = c_i``, the signed
-    distance [m] from the obstacle's surface to link i's collision geometry (coal), whose
-    gradient is ``-n^T J_p(w_i)`` at the link's witness point w_i. The distance enters
-    linearly, not squared as in (18): with e = c^2 the potential's slope
-    ``-2 alpha c / (c^2 + rho)^2`` vanishes at contact, so the push fades exactly when the
-    obstacle touches the link; with e = c it is largest there (``alpha / rho^2``). Inside
-    the geometry (c < 0) the potential continues linearly with that slope, so it stays
-    finite and keeps pushing out. ``whole_arm_form="squared"`` keeps (18)'s square,
-    ``e = max(c, 0)^2``, for comparison.
+    e_o,i measures how near obstacle k is to link i. Each subclass fixes that measure, and
+    with it the unit of alpha and rho (both in the unit of e, :attr:`unit`, so that each
+    potential is dimensionless): :class:`LinkEndTerm` (m^2, (18) as printed),
+    :class:`ClearanceTerm` (m) and :class:`SquaredClearanceTerm` (m^2).
+    :func:`obstacle_term` picks one from the options ``distance`` and ``whole_arm_form``.
     """
 
-    def __init__(self, robot: Robot, alpha, rho, distance: str = "link-ends",
-                 whole_arm_form: str = "linear"):
+    name = "obstacle"
+    #: the unit of e_o, and so of alpha and rho
+    unit = ""
+    #: whether the potential continues linearly below contact (e < 0)
+    linear_inside = False
+
+    def __init__(self, robot: Robot, alpha, rho):
         L = len(robot.link_ids)
         self.alpha = _per(alpha, L, "alpha")
         self.rho = _per(rho, L, "rho")
         if np.any(self.rho <= 0):
             raise ParameterError("rho must be positive (it keeps the potential finite)")
-        if distance not in ("link-ends", "whole-arm"):
-            raise ParameterError(f"unknown distance '{distance}'; choices: link-ends, whole-arm")
-        if whole_arm_form not in ("linear", "squared"):
-            raise ParameterError(
-                f"unknown whole_arm_form '{whole_arm_form}'; choices: linear, squared")
-        self.squared = whole_arm_form == "squared"
-        self.distance = distance
         self.robot = robot
         self.L = L
         self.last_clearance = float("nan")
-        if distance == "whole-arm":
-            self.link_geoms = robot.link_geometry_ids()
-            for j, ids in zip(robot.link_joint, self.link_geoms, strict=True):
-                if not ids:
-                    raise ParameterError(
-                        f"whole-arm distance: no collision geometry on joint "
-                        f"'{robot.model.names[j]}'; use distance = 'link-ends'"
-                    )
-            self._radii: tuple[float, ...] | None = None
-            self._radii_obj = None
         # Joint that owns link i in the decoupled gradient: the link's own joint index.
         self.owners = np.array([robot.model.joints[j].idx_v for j in robot.link_joint])
+        self._no_eo = np.zeros((0, L))
+        self._no_de = np.zeros((0, L, robot.n))
 
+    @abstractmethod
     def distances(self, ctx: ObjectiveContext):
-        """e_o ``(K, L)`` and de_o/dq ``(K, L, n)``; whole-arm also returns clearances."""
-        K, n = len(ctx.radii), ctx.n
-        e = np.zeros((K, self.L))
-        de = np.zeros((K, self.L, n))
-        clear = np.zeros((K, self.L))
-        if self.distance == "link-ends":
-            Jl = ctx.link_end_jacobians()
-            for o in range(K):
-                d = ctx.obstacles[o] - ctx.kin.link_ends  # (L, 3)
-                e[o] = np.einsum("ia,ia->i", d, d)
-                de[o] = -2.0 * np.einsum("ia,ian->in", d, Jl)
-                clear[o] = np.sqrt(e[o]) - ctx.radii[o]
-            self.last_clearance = float(clear.min())
-            return e, de, clear
-        self._ensure_geometry(ctx.radii)
-        r, gd = self.robot, self.gdata
-        for o in range(K):
-            self._obs_objects[o].placement.translation = ctx.obstacles[o]
-        pin.updateGeometryPlacements(r.model, r.data, self.gmodel, gd)
-        pin.computeDistances(self.gmodel, gd)  # every link-obstacle pair, in C++ (coal)
-        results = gd.distanceResults
-        G6 = self._G6
-        cmin = np.inf
-        for o in range(K):
-            for i, pairs in enumerate(self.pairs[o]):
-                if len(pairs) == 1:
-                    res = results[pairs[0]]
-                else:
-                    pk = min(pairs, key=lambda p: results[p].min_distance)
-                    self._mask_idx[o, i] = self._pair_mask[pk]
-                    res = results[pk]
-                c = res.min_distance
-                wx, wy, wz = res.getNearestPoint1().tolist()  # witness point on the link
-                nx, ny, nz = res.normal.tolist()  # unit normal, link -> obstacle
-                clear[o, i] = c
-                if c < cmin:
-                    cmin = c
-                # dc/dq = -n^T J_p(w), J_p = J_v - [w]x J_w, so n^T J_p = [n, w x n] . J
-                G6[o, i] = (-nx, -ny, -nz, wz * ny - wy * nz, wx * nz - wz * nx,
-                            wy * nx - wx * ny)
-        # data.J holds every joint's WORLD Jacobian column; a joint's Jacobian keeps its
-        # supporting columns (the mask).
-        if self._multi:
-            self._mask_K = self._masks[self._mask_idx]
-        de = (G6 @ r.data.J) * self._mask_K
-        self.last_clearance = float(cmin)
-        if self.squared:  # e = max(c, 0)^2, the form of (18), for comparison
-            cp = np.maximum(clear, 0.0)
-            return cp * cp, (2.0 * cp)[:, :, None] * de, clear
-        return clear, de, clear
-
-    def _ensure_geometry(self, radii: np.ndarray) -> None:
-        """A geometry model with one sphere per obstacle and a pair per link geometry."""
-        if radii is self._radii_obj:
-            return
-        key = tuple(float(x) for x in radii)
-        if key == self._radii:
-            self._radii_obj = radii
-            return
-        gm = self.robot.collision_model.copy()
-        self.obs_ids, self.pairs, self.pair_joint = [], [], []
-        for r in key:
-            sphere = pin.GeometryObject(f"obstacle_{len(self.obs_ids)}", 0, pin.SE3.Identity(),
-                                        coal.Sphere(r))
-            self.obs_ids.append(gm.addGeometryObject(sphere))
-        for oid in self.obs_ids:
-            per_link = []
-            for ids in self.link_geoms:
-                idx = []
-                for gid in ids:
-                    gm.addCollisionPair(pin.CollisionPair(gid, oid))
-                    idx.append(len(self.pair_joint))
-                    self.pair_joint.append(gm.geometryObjects[gid].parentJoint)
-                per_link.append(idx)
-            self.pairs.append(per_link)
-        self.gmodel, self.gdata = gm, pin.GeometryData(gm)
-        for req in self.gdata.distanceRequests:
-            req.enable_signed_distance = True
-        self._radii, self._radii_obj = key, radii
-        self._obs_objects = [gm.geometryObjects[i] for i in self.obs_ids]
-        model = self.robot.model
-        # Support mask of each joint: which columns of data.J act on a point of that joint.
-        joints = sorted(set(self.pair_joint))
-        self._masks = np.zeros((len(joints), model.nv))
-        for row, j in enumerate(joints):
-            for s_ in model.supports[j]:
-                if s_ > 0:
-                    jm = model.joints[s_]
-                    self._masks[row, jm.idx_v : jm.idx_v + jm.nv] = 1.0
-        self._pair_mask = [joints.index(j) for j in self.pair_joint]
-        K = len(key)
-        self._G6 = np.zeros((K, self.L, 6))
-        self._mask_idx = np.array([[self._pair_mask[pl[0]] for pl in po] for po in self.pairs],
-                                  dtype=int).reshape(K, self.L)
-        self._mask_K = self._masks[self._mask_idx]
-        self._multi = any(len(pl) > 1 for po in self.pairs for pl in po)
+        """e_o ``(K, L)`` [:attr:`unit`], de_o/dq ``(K, L, n)`` and the clearances ``(K, L)``
+        [m]; sets :attr:`last_clearance`."""
 
     def _potential(self, ctx: ObjectiveContext):
         """Value, dI/de ``(K, L)``, de/dq ``(K, L, n)`` and the smallest clearance."""
         e, de, clear = self.distances(ctx)
         a, rho = self.alpha, self.rho
         cmin = float(clear.min())
-        if self.distance == "whole-arm" and cmin < 0.0 and not self.squared:
+        if self.linear_inside and cmin < 0.0:
             # Linear continuation below contact: C1, finite, slope alpha / rho^2.
             inside = e < 0.0
             den = np.where(inside, rho, e + rho)
@@ -293,6 +206,25 @@ class ObstacleTerm(Term):
         value, coef, de, _ = self._potential(ctx)
         return value, coef.ravel() @ de.reshape(-1, ctx.n)
 
+    def kernel(self, ctx: ObjectiveContext):
+        """:func:`wholearm._fast.potential_terms` with e_o, de_o/dq, alpha, rho and whether
+        the potential continues linearly inside."""
+        if len(ctx.radii):
+            eo, de, _ = self.distances(ctx)
+        else:
+            self.last_clearance = math.nan
+            eo, de = self._no_eo, self._no_de
+        return _fast.potential_terms, (eo, de, self.alpha, self.rho, self.linear_inside)
+
+    def decoupled_gradient(self, ctx: ObjectiveContext,
+                           Sq: np.ndarray) -> tuple[float, np.ndarray]:
+        """(21): component j keeps the potentials of link j (the parts joint j owns)."""
+        n = ctx.n
+        ov = self.evaluate(ctx)
+        own = np.zeros((n, ctx.k))
+        np.add.at(own, ov.owners, ov.parts)
+        return ov.value, np.einsum("jq,qj->j", own[:, :n], Sq)
+
     def evaluate(self, ctx: ObjectiveContext) -> TermValue:
         """Value, gradient and per-link parts."""
         n, k = ctx.n, ctx.k
@@ -302,6 +234,100 @@ class ObstacleTerm(Term):
         value, coef, de, cmin = self._potential(ctx)
         parts[:, :n] = (coef[:, :, None] * de).sum(axis=0)
         return TermValue(value, parts.sum(axis=0), parts, self.owners, {"clearance_min": cmin})
+
+
+class LinkEndTerm(ObstacleTerm):
+    """(19)-(20) with e_o,i of (18): the squared distance [m^2] from the obstacle centre to
+    the end point X_s,i of link i. alpha and rho are in m^2 (the paper's 0.002 and 0.001).
+
+    The reported clearance is the centre distance less the radius [m]; de/dq is
+    ``-2 (x_o - X_s,i)^T J(X_s,i)``.
+    """
+
+    unit = "m^2"
+
+    def distances(self, ctx: ObjectiveContext):
+        """e_o ``(K, L)`` [m^2], de_o/dq ``(K, L, n)`` and the clearances ``(K, L)`` [m]."""
+        K, n = len(ctx.radii), ctx.n
+        e = np.zeros((K, self.L))
+        de = np.zeros((K, self.L, n))
+        clear = np.zeros((K, self.L))
+        Jl = ctx.link_end_jacobians()
+        for o in range(K):
+            d = ctx.obstacles[o] - ctx.kin.link_ends  # (L, 3)
+            e[o] = np.einsum("ia,ia->i", d, d)
+            de[o] = -2.0 * np.einsum("ia,ian->in", d, Jl)
+            clear[o] = np.sqrt(e[o]) - ctx.radii[o]
+        self.last_clearance = float(clear.min())
+        return e, de, clear
+
+
+class ClearanceTerm(ObstacleTerm):
+    """(19)-(20) with ``e_o,i = c_i``, the signed clearance [m] from the obstacle's surface
+    to link i's collision geometry (:mod:`wholearm.distance`); alpha and rho are in m.
+
+    The clearance enters linearly, not squared as in (18): with e = c^2 the potential's
+    slope ``-2 alpha c / (c^2 + rho)^2`` vanishes at contact, so the push fades exactly when
+    the obstacle touches the link; with e = c it is largest there (``alpha / rho^2``).
+    Inside the geometry (c < 0) the potential continues linearly with that slope, so it
+    stays finite and keeps pushing out.
+
+    Raises:
+        ParameterError: a link carries no collision geometry.
+    """
+
+    unit = "m"
+    linear_inside = True
+
+    def __init__(self, robot: Robot, alpha, rho):
+        super().__init__(robot, alpha, rho)
+        try:
+            self.query = WholeArmDistance(robot)
+        except ParameterError as exc:
+            raise ParameterError(f"{exc}; use distance = 'link-ends'") from None
+
+    def distances(self, ctx: ObjectiveContext):
+        """e_o = c ``(K, L)`` [m], dc/dq ``(K, L, n)`` and the clearances ``(K, L)`` [m]."""
+        r = self.query.query(ctx.obstacles, ctx.radii)
+        self.last_clearance = r.min
+        return r.clearance, r.gradient, r.clearance
+
+
+class SquaredClearanceTerm(ClearanceTerm):
+    """(19)-(20) with (18)'s square kept on the whole-arm clearance: ``e_o,i = max(c_i, 0)^2``
+    [m^2]; alpha and rho are in m^2. For comparison with :class:`ClearanceTerm`."""
+
+    unit = "m^2"
+    linear_inside = False
+
+    def distances(self, ctx: ObjectiveContext):
+        """e_o ``(K, L)`` [m^2], de_o/dq ``(K, L, n)`` and the clearances ``(K, L)`` [m]."""
+        _, de, clear = super().distances(ctx)
+        cp = np.maximum(clear, 0.0)
+        return cp * cp, (2.0 * cp)[:, :, None] * de, clear
+
+
+def obstacle_term(robot: Robot, alpha, rho, distance: str = "link-ends",
+                  whole_arm_form: str = "linear") -> ObstacleTerm:
+    """The obstacle term of the options ``distance`` and ``whole_arm_form``.
+
+    ``"link-ends"``: :class:`LinkEndTerm` (alpha, rho in m^2); ``"whole-arm"`` with
+    ``"linear"``: :class:`ClearanceTerm` (m), with ``"squared"``:
+    :class:`SquaredClearanceTerm` (m^2).
+
+    Raises:
+        ParameterError: an unknown choice, or bad alpha or rho.
+    """
+    if distance not in ("link-ends", "whole-arm"):
+        raise ParameterError(f"unknown distance '{distance}'; choices: link-ends, whole-arm")
+    if whole_arm_form not in ("linear", "squared"):
+        raise ParameterError(
+            f"unknown whole_arm_form '{whole_arm_form}'; choices: linear, squared")
+    if distance == "link-ends":
+        return LinkEndTerm(robot, alpha, rho)
+    if whole_arm_form == "squared":
+        return SquaredClearanceTerm(robot, alpha, rho)
+    return ClearanceTerm(robot, alpha, rho)
 
 
 class JointLimitBarrier(Term):
@@ -314,6 +340,12 @@ class JointLimitBarrier(Term):
     measured from it; the paper's symmetric case is ``center = 0``.
     """
 
+    name = "barrier"
+    #: Newton's step on a barrier stops at its quadratic model's minimum, a small fraction
+    #: of the way back from the limit: the LM flow takes it through its gradient only
+    #: (:meth:`GradientFlow.lm_step <wholearm.avoidance.gradient_flow.GradientFlow.lm_step>`)
+    curvature_in_step = False
+
     def __init__(self, n: int, mu, q_star, center=0.0):
         self.mu = _per(mu, n, "mu")
         self.qs = _per(q_star, n, "q_star")
@@ -325,26 +357,41 @@ class JointLimitBarrier(Term):
             raise ParameterError("q_star must be positive")
         self.owners = np.arange(n)
         self.qs2 = self.qs**2
-        self._q_in = (1 - 1e-6) * self.qs
-        self._den_min = float(np.min(self.qs2 - self._q_in**2))
-        self._c1 = 2 * self.mu * self.qs
-        self._c2 = 4 * self.mu * self.qs
+        self.q_in = (1 - 1e-6) * self.qs  # where the barrier is evaluated at or beyond q*
+        self._den_min = float(np.min(self.qs2 - self.q_in**2))
+        self.c1 = 2 * self.mu * self.qs  # value: sum c1 / (q*^2 - q^2)
+        self.c2 = 4 * self.mu * self.qs  # gradient: c2 q / (q*^2 - q^2)^2
+
+    def kernel_args(self, q: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The arguments of :func:`wholearm._fast.barrier_terms` at joint positions q:
+        ``(q - center, q*^2, q_in, c1, c2)``."""
+        return (q - self.center, self.qs2, self.q_in, self.c1, self.c2)
+
+    def kernel(self, ctx: ObjectiveContext):
+        """:func:`wholearm._fast.barrier_terms` with :meth:`kernel_args`."""
+        return _fast.barrier_terms, self.kernel_args(ctx.kin.q)
+
+    def decoupled_gradient(self, ctx: ObjectiveContext,
+                           Sq: np.ndarray) -> tuple[float, np.ndarray]:
+        """(21): joint j's barrier depends on q_j only, ``dI_j/dq_j dq_j/dtau_o,j``."""
+        value, g = self.value_grad_q(ctx)
+        return value, g * np.diag(Sq)
 
     def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
         """Value and dI/dq."""
         q = ctx.kin.q - self.center
         den = self.qs2 - q * q
         if den.min() <= self._den_min:  # at or beyond +-q*: evaluate just inside
-            q = np.clip(q, -self._q_in, self._q_in)
+            q = np.clip(q, -self.q_in, self.q_in)
             den = self.qs2 - q * q
-        return float((self._c1 / den).sum()), self._c2 * q / (den * den)
+        return float((self.c1 / den).sum()), self.c2 * q / (den * den)
 
     def value_grad_hess_q(self, ctx: ObjectiveContext):
         """Value, gradient and the diagonal Hessian ``c2 (den + 4 q^2) / den^3``."""
         value, g = self.value_grad_q(ctx)
-        q = np.clip(ctx.kin.q - self.center, -self._q_in, self._q_in)
+        q = np.clip(ctx.kin.q - self.center, -self.q_in, self.q_in)
         den = self.qs2 - q * q
-        return value, g, np.diag(self._c2 * (den + 4 * q * q) / den**3)
+        return value, g, np.diag(self.c2 * (den + 4 * q * q) / den**3)
 
     def evaluate(self, ctx: ObjectiveContext) -> TermValue:
         """Value, gradient and per-joint parts (joint i's barrier depends on q_i only)."""

@@ -37,9 +37,15 @@ except Exception:  # pragma: no cover - other numpy layouts
 
 
 class SensitivitySystem:
-    """Integrates (14) with implicit Euler and a forgetting factor."""
+    """Integrates (14) with implicit Euler and a forgetting factor.
 
-    def __init__(self, k: int, n: int, forgetting: float = 1.0, method: str = "implicit-euler"):
+    ``backend``: "numba" (compiled, :mod:`wholearm._fast`) or "numpy" (the reference) for
+    the implicit step; None for the default.
+    """
+
+    def __init__(self, k: int, n: int, forgetting: float = 1.0, method: str = "implicit-euler",
+                 backend: str | None = None):
+        self.backend = _fast.backend(backend)
         if not (forgetting >= 0 and np.isfinite(forgetting)):
             raise ParameterError(f"forgetting must be non-negative, got {forgetting}")
         if method not in ("implicit-euler", "explicit-euler"):
@@ -59,7 +65,7 @@ class SensitivitySystem:
     def step(self, A: np.ndarray, B: np.ndarray, dt: float) -> np.ndarray:
         """Advance S over dt [s]; returns the new S ``(k, n)``."""
         lam = self.forgetting
-        if self.method == "implicit-euler" and _fast.enabled:
+        if self.method == "implicit-euler" and self.backend == "numba":
             if not _fast.sensitivity_step(A, B, self.S, dt, lam):
                 self.S[:] = np.nan  # singular: the flow's finiteness check stops the run
         elif self.method == "implicit-euler":

@@ -36,9 +36,10 @@ from ..exceptions import ParameterError, ScenarioError
 from ..objective import (
     JointLimitBarrier,
     ObjectiveContext,
-    ObstacleTerm,
     SelfMotionTerm,
+    Term,
     TrackingTerm,
+    obstacle_term,
 )
 from ..robot import Robot
 from ..sensitivity import SensitivitySystem
@@ -118,16 +119,25 @@ _CHOICES = {"distance": ("link-ends", "whole-arm"), "gradient": ("paper", "full"
 
 @register
 class GradientFlow(Avoidance):
-    """Gradient flow (10) over the closed-loop sensitivities (11)-(14), minimizing (20)."""
+    """Gradient flow (10) over the closed-loop sensitivities (11)-(14), minimizing (20).
+
+    The objective is the list :attr:`terms` (tracking, obstacle potentials, joint barrier:
+    :mod:`wholearm.objective`), summed; ``backend`` chooses the compiled kernels ("numba",
+    :mod:`wholearm._fast`) or the numpy reference ("numpy") for this controller (None: the
+    default, numba when installed). It can be changed after construction (:attr:`backend`).
+    """
 
     name = "gradient-flow"
     per_joint = PER_JOINT
     per_link = PER_LINK
 
-    def __init__(self, n: int, preset: str = "recommended", **options):
+    def __init__(self, n: int, preset: str = "recommended", backend: str | None = None,
+                 **options):
         opts = self.resolve_options({"preset": preset, **options}, "controller.gradient_flow")
         self.options = opts
         self.n = n
+        self._backend = _fast.backend(backend)
+        self.terms: list[Term] = []
         self.gamma = np.broadcast_to(np.asarray(opts["gamma"], float), (n,)).copy()
         self.tau_o = np.zeros(n)
         self._last = (math.nan, math.nan, math.nan, math.nan)
@@ -170,6 +180,18 @@ class GradientFlow(Avoidance):
             out[k] = [float(x) for x in v] if isinstance(v, list) else float(v)
         return out
 
+    @property
+    def backend(self) -> str:
+        """"numba" (compiled kernels) or "numpy" (the reference), for the flow, its closed-
+        loop Jacobians and its sensitivity step."""
+        return self._backend
+
+    @backend.setter
+    def backend(self, name: str) -> None:
+        self._backend = _fast.backend(name)
+        if hasattr(self, "loop"):
+            self.loop.backend = self.sens.backend = self._backend
+
     # -- the loop's interface ------------------------------------------------------------
     def reset(self, robot: Robot, controller: SlaveController, dt: float) -> None:
         """Build the closed-loop model of ``controller`` (13), the sensitivity system (14)
@@ -177,12 +199,13 @@ class GradientFlow(Avoidance):
         o = self.options
         ctl = controller
         self.robot = robot
-        self.loop = ClosedLoop(robot, ctl)
-        self.sens = SensitivitySystem(self.loop.k, robot.n, o["forgetting"], o["sensitivity"])
+        self.loop = ClosedLoop(robot, ctl, self._backend)
+        self.sens = SensitivitySystem(self.loop.k, robot.n, o["forgetting"], o["sensitivity"],
+                                      self._backend)
         try:
             self.track = TrackingTerm(o["tracking_weight"])
-            self.obst = ObstacleTerm(robot, o["alpha"], o["rho"], o["distance"],
-                                     o["whole_arm_form"])
+            self.obst = obstacle_term(robot, o["alpha"], o["rho"], o["distance"],
+                                      o["whole_arm_form"])
             if o["joint_limits"] == "model":  # asymmetric limits: centre +- half range
                 lo, hi = robot.lower, robot.upper
                 self.barrier = JointLimitBarrier(robot.n, o["mu"], (hi - lo) / 2, (hi + lo) / 2)
@@ -190,6 +213,7 @@ class GradientFlow(Avoidance):
                 self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
         except ParameterError as exc:
             raise ScenarioError("controller.gradient_flow", str(exc)) from None
+        self.terms = [self.track, self.obst, self.barrier]  # the objective (20)
         if o["gradient"] == "paper" and len(robot.link_ids) != robot.n:
             raise ScenarioError("controller.gradient_flow.gradient",
                                 "'paper' pairs link i with joint i and needs one link per "
@@ -252,10 +276,9 @@ class GradientFlow(Avoidance):
         self._eye_m = np.eye(robot.m)
         self.tau_o = np.zeros(robot.n)
         self.sens.reset()
-        self._values = np.zeros(4)
-        self._no_eo = np.zeros((0, len(robot.link_ids)))
-        self._no_de = np.zeros((0, len(robot.link_ids), robot.n))
-        if _fast.enabled and self.nsd > 0:
+        self._gq_zero = np.zeros(robot.n)
+        self._H_none = np.zeros((0, 0))
+        if self._backend == "numba" and self.nsd > 0:
             # Compile (or load from numba's cache) now, not in the first control period.
             _fast.null_space_damping(np.eye(robot.n), np.eye(robot.m, robot.n), self.nsd,
                                      1e-6, np.zeros((robot.n, robot.n)))
@@ -284,7 +307,7 @@ class GradientFlow(Avoidance):
         model = self.robot.model
         M = pin.crba(model, self._mdata, kin.q)  # upper triangle filled
         J = kin.J
-        if _fast.enabled:
+        if self._backend == "numba":
             if not _fast.null_space_damping(M, J, self.nsd, 1e-6, self._Dbuf):
                 from ..exceptions import SimulationError
 
@@ -298,22 +321,28 @@ class GradientFlow(Avoidance):
 
     def gradient(self, ctx: ObjectiveContext, S: np.ndarray):
         """grad_{tau_o} I (11) ``(n,)`` and the objective's value (20)."""
-        n = self.n
-        vt, gt = self.track.value_grad_q(ctx)
-        vo, go = self.obst.value_grad_q(ctx)
-        vb, gb = self.barrier.value_grad_q(ctx)
-        Sq = S[:n]  # the terms depend on q only: dI/dxi S = dI/dq S_q
+        Sq = S[: self.n]  # the terms depend on q only: dI/dxi S = dI/dq S_q
+        values = []
+        g = None
+        for term in self.terms:
+            if self.decoupled:
+                # (21) with alpha_i = mu_i = 0 for i != j: column j keeps link j and joint j.
+                v, gi = term.decoupled_gradient(ctx, Sq)
+            else:
+                v, gi = term.value_grad_q(ctx)
+            values.append(v)
+            g = gi if g is None else g + gi
+        if g is None:
+            g = self._gq_zero.copy()
         if not self.decoupled:
-            g = (gt + go + gb) @ Sq
-        else:
-            # (21) with alpha_i = mu_i = 0 for i != j: column j keeps link j and joint j.
-            ov = self.obst.evaluate(ctx)
-            own = np.zeros((n, ctx.k))
-            np.add.at(own, ov.owners, ov.parts)
-            g = gt @ Sq + np.einsum("jq,qj->j", own[:, :n], Sq) + gb * np.diag(Sq)
-        value = vt + vo + vb
-        self._last = (value, vt, vo, vb)
-        return g, value
+            g = g @ Sq
+        return g, self._record(values)
+
+    def _record(self, values) -> float:
+        """Keep the terms' values for :meth:`diagnostics`; returns their sum, I (20)."""
+        value = sum(values)
+        self._last = (value, *values)
+        return value
 
     def advance(self, u, out, dt: float) -> None:
         """Integrate (14) and (10) over one control period (implicit / explicit Euler)."""
@@ -329,7 +358,7 @@ class GradientFlow(Avoidance):
         if self.lm:
             self._advance_lm(u, out, ctx, S, dt)
             return
-        if _fast.enabled and not self.decoupled:
+        if self._backend == "numba" and not self.decoupled:
             self._advance_fast(u, out, ctx, S, dt)
             return
         g, _ = self.gradient(ctx, S)
@@ -369,18 +398,22 @@ class GradientFlow(Avoidance):
         the limit, so near a limit its push would vanish under the normalization. As a
         gradient term it pushes back at the trust region's rate.
         """
-        vt, gt, Ht = self.track.value_grad_hess_q(ctx)
-        vo, go, Ho = self.obst.value_grad_hess_q(ctx)
-        vb, gb, Hb = self.barrier.value_grad_hess_q(ctx)
+        values = []
+        g = H = None
+        for term in self.terms:
+            v, gi, Hi = term.value_grad_hess_q(ctx)
+            values.append(v)
+            g = gi if g is None else g + gi
+            if term.curvature_in_step:  # the barrier's is left out (see the docstring)
+                H = Hi if H is None else H + Hi
         gx, Hx = self._extra_terms(ctx)
         Sq = S[: self.n]
-        H = Ht + Ho + Hx  # the barrier enters through its gradient only (see the docstring)
+        H = Hx.copy() if H is None else H + Hx
         H += self.lm_mu * self._eye_n
         Mt = Sq.T @ H @ Sq
         Mt += (1e-12 * np.trace(Mt) + 1e-300) * self._eye_n
-        value = vt + vo + vb
-        self._last = (value, vt, vo, vb)
-        dtau = -np.linalg.solve(Mt, (gt + go + gb + gx) @ Sq)
+        value = self._record(values)
+        dtau = -np.linalg.solve(Mt, (gx if g is None else g + gx) @ Sq)
         pred = float(np.abs(Sq @ dtau).max())  # the joint motion the step predicts [rad]
         if pred > self.lm_step_max:  # trust region
             dtau *= self.lm_step_max / pred
@@ -402,7 +435,7 @@ class GradientFlow(Avoidance):
     def _advance_lm(self, u, out, ctx: ObjectiveContext, S: np.ndarray, dt: float) -> None:
         """tau_o' = gamma (dtau - kappa tau_o) - leak tau_o, bounded, with anti-windup."""
         self._t = u.t
-        if _fast.enabled:
+        if self._backend == "numba":
             self._advance_lm_fast(u, out, ctx, S, dt)
             return
         dtau, _ = self.lm_step(ctx, S)
@@ -420,44 +453,49 @@ class GradientFlow(Avoidance):
         if not np.isfinite(self.tau_o).all():
             _non_finite(t)
 
-    def _obstacle_distances(self, u, ctx: ObjectiveContext):
-        """e_o ``(K, L)`` and de_o/dq ``(K, L, n)`` for the compiled kernels (empty arrays
-        with no obstacle); sets the obstacle term's last clearance."""
-        if len(u.radii):
-            eo, de, _ = self.obst.distances(ctx)
-            return eo, de
-        self.obst.last_clearance = math.nan
-        return self._no_eo, self._no_de
+    def _compiled_terms(self, ctx: ObjectiveContext, hessian: bool):
+        """dI/dq ``(n,)`` and, if ``hessian``, the Gauss-Newton model ``(n, n)`` of the terms,
+        each by its own compiled kernel (:meth:`~wholearm.objective.Term.kernel`; numpy for
+        a term without one), seeded with the further terms (LM only); keeps the values."""
+        kernels = [term.kernel(ctx) for term in self.terms]
+        if hessian:
+            gx, Hx = self._extra_terms(ctx)
+            gq, H = gx.copy(), Hx.copy()
+        else:
+            gq, H = self._gq_zero.copy(), self._H_none
+        values = []
+        for term, kernel in zip(self.terms, kernels, strict=True):
+            model = hessian and term.curvature_in_step
+            if kernel is None:
+                v, gi, Hi = term.value_grad_hess_q(ctx)
+                gq += gi
+                if model:
+                    H += Hi
+            else:
+                fn, args = kernel
+                v = fn(*args, gq, H, model)
+            values.append(v)
+        self._record(values)
+        return gq, H
 
     def _advance_lm_fast(self, u, out, ctx: ObjectiveContext, S: np.ndarray,
                          dt: float) -> None:
-        """:meth:`lm_step` and the step of :meth:`_advance_lm` in one compiled call."""
-        ob, bar = self.obst, self.barrier
-        eo, de = self._obstacle_distances(u, ctx)
-        gx, Hx = self._extra_terms(ctx)
-        ok = _fast.lm_flow_step(u.x_ref - u.kin.x, u.kin.J, self.track.w, eo, de, ob.alpha,
-                                ob.rho, ob.distance == "whole-arm" and not ob.squared,
-                                u.kin.q - bar.center, bar.qs2, bar._q_in, bar._c1, bar._c2,
-                                gx, Hx, S,
-                                self.lm_mu, self.lm_step_max, self.gamma, self.kappa,
-                                self._leak_n, self.tau_o, self.tau_max, out.saturated,
-                                out.tau_cmd, dt, u.t >= self.start_s, self._values)
-        self._last = self._values
-        if not ok:
+        """:meth:`lm_step` and the step of :meth:`_advance_lm`, compiled (wholearm._fast)."""
+        gq, H = self._compiled_terms(ctx, True)
+        if u.t < self.start_s:
+            return
+        if not _fast.lm_update(gq, H, S, self.lm_mu, self.lm_step_max, self.gamma, self.kappa,
+                               self._leak_n, self.tau_o, self.tau_max, out.saturated,
+                               out.tau_cmd, dt):
             _non_finite(u.t)
 
     def _advance_fast(self, u, out, ctx: ObjectiveContext, S: np.ndarray, dt: float) -> None:
-        """:meth:`gradient` (full) and the step of (10) in one compiled call (wholearm._fast)."""
-        ob, bar = self.obst, self.barrier
-        eo, de = self._obstacle_distances(u, ctx)
-        ok = _fast.flow_step(u.x_ref - u.kin.x, u.kin.J, self.track.w, eo, de, ob.alpha, ob.rho,
-                             ob.distance == "whole-arm" and not ob.squared,
-                             u.kin.q - bar.center, bar.qs2,
-                             bar._q_in, bar._c1, bar._c2, S, self.gamma, self.leak, self.tau_o,
-                             self.tau_max, out.saturated, out.tau_cmd, dt,
-                             u.t >= self.start_s, self._values)
-        self._last = self._values  # read as floats by diagnostics()
-        if not ok:
+        """:meth:`gradient` (full) and the step of (10), compiled (wholearm._fast)."""
+        gq, _ = self._compiled_terms(ctx, False)
+        if u.t < self.start_s:
+            return
+        if not _fast.flow_update(gq, S, self.gamma, self.leak, self.tau_o, self.tau_max,
+                                 out.saturated, out.tau_cmd, dt):
             _non_finite(u.t)
 
     def get_state(self) -> np.ndarray:
@@ -494,8 +532,10 @@ class GradientFlow(Avoidance):
 
     def diagnostics(self) -> dict[str, float]:
         """Objective terms and the sensitivity's size at the last step."""
-        value, vt, vo, vb = (float(x) for x in self._last)
-        return {"I": value, "I_track": vt, "I_obstacle": vo, "I_barrier": vb,
+        out = {"I": float(self._last[0])}
+        names = [t.name for t in self.terms] or ["track", "obstacle", "barrier"]
+        out.update({f"I_{k}": float(x) for k, x in zip(names, self._last[1:], strict=True)})
+        return {**out,
                 "clearance_est": self.obst.last_clearance if hasattr(self, "obst") else math.nan,
                 "S_norm": float(np.abs(self.sens.S).max()) if hasattr(self, "sens") else 0.0}
 

@@ -5,8 +5,8 @@ Each link is pushed away from each obstacle by the FIRAS potential
 
     U_i = 1/2 eta (1/c_i - 1/c0)^2      for c_i < c0, 0 beyond,
 
-with c_i the clearance from coal (the same whole-arm distances as the gradient flow), and
-the joints are kept off their limits by the barrier of (20). The torque
+with c_i the clearance from coal (:mod:`wholearm.distance`, the same whole-arm query as the
+gradient flow's), and the joints are kept off their limits by the barrier of (20). The torque
 ``tau = -dU/dq`` is projected with ``N^T = I - J^T Jbar^T``, ``Jbar = M^-1 J^T (J M^-1 J^T)^-1``,
 so that, to first order, it does not disturb the tip, and bounded by the effort limits. No
 sensitivities, no optimization: this is what the paper's on-line optimal controller is
@@ -22,7 +22,8 @@ import pinocchio as pin
 
 from ..controller import SlaveController
 from ..exceptions import MeasurementError, ParameterError, ScenarioError
-from ..objective import JointLimitBarrier, ObjectiveContext, ObstacleTerm
+from ..distance import WholeArmDistance
+from ..objective import JointLimitBarrier, ObjectiveContext
 from ..robot import Robot
 from . import register
 from .base import Avoidance
@@ -73,7 +74,7 @@ class PotentialField(Avoidance):
         o = self.options
         self.robot = robot
         try:
-            self.obst = ObstacleTerm(robot, 0.0, 1.0, "whole-arm")
+            self.distance = WholeArmDistance(robot)
             self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
         except ParameterError as exc:
             raise ScenarioError("controller.potential_field", str(exc)) from None
@@ -89,7 +90,8 @@ class PotentialField(Avoidance):
         ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii)
         grad = np.zeros(n)  # dU/dq
         if len(u.radii):
-            c, dc, _ = self.obst.distances(ctx)  # (K, L), (K, L, n)
+            r = self.distance.query(u.obstacles, u.radii)  # this step's robot data
+            c, dc = r.clearance, r.gradient  # (K, L), (K, L, n)
             ce = np.maximum(c, 1e-3)
             w = np.where(c < o["influence"], o["eta"] * (1 / ce - 1 / o["influence"]) / ce**2,
                          0.0)

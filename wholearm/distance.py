@@ -1,0 +1,216 @@
+"""Whole-arm distances: obstacle spheres against each link's collision geometry (coal).
+
+One query places the spheres, runs every link-obstacle pair in C++ (Pinocchio's
+``computeDistances`` over coal's signed distance) and returns, for every obstacle k and
+link i, a frozen :class:`Clearances`: the signed clearance c_ki [m] (surface to surface,
+negative inside), the witness points on the link and on the obstacle, the unit normal n
+(link to obstacle) and the gradient ``dc_ki/dq = -n^T J_p(w)`` at the link's witness
+point w. This is the whole-arm e_o of the obstacle term (19)-(20) (``distance =
+"whole-arm"``, :class:`wholearm.objective.ClearanceTerm`); ``potential-field`` and the run's
+metrics read the same query.
+
+Link i owns the collision objects attached to the joint that carries it
+(:meth:`Robot.link_geometry_ids`). A link with several objects reports the nearest one: its
+clearance is the smallest, and the witness points, normal and gradient are that object's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from .exceptions import ParameterError
+from .robot import Robot
+
+
+@dataclass(frozen=True)
+class Clearances:
+    """The result of one whole-arm query (K obstacles, L links, n joints); read-only arrays.
+
+    Attributes:
+        clearance: signed surface-to-surface distance ``(K, L)`` [m]; negative inside.
+        witness_link: nearest point on the link, in the world ``(K, L, 3)`` [m].
+        witness_obstacle: nearest point on the obstacle's sphere ``(K, L, 3)`` [m].
+        normal: unit normal from the link to the obstacle ``(K, L, 3)``.
+        gradient: ``dc/dq`` ``(K, L, n)`` [m/rad], or an empty ``(K, L, 0)`` array when the
+            query was asked for clearances only.
+        geometry: the collision object of the link that is nearest ``(K, L)`` (an index
+            into the robot's ``collision_model.geometryObjects``).
+    """
+
+    clearance: np.ndarray
+    witness_link: np.ndarray
+    witness_obstacle: np.ndarray
+    normal: np.ndarray
+    gradient: np.ndarray
+    geometry: np.ndarray
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            getattr(self, f.name).flags.writeable = False
+
+    @property
+    def min(self) -> float:
+        """The smallest clearance [m] (NaN without obstacles)."""
+        return float(self.clearance.min()) if self.clearance.size else float("nan")
+
+
+class WholeArmDistance:
+    """The whole-arm distance query of one robot, for obstacle spheres of given radii.
+
+    The geometry model (the arm's collision objects, one sphere per obstacle and one
+    signed-distance pair per link object and obstacle) is built on the first query and
+    again only when the radii change. Its ``gmodel``, ``gdata`` and ``obstacle_objects``
+    are public, for a caller that times the bare Pinocchio calls (``wholearm bench``).
+
+    Raises:
+        ParameterError: a link carries no collision geometry.
+    """
+
+    def __init__(self, robot: Robot):
+        self.robot = robot
+        self.link_geoms = robot.link_geometry_ids()
+        for j, ids in zip(robot.link_joint, self.link_geoms, strict=True):
+            if not ids:
+                raise ParameterError(f"whole-arm distance: no collision geometry on joint "
+                                     f"'{robot.model.names[j]}'")
+        self.L = len(self.link_geoms)
+        self.data = robot.model.createData()  # for queries at a given q
+        self._radii: tuple[float, ...] | None = None
+        self._radii_obj: np.ndarray | None = None
+
+    def geometry(self, radii: np.ndarray) -> tuple[pin.GeometryModel, pin.GeometryData,
+                                                   list[pin.GeometryObject]]:
+        """The geometry model, its data and the obstacle spheres for these radii."""
+        self._ensure(np.asarray(radii, float))
+        return self.gmodel, self.gdata, self.obstacle_objects
+
+    def query(self, obstacles: np.ndarray, radii: np.ndarray, q: np.ndarray | None = None,
+              gradient: bool = True) -> Clearances:
+        """Clearances, witness points, normals and ``dc/dq`` for obstacles ``(K, 3)``.
+
+        With ``q`` the kinematics are computed in the query's own data. Without it the
+        robot's ``data`` must hold this instant's kinematics and joint Jacobians
+        (:meth:`Robot.kinematics`), as in the control step. ``gradient=False`` skips the
+        Jacobians (the result's gradient is then empty).
+
+        Raises:
+            ParameterError: obstacles and radii do not match, or are not finite.
+        """
+        obstacles = np.asarray(obstacles, float)
+        if not isinstance(radii, np.ndarray):
+            radii = np.asarray(radii, float)
+        K = len(radii)
+        if obstacles.shape != (K, 3) or not np.isfinite(obstacles).all():
+            raise ParameterError(f"obstacles must be {K} finite points (K, 3) to match the "
+                                 f"{K} radii, got shape {obstacles.shape}")
+        model = self.robot.model
+        if q is None:
+            data = self.robot.data
+        else:
+            q = np.asarray(q, float)
+            if q.shape != (model.nq,) or not np.isfinite(q).all():
+                raise ParameterError(f"q must be {model.nq} finite values, got shape {q.shape}")
+            data = self.data
+            if gradient:
+                pin.computeJointJacobians(model, data, q)
+            else:
+                pin.forwardKinematics(model, data, q)
+        self._ensure(radii)
+        gd = self.gdata
+        for o in range(K):
+            self.obstacle_objects[o].placement.translation = obstacles[o]
+        pin.updateGeometryPlacements(model, data, self.gmodel, gd)
+        pin.computeDistances(self.gmodel, gd)  # every link-obstacle pair, in C++ (coal)
+        results = gd.distanceResults
+        L = self.L
+        clear = np.empty((K, L))
+        w1 = np.empty((K, L, 3))
+        w2 = np.empty((K, L, 3))
+        normal = np.empty((K, L, 3))
+        geom = np.empty((K, L), dtype=np.intp)
+        G6 = np.empty((K, L, 6))
+        mask_idx = self._mask_idx.copy() if self._multi else self._mask_idx
+        for o in range(K):
+            for i, pairs in enumerate(self.pairs[o]):
+                if len(pairs) == 1:
+                    pk = pairs[0]
+                else:
+                    pk = min(pairs, key=lambda p: results[p].min_distance)
+                    mask_idx[o, i] = self._pair_mask[pk]
+                res = results[pk]
+                geom[o, i] = self.pair_geom[pk]
+                clear[o, i] = res.min_distance
+                w = res.getNearestPoint1()  # witness point on the link
+                w1[o, i] = w
+                w2[o, i] = res.getNearestPoint2()
+                nv = res.normal  # unit normal, link -> obstacle
+                normal[o, i] = nv
+                if gradient:
+                    wx, wy, wz = w.tolist()
+                    nx, ny, nz = nv.tolist()
+                    # dc/dq = -n^T J_p(w), J_p = J_v - [w]x J_w, so n^T J_p = [n, w x n] . J
+                    G6[o, i] = (-nx, -ny, -nz, wz * ny - wy * nz, wx * nz - wz * nx,
+                                wy * nx - wx * ny)
+        if gradient:
+            # data.J holds every joint's WORLD Jacobian column; a joint's Jacobian keeps its
+            # supporting columns (the mask).
+            mask = self._masks[mask_idx] if self._multi else self._mask_K
+            de = (G6 @ data.J) * mask
+        else:
+            de = np.empty((K, L, 0))
+        return Clearances(clear, w1, w2, normal, de, geom)
+
+    def _ensure(self, radii: np.ndarray) -> None:
+        """A geometry model with one sphere per obstacle and a pair per link geometry."""
+        if radii is self._radii_obj:
+            return
+        key = tuple(float(x) for x in radii)
+        if key == self._radii:
+            self._radii_obj = radii
+            return
+        if not all(np.isfinite(r) and r >= 0 for r in key):
+            raise ParameterError(f"obstacle radii must be finite and non-negative, got {key}")
+        gm = self.robot.collision_model.copy()
+        obs_ids: list[int] = []
+        self.pairs: list[list[list[int]]] = []
+        pair_joint: list[int] = []
+        self.pair_geom: list[int] = []
+        for r in key:
+            sphere = pin.GeometryObject(f"obstacle_{len(obs_ids)}", 0, pin.SE3.Identity(),
+                                        coal.Sphere(r))
+            obs_ids.append(gm.addGeometryObject(sphere))
+        for oid in obs_ids:
+            per_link = []
+            for ids in self.link_geoms:
+                idx = []
+                for gid in ids:
+                    gm.addCollisionPair(pin.CollisionPair(gid, oid))
+                    idx.append(len(pair_joint))
+                    pair_joint.append(gm.geometryObjects[gid].parentJoint)
+                    self.pair_geom.append(gid)
+                per_link.append(idx)
+            self.pairs.append(per_link)
+        self.gmodel, self.gdata = gm, pin.GeometryData(gm)
+        for req in self.gdata.distanceRequests:
+            req.enable_signed_distance = True
+        self._radii, self._radii_obj = key, radii
+        self.obstacle_objects = [gm.geometryObjects[i] for i in obs_ids]
+        model = self.robot.model
+        # Support mask of each joint: which columns of data.J act on a point of that joint.
+        joints = sorted(set(pair_joint))
+        self._masks = np.zeros((len(joints), model.nv))
+        for row, j in enumerate(joints):
+            for s_ in model.supports[j]:
+                if s_ > 0:
+                    jm = model.joints[s_]
+                    self._masks[row, jm.idx_v : jm.idx_v + jm.nv] = 1.0
+        self._pair_mask = [joints.index(j) for j in pair_joint]
+        K = len(key)
+        self._mask_idx = np.array([[self._pair_mask[pl[0]] for pl in po] for po in self.pairs],
+                                  dtype=int).reshape(K, self.L)
+        self._mask_K = self._masks[self._mask_idx]
+        self._multi = any(len(pl) > 1 for po in self.pairs for pl in po)
