@@ -38,13 +38,13 @@ def test_the_floors_distance_model_gives_the_controllers_clearances(planar, rng)
     import pinocchio as pin
 
     from wholearm.bench import distance_model
-    from wholearm.objective import ObjectiveContext, ObstacleTerm
+    from wholearm.objective import ObjectiveContext, obstacle_term
 
     radii = np.array([0.02, 0.035])
     gm, gd, spheres = distance_model(planar, radii)
     L = len(planar.link_ids)
     assert len(spheres) == 2 and len(gd.distanceResults) == 2 * L  # one box a link
-    term = ObstacleTerm(planar, 1e-3, 1e-3, "whole-arm")
+    term = obstacle_term(planar, 1e-3, 1e-3, "whole-arm")
     for _ in range(5):
         q = rng.uniform(-1.5, 1.5, 3)
         obs = np.column_stack([rng.uniform(-0.3, 0.3, (2, 2)), np.zeros(2)])

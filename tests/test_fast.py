@@ -14,25 +14,14 @@ from wholearm.sensitivity import SensitivitySystem
 pytestmark = pytest.mark.skipif(not _fast.AVAILABLE, reason="numba is not installed")
 
 
-@pytest.fixture
-def numpy_path():
-    """Run a block with the numpy reference path, then restore."""
-    class Switch:
-        def __enter__(self):
-            _fast.enabled = False
-
-        def __exit__(self, *exc):
-            _fast.enabled = True
-
-    return Switch()
-
-
 @pytest.mark.parametrize("spec", ["planar3r", "erd:panda"])
-def test_loop_jacobians_agree(spec, numpy_path, rng):
+def test_loop_jacobians_agree(spec, rng):
     robot = load_robot(spec, armature=1e-3)
     # Small limits on the Panda too, so that some states saturate.
     limit = robot.effort_limit * (1.0 if robot.n == 3 else 0.02)
-    loop = ClosedLoop.from_gains(robot, PIDGains.make(1000, 60, 50, robot.m), limit, True)
+    gains = PIDGains.make(1000, 60, 50, robot.m)
+    loop = ClosedLoop.from_gains(robot, gains, limit, True, backend="numba")
+    numpy_loop = ClosedLoop.from_gains(robot, gains, limit, True, backend="numpy")
     seen_sat = 0
     for _ in range(20):
         n, m = robot.n, robot.m
@@ -43,28 +32,27 @@ def test_loop_jacobians_agree(spec, numpy_path, rng):
         fast = loop.jacobians_at(xi, to, xr, xdr)
         A1, B1, int1 = fast.A.copy(), fast.B.copy(), fast.integrating
         seen_sat += int(not fast.unsaturated.all())
-        with numpy_path:
-            ref = loop.jacobians_at(xi, to, xr, xdr)
+        ref = numpy_loop.jacobians_at(xi, to, xr, xdr)
         assert int1 == ref.integrating
         assert np.allclose(A1, ref.A, rtol=1e-12, atol=1e-9)
         assert np.allclose(B1, ref.B, rtol=1e-12, atol=1e-12)
     assert seen_sat > 0
 
 
-def test_sensitivity_step_agrees(numpy_path, rng):
+def test_sensitivity_step_agrees(rng):
     k, n = 8, 3
-    fast, ref = SensitivitySystem(k, n, 2.0), SensitivitySystem(k, n, 2.0)
+    fast = SensitivitySystem(k, n, 2.0, backend="numba")
+    ref = SensitivitySystem(k, n, 2.0, backend="numpy")
     for _ in range(50):
         A = rng.normal(size=(k, k)) * 50
         B = rng.normal(size=(k, n))
         fast.step(A, B, 0.002)
-        with numpy_path:
-            ref.step(A, B, 0.002)
+        ref.step(A, B, 0.002)
         assert np.allclose(fast.S, ref.S, rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("distance", ["whole-arm", "link-ends"])
-def test_flow_steps_agree(distance, numpy_path):
+def test_flow_steps_agree(distance):
     """One step of (10)-(14) from the same state, S and tau_o, along a run, on both paths.
 
     (A whole run is chaotic at round-off level: saturation and anti-windup switch on exact
@@ -84,14 +72,17 @@ def test_flow_steps_agree(distance, numpy_path):
     from wholearm.controller import ControlInput
 
     flows = [build(resolve(raw)), build(resolve(raw))]
+    flows[1].avoidance.backend = "numpy"  # the reference; flows[0] compiled
+    assert flows[0].avoidance.backend == "numba"
     for f in flows:
         f.controller.reset()
+    assert flows[1].avoidance.loop.backend == flows[1].avoidance.sens.backend == "numpy"
     rng = np.random.default_rng(0)
     for k in range(600, len(a["t"]) - 1, 350):
         S = rng.normal(size=(8, 3))
         tau_o = a["tau_o"][k].copy()
         outs = []
-        for use_fast, f in zip((True, False), flows, strict=True):
+        for f in flows:
             av = f.avoidance
             av.sens.S = S.copy()
             av.tau_o = tau_o.copy()
@@ -99,11 +90,7 @@ def test_flow_steps_agree(distance, numpy_path):
             u = ControlInput(a["t"][k], kin, a["x_master"][k], np.zeros(2), a["q_int"][k],
                              a["obstacle_measured"][k], a["obstacle_radius"])
             out = f.controller.slave.compute(u, av.command(u))
-            if use_fast:
-                av.advance(u, out, 0.002)
-            else:
-                with numpy_path:
-                    av.advance(u, out, 0.002)
+            av.advance(u, out, 0.002)
             outs.append((av.sens.S.copy(), av.tau_o.copy(), av.diagnostics()["I"]))
         assert np.allclose(outs[0][0], outs[1][0], rtol=1e-9, atol=1e-12)
         assert np.allclose(outs[0][1], outs[1][1], rtol=1e-9, atol=1e-12)

@@ -100,11 +100,9 @@ def test_lm_step_numpy_and_compiled_agree(flow):
     sim, _ = flow
     runs = {}
     for enabled in (True, False):
-        _fast.enabled = enabled
-        try:
-            runs[enabled] = build(resolve(NEAR)).run().arrays
-        finally:
-            _fast.enabled = _fast.AVAILABLE
+        sim = build(resolve(NEAR))
+        sim.avoidance.backend = "numba" if enabled else "numpy"
+        runs[enabled] = sim.run().arrays
     for k in ("q", "v", "tau_o"):
         assert np.abs(runs[True][k] - runs[False][k]).max() <= 1e-9
 

@@ -10,8 +10,8 @@ from wholearm.exceptions import ScenarioError
 from wholearm.objective import (
     JointLimitBarrier,
     ObjectiveContext,
-    ObstacleTerm,
     TrackingTerm,
+    obstacle_term,
 )
 
 
@@ -56,7 +56,7 @@ def test_tracking_term(planar, rng):
                                                ("whole-arm", "linear"),
                                                ("whole-arm", "squared")])
 def test_obstacle_term(planar, rng, distance, form):
-    term = ObstacleTerm(planar, alpha=[0.002, 0.003, 0.001], rho=[0.001, 0.002, 0.003],
+    term = obstacle_term(planar, alpha=[0.002, 0.003, 0.001], rho=[0.001, 0.002, 0.003],
                         distance=distance, whole_arm_form=form)
     n_checked = 0
     while n_checked < 6:
@@ -72,7 +72,7 @@ def test_obstacle_term(planar, rng, distance, form):
 
 
 def test_link_ends_distance_is_18(planar):
-    term = ObstacleTerm(planar, 0.002, 0.001, "link-ends")
+    term = obstacle_term(planar, 0.002, 0.001, "link-ends")
     q = np.zeros(3)
     obs = np.array([[0.1, -0.305, 0.0]])
     e, _, _ = term.distances(context(planar, q, np.zeros(2), obs, [0.02]))
@@ -84,14 +84,14 @@ def test_whole_arm_sees_the_middle_of_a_link(planar):
     q = np.zeros(3)
     obs = np.array([[0.05, -0.24, 0.0]])  # 50 mm beside the middle of link 2
     ctx = context(planar, q, np.zeros(2), obs, [0.02])
-    _, _, c_ends = ObstacleTerm(planar, 0.002, 0.001, "link-ends").distances(ctx)
-    _, _, c_arm = ObstacleTerm(planar, 0.002, 0.001, "whole-arm").distances(ctx)
+    _, _, c_ends = obstacle_term(planar, 0.002, 0.001, "link-ends").distances(ctx)
+    _, _, c_arm = obstacle_term(planar, 0.002, 0.001, "whole-arm").distances(ctx)
     assert np.isclose(c_arm[0, 1], 0.05 - 0.0125 - 0.02, atol=1e-9)  # surface to surface
     assert c_ends[0, 1] > 0.05
 
 
 def test_whole_arm_keeps_pushing_inside_the_link(planar):
-    term = ObstacleTerm(planar, 0.05, 0.08, "whole-arm")
+    term = obstacle_term(planar, 0.05, 0.08, "whole-arm")
     q = np.zeros(3)
     obs = np.array([[0.02, -0.24, 0.0]])  # penetrates link 2 by 12.5 mm
     tv = check(planar, term, q, np.zeros(2), obs, [0.02])

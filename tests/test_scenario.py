@@ -210,11 +210,9 @@ def test_every_accepted_option_runs_on_both_paths(options):
     sc = resolve(raw)
     runs = {}
     for fast in ([True, False] if _fast.AVAILABLE else [False]):
-        _fast.enabled = fast
-        try:
-            runs[fast] = build(sc).run()
-        finally:
-            _fast.enabled = _fast.AVAILABLE
+        sim = build(sc)
+        sim.avoidance.backend = "numba" if fast else "numpy"
+        runs[fast] = sim.run()
     for res in runs.values():
         assert res.completed, res.error
         assert res.metrics["finite"]
@@ -230,17 +228,14 @@ def test_every_accepted_option_runs_on_both_paths(options):
         res = []
         for fast, f in zip((True, False), flows, strict=True):
             av = f.avoidance
+            av.backend = "numba" if fast else "numpy"
             av.sens.S = S.copy()
             av.tau_o = a["tau_o"][k].copy()
             kin = f.robot.kinematics(a["q"][k].copy(), a["v"][k].copy())
             u = ControlInput(a["t"][k], kin, a["x_master"][k], np.zeros(2), a["q_int"][k],
                              a["obstacle_measured"][k], a["obstacle_radius"])
             out = f.controller.slave.compute(u, av.command(u))
-            _fast.enabled = fast
-            try:
-                av.advance(u, out, 0.002)
-            finally:
-                _fast.enabled = True
+            av.advance(u, out, 0.002)
             res.append((av.sens.S.copy(), av.tau_o.copy()))
         assert np.allclose(res[0][0], res[1][0], rtol=1e-9, atol=1e-12)
         assert np.allclose(res[0][1], res[1][1], rtol=1e-9, atol=1e-12)

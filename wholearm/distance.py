@@ -175,25 +175,28 @@ class WholeArmDistance:
         if not all(np.isfinite(r) and r >= 0 for r in key):
             raise ParameterError(f"obstacle radii must be finite and non-negative, got {key}")
         gm = self.robot.collision_model.copy()
+        # Only link-obstacle pairs: a model may come with self-collision pairs (an SRDF's),
+        # which would shift the pair indices and cost a query each.
+        gm.removeAllCollisionPairs()
         obs_ids: list[int] = []
         self.pairs: list[list[list[int]]] = []
-        pair_joint: list[int] = []
-        self.pair_geom: list[int] = []
         for r in key:
             sphere = pin.GeometryObject(f"obstacle_{len(obs_ids)}", 0, pin.SE3.Identity(),
                                         coal.Sphere(r))
             obs_ids.append(gm.addGeometryObject(sphere))
         for oid in obs_ids:
             per_link = []
-            for ids in self.link_geoms:
+            for ids in self.link_geoms:  # links on the same joint share their pairs
                 idx = []
                 for gid in ids:
-                    gm.addCollisionPair(pin.CollisionPair(gid, oid))
-                    idx.append(len(pair_joint))
-                    pair_joint.append(gm.geometryObjects[gid].parentJoint)
-                    self.pair_geom.append(gid)
+                    cp = pin.CollisionPair(gid, oid)
+                    gm.addCollisionPair(cp)
+                    idx.append(int(gm.findCollisionPair(cp)))
                 per_link.append(idx)
             self.pairs.append(per_link)
+        #: the link's collision object of each pair
+        self.pair_geom = [int(cp.first) for cp in gm.collisionPairs]
+        pair_joint = [gm.geometryObjects[g].parentJoint for g in self.pair_geom]
         self.gmodel, self.gdata = gm, pin.GeometryData(gm)
         for req in self.gdata.distanceRequests:
             req.enable_signed_distance = True

@@ -71,8 +71,8 @@ class Term(ABC):
     """One term of (20). Terms here depend on q only, so dI/dxi = [dI/dq, 0, 0].
 
     A term gives its value and ``dI/dq`` (:meth:`value_grad_q`), with a Gauss-Newton model
-    of its Hessian for the Levenberg-Marquardt flow (:meth:`value_grad_hess_q`), its
-    gradient in tau_o through the sensitivities (:meth:`tau_gradient`), and, when it has
+    of its Hessian for the Levenberg-Marquardt flow (:meth:`value_grad_hess_q`), its part of
+    the paper's decoupled gradient (21) (:meth:`decoupled_gradient`), and, when it has
     one, the compiled kernel of the same arithmetic (:meth:`kernel`).
     """
 
@@ -90,6 +90,23 @@ class Term(ABC):
         kernel is evaluated with numpy on the compiled path too.
         """
         return None
+
+    @abstractmethod
+    def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
+        """Value and ``dI/dq`` ``(n,)``: the hot path of the flow."""
+
+    @abstractmethod
+    def value_grad_hess_q(self, ctx: ObjectiveContext):
+        """Value, ``dI/dq`` ``(n,)`` and a positive semi-definite Gauss-Newton model of the
+        Hessian ``d2I/dq2`` ``(n, n)``: for a term ``p(r(q))`` it is ``p'' dr/dq^T dr/dq``
+        (the curvature of ``r`` itself is left out, which keeps it positive)."""
+
+    def evaluate(self, ctx: ObjectiveContext) -> TermValue:
+        """Value and gradient with respect to xi ``(k,)`` at the instant ``ctx``."""
+        value, gq = self.value_grad_q(ctx)
+        g = np.zeros(ctx.k)
+        g[: ctx.n] = gq
+        return TermValue(value, g)
 
     def decoupled_gradient(self, ctx: ObjectiveContext,
                            Sq: np.ndarray) -> tuple[float, np.ndarray]:

@@ -1,0 +1,284 @@
+"""The whole-arm distance query (wholearm.distance): gradients against finite differences,
+links with several collision objects, and one clearance for the metrics and the objective."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import coal
+import numpy as np
+import pytest
+
+from wholearm.distance import Clearances, WholeArmDistance
+from wholearm.exceptions import ParameterError
+from wholearm.metrics import clearances
+from wholearm.objective import (
+    ClearanceTerm,
+    LinkEndTerm,
+    ObjectiveContext,
+    SquaredClearanceTerm,
+    obstacle_term,
+)
+from wholearm.robot import load_robot
+
+#: central differences with h = 1e-6 [rad]: truncation ~h^2, round-off ~1e-16 / h
+H = 1e-6
+FD_TOL = 1e-7  # [m/rad], against gradients of order 0.1 to 1 m/rad
+
+
+def fd_gradient(query: WholeArmDistance, q, obs, radii) -> np.ndarray:
+    """dc/dq ``(K, L, n)`` by central differences of the clearance."""
+    n = len(q)
+    out = np.zeros((len(radii), query.L, n))
+    for j in range(n):
+        d = np.zeros(n)
+        d[j] = H
+        cp = query.query(obs, radii, q=q + d, gradient=False).clearance
+        cm = query.query(obs, radii, q=q - d, gradient=False).clearance
+        out[:, :, j] = (cp - cm) / (2 * H)
+    return out
+
+
+def near_links(robot, q, rng, K: int) -> np.ndarray:
+    """K obstacle centres scattered about the arm's joint origins at q."""
+    robot.kinematics(q, np.zeros(robot.n))
+    pts = np.array([robot.data.oMi[j].translation for j in robot.link_joint])
+    obs = pts[rng.integers(len(pts), size=K)] + rng.normal(0.0, 0.1, (K, 3))
+    if robot.task_axes == (0, 1):
+        obs[:, 2] = 0.0
+    return obs
+
+
+def check_geometry(res: Clearances, obs, radii) -> None:
+    """Witness points, normal and clearance describe one consistent configuration."""
+    assert np.allclose(np.linalg.norm(res.normal, axis=2), 1.0, atol=1e-12)
+    # the obstacle's witness lies on its sphere, the clearance along the normal from the link
+    assert np.allclose(np.linalg.norm(res.witness_obstacle - obs[:, None, :], axis=2),
+                       radii[:, None], atol=1e-12)
+    assert np.allclose(res.witness_link + res.clearance[..., None] * res.normal,
+                       res.witness_obstacle, atol=1e-12)
+
+
+@pytest.mark.parametrize("spec", ["planar3r", "erd:panda"])
+def test_gradient_matches_finite_differences(spec, rng):
+    robot = load_robot(spec, armature=1e-3)
+    query = WholeArmDistance(robot)
+    radii = np.array([0.03, 0.05])
+    inside = 0
+    for _ in range(8):
+        q = rng.uniform(np.maximum(robot.lower, -2.5), np.minimum(robot.upper, 2.5))
+        obs = near_links(robot, q, rng, 2)
+        res = query.query(obs, radii, q=q)
+        assert res.gradient.shape == (2, len(robot.link_ids), robot.n)
+        fd = fd_gradient(query, q, obs, radii)
+        assert np.abs(fd - res.gradient).max() <= FD_TOL
+        assert np.abs(res.gradient).max() > 0.1  # not a trivial comparison
+        check_geometry(res, obs, radii)
+        inside += int((res.clearance < 0).any())
+        # the robot's own data, as in the control step, gives the same numbers
+        robot.kinematics(q, np.zeros(robot.n))
+        again = query.query(obs, radii)
+        assert np.array_equal(again.clearance, res.clearance)
+        assert np.allclose(again.gradient, res.gradient, rtol=0, atol=1e-14)
+    assert inside > 0 if spec == "erd:panda" else True  # penetrating states too
+
+
+def test_the_panda_query_ignores_the_models_self_collision_pairs(panda, rng):
+    """The Panda comes with self-collision pairs (its SRDF); the query holds only
+    link-obstacle pairs and each clearance is the link objects' own, by coal directly."""
+    assert len(panda.collision_model.collisionPairs) > 0
+    query = WholeArmDistance(panda)
+    q = rng.uniform(panda.lower, panda.upper)
+    obs = near_links(panda, q, rng, 1)
+    radii = np.array([0.04])
+    res = query.query(obs, radii, q=q)
+    gm, gd, _ = query.geometry(radii)
+    geoms = panda.link_geometry_ids()
+    assert len(gm.collisionPairs) == len({g for ids in geoms for g in ids})
+    req = coal.DistanceRequest()
+    req.enable_signed_distance = True
+    sphere = coal.Sphere(0.04)
+    tf = coal.Transform3s(np.eye(3), obs[0])
+    for i, ids in enumerate(geoms):
+        ref = []
+        for g in ids:
+            M = gd.oMg[g]
+            ref.append(coal.distance(panda.collision_model.geometryObjects[g].geometry,
+                                     coal.Transform3s(M.rotation, M.translation), sphere, tf,
+                                     req, coal.DistanceResult()))
+        assert res.clearance[0, i] == pytest.approx(min(ref), abs=1e-12)
+        assert res.geometry[0, i] == ids[int(np.argmin(ref))]
+
+
+TWO_OBJECTS = """<?xml version="1.0"?>
+<robot name="two_objects">
+  <link name="base"/>
+  <joint name="j1" type="revolute">
+    <parent link="base"/><child link="l1"/>
+    <origin xyz="0 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="5" velocity="5"/>
+  </joint>
+  <link name="l1">
+    <inertial><origin xyz="0.2 0 0"/><mass value="1"/>
+      <inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
+    <collision name="near_box"><origin xyz="0.1 0 0"/>
+      <geometry><box size="0.2 0.03 0.03"/></geometry></collision>
+    <collision name="far_ball"><origin xyz="0.32 0 0"/>
+      <geometry><sphere radius="0.04"/></geometry></collision>
+  </link>
+  <joint name="l1_end" type="fixed"><parent link="l1"/><child link="l1e"/>
+    <origin xyz="0.4 0 0"/></joint>
+  <link name="l1e"/>
+  <joint name="j2" type="revolute">
+    <parent link="l1"/><child link="l2"/>
+    <origin xyz="0.4 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="5" velocity="5"/>
+  </joint>
+  <link name="l2">
+    <inertial><origin xyz="0.15 0 0"/><mass value="1"/>
+      <inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
+    <collision><origin xyz="0.15 0 0"/><geometry><box size="0.3 0.03 0.03"/></geometry>
+    </collision>
+  </link>
+  <joint name="tip_joint" type="fixed"><parent link="l2"/><child link="tip"/>
+    <origin xyz="0.3 0 0"/></joint>
+  <link name="tip"/>
+</robot>
+"""
+
+
+@pytest.fixture(scope="module")
+def two_objects(tmp_path_factory):
+    path = tmp_path_factory.mktemp("urdf") / "two_objects.urdf"
+    path.write_text(TWO_OBJECTS)
+    return load_robot(str(path), gravity=(0, 0, 0), tip_frame="tip",
+                      link_frames=("l1_end", "tip"), task_axes=(0, 1))
+
+
+def single_object_clearance(robot, gid: int, q, centre, radius) -> float:
+    """Clearance from one collision object to the sphere, by coal directly."""
+    import pinocchio as pin
+
+    data = robot.model.createData()
+    gdata = pin.GeometryData(robot.collision_model)
+    pin.forwardKinematics(robot.model, data, q)
+    pin.updateGeometryPlacements(robot.model, data, robot.collision_model, gdata)
+    M = gdata.oMg[gid]
+    req = coal.DistanceRequest()
+    req.enable_signed_distance = True
+    return coal.distance(robot.collision_model.geometryObjects[gid].geometry,
+                         coal.Transform3s(M.rotation, M.translation), coal.Sphere(radius),
+                         coal.Transform3s(np.eye(3), np.asarray(centre, float)), req,
+                         coal.DistanceResult())
+
+
+def test_a_link_with_two_collision_objects(two_objects):
+    """Link 1 carries a box and a ball: its clearance is the smaller of the two, its
+    gradient the nearer object's, and the query says which one that is."""
+    robot = two_objects
+    box, ball = robot.link_geometry_ids()[0]
+    query = WholeArmDistance(robot)
+    radius = 0.02
+    radii = np.array([radius])
+    q = np.array([0.3, -0.4])
+    seen = set()
+    # An obstacle beside link 1, from its base (near the box) out to its end (the ball).
+    for s in np.linspace(0.05, 0.38, 12):
+        c, si = np.cos(q[0]), np.sin(q[0])
+        centre = np.array([[s * c - 0.08 * si, s * si + 0.08 * c, 0.0]])
+        res = query.query(centre, radii, q=q)
+        d_box = single_object_clearance(robot, box, q, centre[0], radius)
+        d_ball = single_object_clearance(robot, ball, q, centre[0], radius)
+        assert res.clearance[0, 0] == pytest.approx(min(d_box, d_ball), abs=1e-12)
+        active = box if d_box < d_ball else ball
+        assert res.geometry[0, 0] == active
+        seen.add(active)
+        if abs(d_box - d_ball) < 1e-4:
+            continue  # at the switch the clearance has a kink
+        # the gradient is the active object's own: differences of its distance alone
+        fd = np.zeros(robot.n)
+        for j in range(robot.n):
+            d = np.zeros(robot.n)
+            d[j] = H
+            fd[j] = (single_object_clearance(robot, active, q + d, centre[0], radius)
+                     - single_object_clearance(robot, active, q - d, centre[0], radius)) / (2 * H)
+        assert np.abs(res.gradient[0, 0] - fd).max() <= FD_TOL
+        assert np.abs(fd).max() > 0.01
+        check_geometry(res, centre, radii)
+    assert seen == {box, ball}  # both objects were the nearest somewhere
+
+
+@pytest.mark.parametrize("spec", ["planar3r", "erd:panda"])
+def test_the_metrics_clearance_is_the_obstacle_terms(spec, rng):
+    """The run's metrics (at given q) and the objective's whole-arm term (in the control
+    step's kinematics) report the same clearances on the same random states."""
+    robot = load_robot(spec, armature=1e-3)
+    term = ClearanceTerm(robot, 0.05, 0.08)
+    radii = np.array([0.02, 0.04])
+    N = 12
+    qs = rng.uniform(np.maximum(robot.lower, -2.5), np.minimum(robot.upper, 2.5),
+                     (N, robot.n))
+    obs = np.array([near_links(robot, q, rng, 2) for q in qs])
+    metric = clearances(robot, qs, obs, radii)
+    assert metric.shape == (N, 2, len(robot.link_ids))
+    for k in range(N):
+        kin = robot.kinematics(qs[k].copy(), np.zeros(robot.n))
+        _, _, clear = term.distances(ObjectiveContext(robot, kin, kin.x, obs[k], radii))
+        assert np.allclose(metric[k], clear, rtol=0, atol=1e-9)
+        assert term.last_clearance == pytest.approx(metric[k].min(), abs=1e-9)
+    assert np.nanmin(metric) < 0.05  # near the arm, not a trivial comparison
+
+
+def test_the_result_is_frozen(planar):
+    res = WholeArmDistance(planar).query(np.array([[0.05, -0.24, 0.0]]), [0.02],
+                                         q=np.zeros(3))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.clearance = np.zeros((1, 3))  # type: ignore[misc]
+    for f in dataclasses.fields(res):
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(res, f.name)[...] = 0
+    assert res.min == pytest.approx(0.05 - 0.0125 - 0.02, abs=1e-9)  # beside link 2
+    empty = WholeArmDistance(planar).query(np.zeros((0, 3)), [], q=np.zeros(3))
+    assert empty.clearance.shape == (0, 3) and np.isnan(empty.min)
+
+
+def test_bad_input_is_refused(planar, tmp_path):
+    query = WholeArmDistance(planar)
+    with pytest.raises(ParameterError, match="obstacles must be 2 finite points"):
+        query.query(np.zeros((1, 3)), [0.02, 0.03], q=np.zeros(3))
+    with pytest.raises(ParameterError, match="finite points"):
+        query.query(np.array([[np.nan, 0.0, 0.0]]), [0.02], q=np.zeros(3))
+    with pytest.raises(ParameterError, match="q must be 3 finite values"):
+        query.query(np.zeros((1, 3)), [0.02], q=np.zeros(2))
+    with pytest.raises(ParameterError, match="radii must be finite and non-negative"):
+        query.query(np.zeros((1, 3)), [-0.02], q=np.zeros(3))
+    bare = tmp_path / "bare.urdf"
+    bare.write_text(TWO_OBJECTS.replace("<collision><origin xyz=\"0.15 0 0\"/><geometry>"
+                                        "<box size=\"0.3 0.03 0.03\"/></geometry>\n    "
+                                        "</collision>", ""))
+    robot = load_robot(str(bare), tip_frame="tip", link_frames=("l1_end", "tip"))
+    with pytest.raises(ParameterError, match="no collision geometry on joint 'j2'"):
+        WholeArmDistance(robot)
+    with pytest.raises(ParameterError, match="use distance = 'link-ends'"):
+        ClearanceTerm(robot, 0.05, 0.08)
+
+
+def test_each_obstacle_term_states_its_unit(planar):
+    """alpha and rho are in the unit of e_o, which each obstacle term names."""
+    assert isinstance(obstacle_term(planar, 0.002, 0.001), LinkEndTerm)
+    assert isinstance(obstacle_term(planar, 0.05, 0.08, "whole-arm"), ClearanceTerm)
+    squared = obstacle_term(planar, 0.002, 0.001, "whole-arm", "squared")
+    assert isinstance(squared, SquaredClearanceTerm)
+    assert (LinkEndTerm.unit, ClearanceTerm.unit, SquaredClearanceTerm.unit) == \
+        ("m^2", "m", "m^2")
+    with pytest.raises(ParameterError, match="unknown distance 'mesh'"):
+        obstacle_term(planar, 0.05, 0.08, "mesh")
+    with pytest.raises(ParameterError, match="unknown whole_arm_form 'cubic'"):
+        obstacle_term(planar, 0.05, 0.08, "whole-arm", "cubic")
+    # The same obstacle: e is the clearance [m] for one, its square [m^2] for the other.
+    kin = planar.kinematics(np.zeros(3), np.zeros(3))
+    ctx = ObjectiveContext(planar, kin, kin.x, np.array([[0.05, -0.24, 0.0]]),
+                           np.array([0.02]))
+    e_lin, _, clear = obstacle_term(planar, 0.05, 0.08, "whole-arm").distances(ctx)
+    e_sq, _, _ = squared.distances(ctx)
+    assert np.allclose(e_lin, clear) and np.allclose(e_sq, np.maximum(clear, 0) ** 2)
