@@ -95,3 +95,28 @@ def test_flow_steps_agree(distance):
         assert np.allclose(outs[0][0], outs[1][0], rtol=1e-9, atol=1e-12)
         assert np.allclose(outs[0][1], outs[1][1], rtol=1e-9, atol=1e-12)
         assert np.isclose(outs[0][2], outs[1][2], rtol=1e-9)
+
+
+def test_the_backend_is_chosen_per_controller(planar):
+    """Two flows in one process, one on each backend; a bad name is refused."""
+    from wholearm.avoidance.gradient_flow import GradientFlow
+    from wholearm.controller import SlaveController
+    from wholearm.exceptions import ParameterError
+    from wholearm.runtime import ControllerConfig
+
+    default = _fast.enabled
+    flows = {b: GradientFlow(planar.n, backend=b) for b in ("numba", "numpy")}
+    ctl = ControllerConfig().slave_controller(planar)
+    assert isinstance(ctl, SlaveController)
+    for name, f in flows.items():
+        f.reset(planar, ctl, 0.002)
+        assert f.backend == f.loop.backend == f.sens.backend == name
+    flows["numba"].backend = "numpy"  # switched after reset: the loop and S follow
+    assert flows["numba"].loop.backend == flows["numba"].sens.backend == "numpy"
+    assert _fast.enabled == default  # no process-wide switch was touched
+    cfg = ControllerConfig(avoidance="gradient-flow", options={"backend": "numpy"})
+    assert cfg.avoidance_method(planar.n).backend == "numpy"
+    with pytest.raises(ParameterError, match="unknown backend 'cuda'; choices: numba, numpy"):
+        GradientFlow(planar.n, backend="cuda")
+    with pytest.raises(ParameterError, match="unknown backend"):
+        SensitivitySystem(8, 3, backend="fortran")
