@@ -110,47 +110,39 @@ def test_the_panda_query_ignores_the_models_self_collision_pairs(panda, rng):
         assert res.geometry[0, i] == ids[int(np.argmin(ref))]
 
 
-TWO_OBJECTS = """<?xml version="1.0"?>
-<robot name="two_objects">
-  <link name="base"/>
-  <joint name="j1" type="revolute">
-    <parent link="base"/><child link="l1"/>
-    <origin xyz="0 0 0"/><axis xyz="0 0 1"/>
-    <limit lower="-3" upper="3" effort="5" velocity="5"/>
-  </joint>
-  <link name="l1">
-    <inertial><origin xyz="0.2 0 0"/><mass value="1"/>
-      <inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
-    <collision name="near_box"><origin xyz="0.1 0 0"/>
-      <geometry><box size="0.2 0.03 0.03"/></geometry></collision>
-    <collision name="far_ball"><origin xyz="0.32 0 0"/>
-      <geometry><sphere radius="0.04"/></geometry></collision>
-  </link>
-  <joint name="l1_end" type="fixed"><parent link="l1"/><child link="l1e"/>
-    <origin xyz="0.4 0 0"/></joint>
-  <link name="l1e"/>
-  <joint name="j2" type="revolute">
-    <parent link="l1"/><child link="l2"/>
-    <origin xyz="0.4 0 0"/><axis xyz="0 0 1"/>
-    <limit lower="-3" upper="3" effort="5" velocity="5"/>
-  </joint>
-  <link name="l2">
-    <inertial><origin xyz="0.15 0 0"/><mass value="1"/>
-      <inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
-    <collision><origin xyz="0.15 0 0"/><geometry><box size="0.3 0.03 0.03"/></geometry>
-    </collision>
-  </link>
-  <joint name="tip_joint" type="fixed"><parent link="l2"/><child link="tip"/>
-    <origin xyz="0.3 0 0"/></joint>
-  <link name="tip"/>
-</robot>
-"""
+def _joint(name: str, parent: str, child: str, x: float, kind: str = "revolute") -> str:
+    limit = ('<axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="5" velocity="5"/>'
+             if kind == "revolute" else "")
+    return (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/>'
+            f'<child link="{child}"/><origin xyz="{x} 0 0"/>{limit}</joint>')
+
+
+def _link(name: str, com: float, collisions: list[tuple[float, str]]) -> str:
+    inertial = (f'<inertial><origin xyz="{com} 0 0"/><mass value="1"/><inertia ixx="0.01" '
+                'iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>')
+    geoms = "".join(f'<collision><origin xyz="{x} 0 0"/><geometry>{g}</geometry></collision>'
+                    for x, g in collisions)
+    return f'<link name="{name}">{inertial}{geoms}</link>'
+
+
+def two_objects_urdf(link2_geometry: bool = True) -> str:
+    """A planar 2R arm whose first link carries a box near its base and a ball at its end."""
+    box1 = (0.1, '<box size="0.2 0.03 0.03"/>')
+    ball = (0.32, '<sphere radius="0.04"/>')
+    box2 = (0.15, '<box size="0.3 0.03 0.03"/>')
+    return "".join([
+        '<?xml version="1.0"?><robot name="two_objects"><link name="base"/>',
+        _joint("j1", "base", "l1", 0.0), _link("l1", 0.2, [box1, ball]),
+        _joint("l1_end", "l1", "l1e", 0.4, "fixed"), '<link name="l1e"/>',
+        _joint("j2", "l1", "l2", 0.4), _link("l2", 0.15, [box2] if link2_geometry else []),
+        _joint("tip_joint", "l2", "tip", 0.3, "fixed"), '<link name="tip"/></robot>',
+    ])
 
 
 @pytest.fixture(scope="module")
 def two_objects(tmp_path_factory):
     path = tmp_path_factory.mktemp("urdf") / "two_objects.urdf"
-    path.write_text(TWO_OBJECTS)
+    path.write_text(two_objects_urdf())
     return load_robot(str(path), gravity=(0, 0, 0), tip_frame="tip",
                       link_frames=("l1_end", "tip"), task_axes=(0, 1))
 
@@ -253,9 +245,7 @@ def test_bad_input_is_refused(planar, tmp_path):
     with pytest.raises(ParameterError, match="radii must be finite and non-negative"):
         query.query(np.zeros((1, 3)), [-0.02], q=np.zeros(3))
     bare = tmp_path / "bare.urdf"
-    bare.write_text(TWO_OBJECTS.replace("<collision><origin xyz=\"0.15 0 0\"/><geometry>"
-                                        "<box size=\"0.3 0.03 0.03\"/></geometry>\n    "
-                                        "</collision>", ""))
+    bare.write_text(two_objects_urdf(link2_geometry=False))
     robot = load_robot(str(bare), tip_frame="tip", link_frames=("l1_end", "tip"))
     with pytest.raises(ParameterError, match="no collision geometry on joint 'j2'"):
         WholeArmDistance(robot)
