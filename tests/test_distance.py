@@ -226,9 +226,10 @@ def test_the_result_is_frozen(planar):
                                          q=np.zeros(3))
     with pytest.raises(dataclasses.FrozenInstanceError):
         res.clearance = np.zeros((1, 3))  # type: ignore[misc]
-    for f in dataclasses.fields(res):
+    for name in ("clearance", "witness_link", "witness_obstacle", "normal", "gradient",
+                 "geometry"):
         with pytest.raises(ValueError, match="read-only"):
-            getattr(res, f.name)[...] = 0
+            getattr(res, name)[...] = 0
     assert res.min == pytest.approx(0.05 - 0.0125 - 0.02, abs=1e-9)  # beside link 2
     empty = WholeArmDistance(planar).query(np.zeros((0, 3)), [], q=np.zeros(3))
     assert empty.clearance.shape == (0, 3) and np.isnan(empty.min)

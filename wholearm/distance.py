@@ -16,7 +16,7 @@ clearance is the smallest, and the witness points, normal and gradient are that 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import coal
 import numpy as np
@@ -33,29 +33,34 @@ class Clearances:
     Attributes:
         clearance: signed surface-to-surface distance ``(K, L)`` [m]; negative inside.
         witness_link: nearest point on the link, in the world ``(K, L, 3)`` [m].
-        witness_obstacle: nearest point on the obstacle's sphere ``(K, L, 3)`` [m].
         normal: unit normal from the link to the obstacle ``(K, L, 3)``.
         gradient: ``dc/dq`` ``(K, L, n)`` [m/rad], or an empty ``(K, L, 0)`` array when the
             query was asked for clearances only.
         geometry: the collision object of the link that is nearest ``(K, L)`` (an index
             into the robot's ``collision_model.geometryObjects``).
+        min: the smallest clearance [m] (NaN without obstacles).
     """
 
     clearance: np.ndarray
     witness_link: np.ndarray
-    witness_obstacle: np.ndarray
     normal: np.ndarray
     gradient: np.ndarray
     geometry: np.ndarray
+    min: float
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            getattr(self, f.name).flags.writeable = False
+        for a in (self.clearance, self.witness_link, self.normal, self.gradient,
+                  self.geometry):
+            if a.flags.writeable:  # the query's arrays are read-only already
+                a.flags.writeable = False
 
     @property
-    def min(self) -> float:
-        """The smallest clearance [m] (NaN without obstacles)."""
-        return float(self.clearance.min()) if self.clearance.size else float("nan")
+    def witness_obstacle(self) -> np.ndarray:
+        """Nearest point on the obstacle's sphere ``(K, L, 3)`` [m]: ``w + c n`` (coal's
+        second witness point, to round-off)."""
+        out = self.witness_link + self.clearance[..., None] * self.normal
+        out.flags.writeable = False
+        return out
 
 
 class WholeArmDistance:
@@ -127,13 +132,12 @@ class WholeArmDistance:
         pin.computeDistances(self.gmodel, gd)  # every link-obstacle pair, in C++ (coal)
         results = gd.distanceResults
         L = self.L
-        clear = np.empty((K, L))
-        w1 = np.empty((K, L, 3))
-        w2 = np.empty((K, L, 3))
-        normal = np.empty((K, L, 3))
-        geom = np.empty((K, L), dtype=np.intp)
-        G6 = np.empty((K, L, 6))
-        mask_idx = self._mask_idx.copy() if self._multi else self._mask_idx
+        rows = []  # per obstacle and link: c, the link's witness point w, the normal n
+        g6 = []  # and the 6-vector of dc/dq
+        geom = []
+        cmin = float("nan") if K == 0 else np.inf
+        multi = self._multi
+        mask_idx = self._mask_idx.copy() if multi else self._mask_idx
         for o in range(K):
             for i, pairs in enumerate(self.pairs[o]):
                 if len(pairs) == 1:
@@ -141,28 +145,35 @@ class WholeArmDistance:
                 else:
                     pk = min(pairs, key=lambda p: results[p].min_distance)
                     mask_idx[o, i] = self._pair_mask[pk]
+                    geom.append((o * L + i, self.pair_geom[pk]))
                 res = results[pk]
-                geom[o, i] = self.pair_geom[pk]
-                clear[o, i] = res.min_distance
-                w = res.getNearestPoint1()  # witness point on the link
-                w1[o, i] = w
-                w2[o, i] = res.getNearestPoint2()
-                nv = res.normal  # unit normal, link -> obstacle
-                normal[o, i] = nv
-                if gradient:
-                    wx, wy, wz = w.tolist()
-                    nx, ny, nz = nv.tolist()
-                    # dc/dq = -n^T J_p(w), J_p = J_v - [w]x J_w, so n^T J_p = [n, w x n] . J
-                    G6[o, i] = (-nx, -ny, -nz, wz * ny - wy * nz, wx * nz - wz * nx,
-                                wy * nx - wx * ny)
+                c = res.min_distance
+                if c < cmin:
+                    cmin = c
+                wx, wy, wz = res.getNearestPoint1().tolist()  # witness point on the link
+                nx, ny, nz = res.normal.tolist()  # unit normal, link -> obstacle
+                rows.append((c, wx, wy, wz, nx, ny, nz))
+                # dc/dq = -n^T J_p(w), J_p = J_v - [w]x J_w, so n^T J_p = [n, w x n] . J
+                g6.append((-nx, -ny, -nz, wz * ny - wy * nz, wx * nz - wz * nx,
+                           wy * nx - wx * ny))
+        A = np.array(rows, dtype=float).reshape(K, L, 7)
+        A.flags.writeable = False  # and so the views of it in the result
         if gradient:
             # data.J holds every joint's WORLD Jacobian column; a joint's Jacobian keeps its
             # supporting columns (the mask).
-            mask = self._masks[mask_idx] if self._multi else self._mask_K
-            de = (G6 @ data.J) * mask
+            mask = self._masks[mask_idx] if multi else self._mask_K
+            de = (np.array(g6, dtype=float).reshape(K, L, 6) @ data.J) * mask
         else:
             de = np.empty((K, L, 0))
-        return Clearances(clear, w1, w2, normal, de, geom)
+        de.flags.writeable = False
+        if geom:  # links with several objects: which one is the nearest
+            nearest = self._geom_first.copy()
+            for flat, gid in geom:
+                nearest.flat[flat] = gid
+            nearest.flags.writeable = False
+        else:  # shared between results: read-only
+            nearest = self._geom_first
+        return Clearances(A[:, :, 0], A[:, :, 1:4], A[:, :, 4:7], de, nearest, float(cmin))
 
     def _ensure(self, radii: np.ndarray) -> None:
         """A geometry model with one sphere per obstacle and a pair per link geometry."""
@@ -216,4 +227,7 @@ class WholeArmDistance:
         self._mask_idx = np.array([[self._pair_mask[pl[0]] for pl in po] for po in self.pairs],
                                   dtype=int).reshape(K, self.L)
         self._mask_K = self._masks[self._mask_idx]
+        self._geom_first = np.array([[self.pair_geom[pl[0]] for pl in po] for po in self.pairs],
+                                    dtype=np.intp).reshape(K, self.L)
+        self._geom_first.flags.writeable = False
         self._multi = any(len(pl) > 1 for po in self.pairs for pl in po)
