@@ -71,7 +71,7 @@ class ClosedLoop:
         self.jd = controller.joint_damping
         self.n, self.m, self.k = n, m, 2 * n + m
         self.Kp, self.Kd, self.Ki = gains.kp, gains.kd, gains.ki
-        self.rows = robot._rows
+        self.rows = robot.task_rows
         self._Kp_col = gains.kp[:, None]
         self._Kd_col = gains.kd[:, None]
         self._C = np.zeros((n, self.k))

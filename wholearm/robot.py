@@ -195,6 +195,12 @@ class Robot:
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self.tip_id].translation[list(self.task_axes)].copy()
 
+    @property
+    def task_rows(self) -> slice | list[int]:
+        """The rows of the task axes in a 6-row frame Jacobian or a 3-vector: a slice when
+        they are contiguous (indexing with it gives a view), else the index list."""
+        return self._rows
+
     def link_geometry_ids(self) -> list[list[int]]:
         """Collision objects of each link: those attached to the joint that carries it."""
         geoms = self.collision_model.geometryObjects
