@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from wholearm.distance import WholeArmDistance
 from wholearm.exceptions import ModelError, ParameterError
-from wholearm.metrics import ClearanceModel
 from wholearm.scenario import load, resolve
 from wholearm.planar import PlanarArm
 from wholearm.suite.oracle import OracleOptions, check, feasibility, nominal_run
@@ -31,16 +31,16 @@ def test_forward_kinematics_match_pinocchio(planar, arm, rng):
 
 
 def test_clearance_matches_coal_outside_and_inside(planar, arm, rng):
-    cm = ClearanceModel(planar)
+    cm = WholeArmDistance(planar)
     for q in rng.uniform(-2.6, 2.6, (60, 3)):
-        cm.update(q)
         link = int(rng.integers(3))
         near = np.r_[arm.link_point(q, link, rng.uniform()) + rng.normal(0, 0.015, 2), 0.0]
         far = np.r_[rng.uniform(-0.45, 0.45, 2), rng.uniform(-0.01, 0.01)]
         for c in (near, far):  # near: often inside a box (penetration depths compared)
             r = rng.uniform(0.01, 0.035)
             got = arm.clearance(q, c[None], np.array([r]))[0]
-            assert np.allclose(got, cm.link_distances(c, r), atol=1e-12)
+            want = cm.query(c[None], np.array([r]), q=q, gradient=False).clearance[0]
+            assert np.allclose(got, want, atol=1e-12)
 
 
 def test_self_motion_reaches_the_reference_on_both_elbows(arm):
@@ -120,10 +120,10 @@ def test_the_repos_stop_and_paper_scenarios_are_feasible(planar, path):
     from wholearm.scenario import build_obstacles
 
     obs = build_obstacles(sc)
-    cm = ClearanceModel(planar)
+    cm = WholeArmDistance(planar)
     for i in range(0, len(f.t), 25):
-        cm.update(f.q[i])
-        c = min(cm.link_distances(ob.position(f.t[i]), ob.radius).min() for ob in obs)
+        c = min(cm.query(ob.position(f.t[i])[None], np.array([ob.radius]), q=f.q[i],
+                         gradient=False).min for ob in obs)
         assert c >= 0.01 - 1e-9 and c == pytest.approx(f.clearance[i], abs=1e-9)
     # Starting anywhere can only do better.
     assert check(sc, nom, o, start="any").min_clearance_m >= f.min_clearance_m - 1e-12
