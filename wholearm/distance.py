@@ -16,6 +16,7 @@ clearance is the smallest, and the witness points, normal and gradient are that 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import coal
@@ -109,7 +110,7 @@ class WholeArmDistance:
         if not isinstance(radii, np.ndarray):
             radii = np.asarray(radii, float)
         K = len(radii)
-        if obstacles.shape != (K, 3) or not np.isfinite(obstacles).all():
+        if obstacles.shape != (K, 3) or not all(map(math.isfinite, obstacles.flat)):
             raise ParameterError(f"obstacles must be {K} finite points (K, 3) to match the "
                                  f"{K} radii, got shape {obstacles.shape}")
         model = self.robot.model
