@@ -100,11 +100,9 @@ def test_lm_step_numpy_and_compiled_agree(flow):
     sim, _ = flow
     runs = {}
     for enabled in (True, False):
-        _fast.enabled = enabled
-        try:
-            runs[enabled] = build(resolve(NEAR)).run().arrays
-        finally:
-            _fast.enabled = _fast.AVAILABLE
+        sim = build(resolve(NEAR))
+        sim.avoidance.backend = "numba" if enabled else "numpy"
+        runs[enabled] = sim.run().arrays
     for k in ("q", "v", "tau_o"):
         assert np.abs(runs[True][k] - runs[False][k]).max() <= 1e-9
 
@@ -139,9 +137,27 @@ def test_flow_is_stable_for_any_gain_at_a_state_near_the_obstacle():
         return st.local_stability(lin, sim.dt).rho
 
     floor = rho(None)  # the PID loop alone: its self-motion has no stiffness (rho ~ 1)
-    lm = [rho({"gamma": g}) for g in (2.5, 40.0, 640.0)]
+    # the flow with the scan's pull (the design docs/flow-design.md analyses)
+    lm = [rho({"gamma": g, "self_motion_drive": "flow"}) for g in (2.5, 40.0, 640.0)]
     assert max(lm) < max(floor, 1.0) + 5e-4
     assert rho({"preset": "gradient", "gamma": 2000.0}) > max(floor, 1.0) + 1e-3
+
+
+def test_with_the_damping_drive_the_loop_has_no_oscillating_or_fast_mode():
+    """With the preset's damping drive the arm reaches another state by 1.8 s; there the
+    loop's largest mode is a slow real one, mostly in the sensitivities S (growth below
+    5 1/s; docs/flow-design.md, section 3), and no mode oscillates and grows."""
+    from wholearm import stability as st
+
+    for g in (2.5, 40.0, 640.0):
+        sim = build(resolve({**NEAR, "controller": {"avoidance": "gradient-flow",
+                                                    "gradient_flow": {"gamma": g}}}))
+        _, snaps = st.record(sim, [int(1.8 * 500)])
+        ls = st.local_stability(st.LoopMap(sim).linearize(snaps[0]), sim.dt)
+        assert ls.growth_rate < 5.0, (g, ls.growth_rate)
+        if ls.rho > 1.0:
+            assert ls.dominant.frequency_hz == 0.0 and ls.dominant.block_share["S"] > 0.5
+        assert ls.oscillatory is None or ls.oscillatory.modulus < 1.0 + 1e-4, g
 
 
 def test_scenario_refuses_the_lm_flow_with_the_decoupled_gradient():

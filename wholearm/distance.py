@@ -1,0 +1,234 @@
+"""Whole-arm distances: obstacle spheres against each link's collision geometry (coal).
+
+One query places the spheres, runs every link-obstacle pair in C++ (Pinocchio's
+``computeDistances`` over coal's signed distance) and returns, for every obstacle k and
+link i, a frozen :class:`Clearances`: the signed clearance c_ki [m] (surface to surface,
+negative inside), the witness points on the link and on the obstacle, the unit normal n
+(link to obstacle) and the gradient ``dc_ki/dq = -n^T J_p(w)`` at the link's witness
+point w. This is the whole-arm e_o of the obstacle term (19)-(20) (``distance =
+"whole-arm"``, :class:`wholearm.objective.ClearanceTerm`); ``potential-field`` and the run's
+metrics read the same query.
+
+Link i owns the collision objects attached to the joint that carries it
+(:meth:`Robot.link_geometry_ids`). A link with several objects reports the nearest one: its
+clearance is the smallest, and the witness points, normal and gradient are that object's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from .exceptions import ParameterError
+from .robot import Robot
+
+
+@dataclass(frozen=True)
+class Clearances:
+    """The result of one whole-arm query (K obstacles, L links, n joints); read-only arrays.
+
+    Attributes:
+        clearance: signed surface-to-surface distance ``(K, L)`` [m]; negative inside.
+        witness_link: nearest point on the link, in the world ``(K, L, 3)`` [m].
+        normal: unit normal from the link to the obstacle ``(K, L, 3)``.
+        gradient: ``dc/dq`` ``(K, L, n)`` [m/rad], or an empty ``(K, L, 0)`` array when the
+            query was asked for clearances only.
+        geometry: the collision object of the link that is nearest ``(K, L)`` (an index
+            into the robot's ``collision_model.geometryObjects``).
+        min: the smallest clearance [m] (NaN without obstacles).
+    """
+
+    clearance: np.ndarray
+    witness_link: np.ndarray
+    normal: np.ndarray
+    gradient: np.ndarray
+    geometry: np.ndarray
+    min: float
+
+    def __post_init__(self) -> None:
+        for a in (self.clearance, self.witness_link, self.normal, self.gradient,
+                  self.geometry):
+            if a.flags.writeable:  # the query's arrays are read-only already
+                a.flags.writeable = False
+
+    @property
+    def witness_obstacle(self) -> np.ndarray:
+        """Nearest point on the obstacle's sphere ``(K, L, 3)`` [m]: ``w + c n`` (coal's
+        second witness point, to round-off)."""
+        out = self.witness_link + self.clearance[..., None] * self.normal
+        out.flags.writeable = False
+        return out
+
+
+class WholeArmDistance:
+    """The whole-arm distance query of one robot, for obstacle spheres of given radii.
+
+    The geometry model (the arm's collision objects, one sphere per obstacle and one
+    signed-distance pair per link object and obstacle) is built on the first query and
+    again only when the radii change. Its ``gmodel``, ``gdata`` and ``obstacle_objects``
+    are public, for a caller that times the bare Pinocchio calls (``wholearm bench``).
+
+    Raises:
+        ParameterError: a link carries no collision geometry.
+    """
+
+    def __init__(self, robot: Robot):
+        self.robot = robot
+        self.link_geoms = robot.link_geometry_ids()
+        for j, ids in zip(robot.link_joint, self.link_geoms, strict=True):
+            if not ids:
+                raise ParameterError(f"whole-arm distance: no collision geometry on joint "
+                                     f"'{robot.model.names[j]}'")
+        self.L = len(self.link_geoms)
+        self.data = robot.model.createData()  # for queries at a given q
+        self._radii: tuple[float, ...] | None = None
+        self._radii_obj: np.ndarray | None = None
+
+    def geometry(self, radii: np.ndarray) -> tuple[pin.GeometryModel, pin.GeometryData,
+                                                   list[pin.GeometryObject]]:
+        """The geometry model, its data and the obstacle spheres for these radii."""
+        self._ensure(np.asarray(radii, float))
+        return self.gmodel, self.gdata, self.obstacle_objects
+
+    def query(self, obstacles: np.ndarray, radii: np.ndarray, q: np.ndarray | None = None,
+              gradient: bool = True) -> Clearances:
+        """Clearances, witness points, normals and ``dc/dq`` for obstacles ``(K, 3)``.
+
+        With ``q`` the kinematics are computed in the query's own data. Without it the
+        robot's ``data`` must hold this instant's kinematics and joint Jacobians
+        (:meth:`Robot.kinematics`), as in the control step. ``gradient=False`` skips the
+        Jacobians (the result's gradient is then empty).
+
+        Raises:
+            ParameterError: obstacles and radii do not match, or are not finite.
+        """
+        obstacles = np.asarray(obstacles, float)
+        if not isinstance(radii, np.ndarray):
+            radii = np.asarray(radii, float)
+        K = len(radii)
+        if obstacles.shape != (K, 3) or not all(map(math.isfinite, obstacles.flat)):
+            raise ParameterError(f"obstacles must be {K} finite points (K, 3) to match the "
+                                 f"{K} radii, got shape {obstacles.shape}")
+        model = self.robot.model
+        if q is None:
+            data = self.robot.data
+        else:
+            q = np.asarray(q, float)
+            if q.shape != (model.nq,) or not np.isfinite(q).all():
+                raise ParameterError(f"q must be {model.nq} finite values, got shape {q.shape}")
+            data = self.data
+            if gradient:
+                pin.computeJointJacobians(model, data, q)
+            else:
+                pin.forwardKinematics(model, data, q)
+        self._ensure(radii)
+        gd = self.gdata
+        for o in range(K):
+            self.obstacle_objects[o].placement.translation = obstacles[o]
+        pin.updateGeometryPlacements(model, data, self.gmodel, gd)
+        pin.computeDistances(self.gmodel, gd)  # every link-obstacle pair, in C++ (coal)
+        results = gd.distanceResults
+        L = self.L
+        rows = []  # per obstacle and link: c, the link's witness point w, the normal n
+        g6 = []  # and the 6-vector of dc/dq
+        geom = []
+        cmin = float("nan") if K == 0 else np.inf
+        multi = self._multi
+        mask_idx = self._mask_idx.copy() if multi else self._mask_idx
+        for o in range(K):
+            for i, pairs in enumerate(self.pairs[o]):
+                if len(pairs) == 1:
+                    pk = pairs[0]
+                else:
+                    pk = min(pairs, key=lambda p: results[p].min_distance)
+                    mask_idx[o, i] = self._pair_mask[pk]
+                    geom.append((o * L + i, self.pair_geom[pk]))
+                res = results[pk]
+                c = res.min_distance
+                if c < cmin:
+                    cmin = c
+                wx, wy, wz = res.getNearestPoint1().tolist()  # witness point on the link
+                nx, ny, nz = res.normal.tolist()  # unit normal, link -> obstacle
+                rows.append((c, wx, wy, wz, nx, ny, nz))
+                # dc/dq = -n^T J_p(w), J_p = J_v - [w]x J_w, so n^T J_p = [n, w x n] . J
+                g6.append((-nx, -ny, -nz, wz * ny - wy * nz, wx * nz - wz * nx,
+                           wy * nx - wx * ny))
+        A = np.array(rows, dtype=float).reshape(K, L, 7)
+        A.flags.writeable = False  # and so the views of it in the result
+        if gradient:
+            # data.J holds every joint's WORLD Jacobian column; a joint's Jacobian keeps its
+            # supporting columns (the mask).
+            mask = self._masks[mask_idx] if multi else self._mask_K
+            de = (np.array(g6, dtype=float).reshape(K, L, 6) @ data.J) * mask
+        else:
+            de = np.empty((K, L, 0))
+        de.flags.writeable = False
+        if geom:  # links with several objects: which one is the nearest
+            nearest = self._geom_first.copy()
+            for flat, gid in geom:
+                nearest.flat[flat] = gid
+            nearest.flags.writeable = False
+        else:  # shared between results: read-only
+            nearest = self._geom_first
+        return Clearances(A[:, :, 0], A[:, :, 1:4], A[:, :, 4:7], de, nearest, float(cmin))
+
+    def _ensure(self, radii: np.ndarray) -> None:
+        """A geometry model with one sphere per obstacle and a pair per link geometry."""
+        if radii is self._radii_obj:
+            return
+        key = tuple(float(x) for x in radii)
+        if key == self._radii:
+            self._radii_obj = radii
+            return
+        if not all(np.isfinite(r) and r >= 0 for r in key):
+            raise ParameterError(f"obstacle radii must be finite and non-negative, got {key}")
+        gm = self.robot.collision_model.copy()
+        # Only link-obstacle pairs: a model may come with self-collision pairs (an SRDF's),
+        # which would shift the pair indices and cost a query each.
+        gm.removeAllCollisionPairs()
+        obs_ids: list[int] = []
+        self.pairs: list[list[list[int]]] = []
+        for r in key:
+            sphere = pin.GeometryObject(f"obstacle_{len(obs_ids)}", 0, pin.SE3.Identity(),
+                                        coal.Sphere(r))
+            obs_ids.append(gm.addGeometryObject(sphere))
+        for oid in obs_ids:
+            per_link = []
+            for ids in self.link_geoms:  # links on the same joint share their pairs
+                idx = []
+                for gid in ids:
+                    cp = pin.CollisionPair(gid, oid)
+                    gm.addCollisionPair(cp)
+                    idx.append(int(gm.findCollisionPair(cp)))
+                per_link.append(idx)
+            self.pairs.append(per_link)
+        #: the link's collision object of each pair
+        self.pair_geom = [int(cp.first) for cp in gm.collisionPairs]
+        pair_joint = [gm.geometryObjects[g].parentJoint for g in self.pair_geom]
+        self.gmodel, self.gdata = gm, pin.GeometryData(gm)
+        for req in self.gdata.distanceRequests:
+            req.enable_signed_distance = True
+        self._radii, self._radii_obj = key, radii
+        self.obstacle_objects = [gm.geometryObjects[i] for i in obs_ids]
+        model = self.robot.model
+        # Support mask of each joint: which columns of data.J act on a point of that joint.
+        joints = sorted(set(pair_joint))
+        self._masks = np.zeros((len(joints), model.nv))
+        for row, j in enumerate(joints):
+            for s_ in model.supports[j]:
+                if s_ > 0:
+                    jm = model.joints[s_]
+                    self._masks[row, jm.idx_v : jm.idx_v + jm.nv] = 1.0
+        self._pair_mask = [joints.index(j) for j in pair_joint]
+        K = len(key)
+        self._mask_idx = np.array([[self._pair_mask[pl[0]] for pl in po] for po in self.pairs],
+                                  dtype=int).reshape(K, self.L)
+        self._mask_K = self._masks[self._mask_idx]
+        self._geom_first = np.array([[self.pair_geom[pl[0]] for pl in po] for po in self.pairs],
+                                    dtype=np.intp).reshape(K, self.L)
+        self._geom_first.flags.writeable = False
+        self._multi = any(len(pl) > 1 for po in self.pairs for pl in po)
