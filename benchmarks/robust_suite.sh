@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The suite runs behind the README's "Robust avoidance" table and docs/suites/.
-# Seed 1 is the tuning suite, seed 2 the held-out one. About 1.5 h on 2 cores.
+# Seed 1 is the tuning suite, seed 2 the held-out one. About 2 h on 2 cores.
 # Usage: bash benchmarks/robust_suite.sh [OUT]   (default: suite-results)
 set -euo pipefail
 out=${1:-suite-results}
@@ -12,11 +12,15 @@ gen --seed 1 --count 200 --out "$out/suite-seed1"
 gen --seed 2 --count 68 --out "$out/suite-seed2"
 gen --seed 1 --count 40 --speed 2 --out "$out/suite-seed1-x2"
 run "$out/suite-seed1" --method gradient-flow --out "$out/s1-rec"
+run "$out/suite-seed1" --method gradient-flow --set "$gf.self_motion_drive=\"flow\"" --out "$out/s1-pull"
 run "$out/suite-seed1" --method gradient-flow --set "$gf.preset=\"gradient\"" --out "$out/s1-gradient"
 run "$out/suite-seed1" --method potential-field --out "$out/s1-pf"
 run "$out/suite-seed1" --method gradient-flow --set "$gf.gamma=10.0" --out "$out/s1-g10"
 run "$out/suite-seed1" --method gradient-flow --set "$gf.gamma=160.0" --out "$out/s1-g160"
 run "$out/suite-seed2" --method gradient-flow --out "$out/s2-rec"
+run "$out/suite-seed2" --method gradient-flow --set "$gf.self_motion_drive=\"flow\"" --out "$out/s2-pull"
 run "$out/suite-seed2" --method potential-field --out "$out/s2-pf"
 run "$out/suite-seed1-x2" --method gradient-flow --out "$out/s1x2-rec"
 grep -h '^\*\*Success' "$out"/*/suite.md
+python benchmarks/causal_oracle.py "$out/suite-seed1" --runs "$out/s1-rec" "$out/s1-pull" "$out/s1-pf"
+python benchmarks/causal_oracle.py "$out/suite-seed2" --runs "$out/s2-rec" "$out/s2-pull" "$out/s2-pf"
