@@ -27,6 +27,18 @@ from .exceptions import ParameterError
 from .planar import PlanarArm
 
 
+def _grid(arm: PlanarArm, samples: int, q_limit) -> tuple[int, np.ndarray, np.ndarray,
+                                                         np.ndarray]:
+    """Samples, their last-link angles ``(P,)`` over a full turn, and the joint limits
+    (``+-q_limit``, or the model's own when None)."""
+    P = int(samples)
+    phi = np.linspace(-math.pi, math.pi, P, endpoint=False)
+    if q_limit is None:
+        return P, phi, arm.lower, arm.upper
+    lim = np.broadcast_to(np.asarray(q_limit, float), (3,))
+    return P, phi, -lim, lim.copy()
+
+
 @dataclass(frozen=True)
 class ScanResult:
     """Outcome of one scan.
@@ -85,13 +97,7 @@ class SelfMotionScan:
         if not (math.isfinite(margin) and margin >= 0):
             raise ParameterError(f"scan margin must be non-negative, got {margin!r}")
         self.arm = arm
-        self.P = int(samples)
-        self.phi = np.linspace(-math.pi, math.pi, self.P, endpoint=False)
-        if q_limit is None:
-            self.lower, self.upper = arm.lower, arm.upper
-        else:
-            lim = np.broadcast_to(np.asarray(q_limit, float), (3,))
-            self.lower, self.upper = -lim, lim.copy()
+        self.P, self.phi, self.lower, self.upper = _grid(arm, samples, q_limit)
         if not (math.isfinite(per_rad) and per_rad >= 0):
             raise ParameterError(f"scan per_rad must be non-negative, got {per_rad!r}")
         self.floor, self.cap, self.margin, self.rad_to_m = floor, cap, margin, rad_to_m
@@ -361,13 +367,7 @@ class SelfMotionPlanner:
             if not (math.isfinite(val) and val >= 0):
                 raise ParameterError(f"planner {name} must be non-negative, got {val!r}")
         self.arm = arm
-        self.P = int(samples)
-        self.phi = np.linspace(-math.pi, math.pi, self.P, endpoint=False)
-        if q_limit is None:
-            self.lower, self.upper = arm.lower, arm.upper
-        else:
-            lim = np.broadcast_to(np.asarray(q_limit, float), (3,))
-            self.lower, self.upper = -lim, lim.copy()
+        self.P, self.phi, self.lower, self.upper = _grid(arm, samples, q_limit)
         self.L = max(int(round(horizon / layer_dt)), 1) + 1
         self.times = layer_dt * np.arange(self.L)
         self.lead_layer = min(int(round(lead / layer_dt)), self.L - 1)
