@@ -122,6 +122,21 @@ def loop_jacobians(J, T, F, v, Kp, Kd, Ki, dG, use_dG, ddq_dq, ddq_dv, Minv, uns
 
 
 @njit(cache=True)
+def _matmul(A, B):  # pragma: no cover - compiled
+    """``A @ B`` by loops (numba's ``@`` needs SciPy's BLAS), summed in index order."""
+    p, q = A.shape
+    r = B.shape[1]
+    out = np.zeros((p, r))
+    for i in range(p):
+        for j in range(r):
+            acc = 0.0
+            for l in range(q):
+                acc += A[i, l] * B[l, j]
+            out[i, j] = acc
+    return out
+
+
+@njit(cache=True)
 def _solve(M, R):  # pragma: no cover - compiled
     """Solve M X = R by Gaussian elimination with partial pivoting; M, R overwritten.
 
@@ -295,13 +310,7 @@ def null_space_damping(Mu, J, b, eps, D):  # pragma: no cover - compiled
     MiJT = _solve(Mc, JT)
     if MiJT.shape[0] == 0:
         return False
-    Lam = np.zeros((m, m))
-    for a in range(m):
-        for c in range(m):
-            acc = 0.0
-            for i in range(n):
-                acc += J[a, i] * MiJT[i, c]
-            Lam[a, c] = acc
+    Lam = _matmul(J, MiJT)
     tr = 0.0
     for a in range(m):
         tr += Lam[a, a]
@@ -334,13 +343,7 @@ def lm_update(gq, H, S, mu, step_max, gamma, kappa, leak, tau_o, tau_max, satura
     for j in range(n):
         H[j, j] += mu
     # Mt = S_q^T H S_q, r = S_q^T g
-    HS = np.zeros((n, n))
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for l in range(n):
-                acc += H[i, l] * S[l, j]
-            HS[i, j] = acc
+    HS = _matmul(H, S[:n])
     Mt = np.zeros((n, n))
     r = np.zeros((n, 1))
     tr = 0.0

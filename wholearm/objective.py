@@ -39,19 +39,17 @@ class ObjectiveContext:
     The robot's ``data`` must hold this instant's kinematics (``Robot.kinematics``).
     """
 
-    __slots__ = ("robot", "kin", "x_ref", "obstacles", "radii", "estimate", "xd_ref", "n",
-                 "m", "k", "_link_end_J")
+    __slots__ = ("robot", "kin", "x_ref", "obstacles", "radii", "estimate", "n", "m", "k",
+                 "_link_end_J")
 
     def __init__(self, robot: Robot, kin: Kinematics, x_ref: np.ndarray,
                  obstacles: np.ndarray, radii: np.ndarray,
-                 estimate: tuple[np.ndarray, np.ndarray] | None = None,
-                 xd_ref: np.ndarray | None = None):
+                 estimate: tuple[np.ndarray, np.ndarray] | None = None):
         self.robot, self.kin, self.x_ref = robot, kin, x_ref
         self.obstacles, self.radii = obstacles, radii
         #: the obstacle estimate now, when known: positions ``(K, 3)`` [m] and velocities
-        #: ``(K, 3)`` [m/s] (the self-motion planner predicts with them), and the
-        #: reference's velocity
-        self.estimate, self.xd_ref = estimate, xd_ref
+        #: ``(K, 3)`` [m/s] (the self-motion planner predicts with them)
+        self.estimate = estimate
         self.n, self.m = robot.n, robot.m
         self.k = 2 * self.n + self.m
         self._link_end_J: np.ndarray | None = None

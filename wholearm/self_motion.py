@@ -371,7 +371,6 @@ class SelfMotionPlanner:
         self.L = max(int(round(horizon / layer_dt)), 1) + 1
         self.times = layer_dt * np.arange(self.L)
         self.lead_layer = min(int(round(lead / layer_dt)), self.L - 1)
-        self.max_joint_speed, self.lead = float(max_joint_speed), float(lead)
         self.step = max_joint_speed * layer_dt
         self.W = min(int(math.ceil(3 * self.step / (2 * math.pi / self.P))), (self.P - 1) // 2)
         self.cap, self.growth = cap, growth

@@ -338,7 +338,7 @@ class GradientFlow(Avoidance):
                                  self._D)
         S = self.sens.step(lj.A, lj.B, dt)
         ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, self.obstacle_positions(u), u.radii,
-                               self._estimate, u.xd_ref)
+                               self._estimate)
         if self.lm:
             self._advance_lm(u, out, ctx, S, dt)
             return
