@@ -156,11 +156,12 @@ def test_bad_inputs_raise_the_package_errors(planar):
     ctl.reset()
     with pytest.raises(MeasurementError, match="no obstacle measurement yet"):
         ctl.step(q, q, x)
-    with pytest.raises(MeasurementError, match="joint state is not finite"):
-        ctl.step(np.array([0.0, np.nan, 0.0]), q, x, np.zeros((1, 3)))
-    with pytest.raises(MeasurementError, match="obstacle measurement is not finite"):
-        ctl.step(q, q, x, np.array([[np.inf, 0.0, 0.0]]))
     assert ctl.k == 0  # nothing was applied
+    # A non-finite measurement is not an error of the caller: the guards take it
+    # (tests/test_guards.py). With no sane joint state yet, the torque is zero.
+    r = ctl.step(np.array([0.0, np.nan, 0.0]), q, x, np.zeros((1, 3)))
+    assert r.fallback and np.array_equal(r.tau, np.zeros(3))
+    assert [(e.what, e.why) for e in ctl.fallbacks] == [("q", "not finite")]
 
 
 def test_the_step_allocates_nothing_that_grows_with_the_run(paper_arrays):

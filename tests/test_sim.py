@@ -97,7 +97,10 @@ def test_cli_simulate_writes_a_run_folder(cli, tmp_path):
     assert (out / "scenario.toml").read_text().count("[controller]") == 1
 
 
-def test_non_finite_measurement_stops_the_run_and_keeps_the_data(monkeypatch):
+def test_non_finite_measurement_falls_back_and_the_run_goes_on(monkeypatch):
+    """From t = 1 s on the camera gives NaN: the run is not ended (it was, with a
+    MeasurementError, before the guards); the PID alone holds the arm, tau_o decays with
+    the 50 ms time constant, and the metrics say when and why."""
     import wholearm.sim as simmod
 
     orig = simmod.CameraStream.step
@@ -107,13 +110,22 @@ def test_non_finite_measurement_stops_the_run_and_keeps_the_data(monkeypatch):
         return held * np.nan if t >= 1.0 else held
 
     monkeypatch.setattr(simmod.CameraStream, "step", step)
-    sim = build(resolve({"duration": 3.0, "controller": {"avoidance": "gradient-flow"},
+    sim = build(resolve({"duration": 1.5, "settle_s": 1.0, "controller": {"avoidance": "gradient-flow"},
                          "obstacle": [{"radius": 0.02, "waypoints": [[0.0, -0.2, -0.24]]}]}))
     res = sim.run()
-    assert not res.completed and "not finite" in res.error
-    assert len(res.arrays["t"]) == 500  # the steps before t = 1 s
-    assert np.all(np.isfinite(res.arrays["q"]))
-    assert res.metrics["completed"] is False
+    a, m = res.arrays, res.metrics
+    assert res.completed and len(a["t"]) == 751
+    k0 = 500  # t = 1 s
+    assert not a["fallback"][:k0].any() and a["fallback"][k0:].all()
+    assert m["fallbacks"] == 1 and m["fallback_start_s"] == [1.0]
+    ev = m["fallback_events"][0]
+    assert (ev["t"], ev["what"], ev["why"], ev["until"]) == (1.0, "obstacles", "not finite",
+                                                             None)
+    assert np.all(np.isfinite(a["tau"])) and m["torques_inside_limits"]
+    # tau_o(t) = tau_o(t0-) exp(-(t - t0) / 0.05 s) exactly
+    dt = np.arange(250) * 0.002
+    np.testing.assert_allclose(a["tau_o"][k0:k0 + 250],
+                               a["tau_o"][k0 - 1] * np.exp(-dt / 0.05)[:, None], rtol=1e-12)
 
 
 def test_camera_ignores_an_obstacle_it_cannot_see():

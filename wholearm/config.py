@@ -232,6 +232,7 @@ class ControllerSection(Section):
     gravity_compensation: bool = key("bool", True)
     joint_damping: Gain = key("num_or_vec", 0.0, "[N m s/rad]", nonneg=True, per="joint")
     avoidance: str = key("str", "none", choices=choices)
+    fallback_decay_s: float = key("num", 0.05, "[s] tau_o's decay in a fallback", pos=True)
     #: The chosen method's options (None for a method without options).
     options: Options | None = None
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .distance import WholeArmDistance
+from .guards import GuardEvent
 from .robot import Robot
 
 
@@ -65,3 +66,22 @@ def compute_metrics(robot: Robot, arrays: dict, radii: np.ndarray, settle_s: flo
     m["wall_time_s"] = float(wall_time_s)
     m["realtime_factor"] = float(sim_time_s / wall_time_s) if wall_time_s > 0 else None
     return m
+
+
+def fallback_metrics(arrays: dict, events: list[GuardEvent]) -> dict:
+    """``fallbacks``, ``fallback_time_s`` and ``fallback_events`` of a run.
+
+    The count and the times come from the run's ``fallback`` array (one flag per control
+    step, so that they can be recomputed from ``run.npz``); ``fallback_events`` adds what
+    was bad and why, from the controller's record (:mod:`wholearm.guards`). An event's
+    ``until`` is the first step back on the avoidance's tau_o (None: it lasted to the end).
+    """
+    t = arrays["t"]
+    flag = np.asarray(arrays.get("fallback", np.zeros(len(t), bool)), bool)
+    starts = np.flatnonzero(flag & ~np.concatenate([[False], flag[:-1]]))
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    return {"fallbacks": int(len(starts)),
+            "fallback_time_s": float(np.count_nonzero(flag) * dt),
+            "fallback_start_s": [float(t[i]) for i in starts],
+            "fallback_events": [e.to_dict() for e in events if e.t <= float(t[-1])]
+            if len(t) else []}

@@ -40,8 +40,18 @@ import numpy as np
 from .avoidance import REGISTRY, choices
 from .avoidance.base import Avoidance
 from .controller import CartesianPID, ControlInput, ControlOutput, PIDGains, SlaveController
-from .exceptions import MeasurementError, ParameterError
+from .exceptions import MeasurementError, ParameterError, SimulationError
+from .guards import Guard, GuardEvent, as_input
 from .robot import Robot
+
+#: What a corrupt avoidance state raises inside the method; caught by the guard.
+_STATE_ERRORS = (ArithmeticError, np.linalg.LinAlgError, MeasurementError, SimulationError)
+
+
+def failure_text(exc: BaseException) -> str:
+    """One line for an exception: its type and message."""
+    msg = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__
 
 Gain = float | Sequence[float]
 
@@ -70,6 +80,7 @@ class ControllerConfig:
     rate_hz: float = 500.0  # [Hz]
     avoidance: str = "none"
     options: Mapping[str, Any] = field(default_factory=dict)
+    fallback_decay_s: float = 0.05  # [s] tau_o's decay in a fallback (wholearm.guards)
 
     def __post_init__(self) -> None:
         rate = self.rate_hz
@@ -119,6 +130,7 @@ class StepResult(NamedTuple):
     x: np.ndarray  # (m,) [m]
     e: np.ndarray  # (m,) [m]
     q_int: np.ndarray  # (m,) [m s]
+    fallback: bool = False  # the PID alone: an input or the avoidance was not sane
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -164,6 +176,9 @@ class Controller:
         self._q_int = np.zeros(m)
         self._obstacles = np.zeros((K, 3))
         self._stamps = np.full(K, -np.inf)
+        self._xd_new = np.zeros(m)
+        self._zero_n = _frozen(np.zeros(n))
+        self.guard = Guard(robot.effort_limit, config.fallback_decay_s)
         self.reset()
 
     # -- state -----------------------------------------------------------------------------
@@ -180,6 +195,10 @@ class Controller:
         self._have_ref = False
         self._have_obstacles = False
         self._have_stamps = False
+        self._ref_held = False
+        self._mode = 0  # 0: normal; 1: fallback; 2: fallback on a held sample (q_I frozen)
+        self._fault_next: tuple[str, str] | None = None
+        self.guard.reset()
 
     @property
     def k(self) -> int:
@@ -230,55 +249,65 @@ class Controller:
             xd_ref: the reference's velocity ``(m,)`` [m/s]; None takes
                 :meth:`reference_rate`.
 
+        A non-finite or absurd input, tau_o or avoidance state does not raise: the step
+        falls back to the PID alone with tau_o decaying (:mod:`wholearm.guards`), flags
+        it in :attr:`StepResult.fallback` and records it in :attr:`fallbacks`.
+
         Raises:
-            ParameterError: an input of the wrong shape.
-            MeasurementError: a non-finite state or obstacle measurement, or no obstacle
-                measurement yet.
+            ParameterError: an input of the wrong shape, or not numbers.
+            MeasurementError: no obstacle measurement yet (none given at the first step).
         """
         self.advance()
         k, t = self._k, self._k * self.dt
-        self._put(self._q, q, "q")
-        self._put(self._v, v, "v")
-        if not np.isfinite(self._qv).all():
-            raise MeasurementError(f"the measured joint state is not finite at t = {t:.3f} s")
-        if np.shape(x_ref) != self._x_ref.shape:
-            raise ParameterError(f"x_ref must have shape {self._x_ref.shape}, got "
-                                 f"{np.shape(x_ref)}")
-        if xd_ref is None:
-            if self._have_ref:
-                np.subtract(x_ref, self._x_ref, out=self._xd_ref)
-                self._xd_ref /= self.dt
-            else:
-                self._xd_ref[:] = 0.0
-        else:
-            self._put(self._xd_ref, xd_ref, "xd_ref")
-        self._put(self._x_ref, x_ref, "x_ref")
-        self._have_ref = True
-        if not (np.isfinite(self._x_ref).all() and np.isfinite(self._xd_ref).all()):
-            raise MeasurementError(f"the reference is not finite at t = {t:.3f} s")
-        if obstacles is not None:
-            self._put(self._obstacles, obstacles, "obstacles")
-            if not np.isfinite(self._obstacles).all():
-                raise MeasurementError(f"obstacle measurement is not finite at t = {t:.3f} s")
-            self._have_obstacles = True
-        elif self.n_obstacles and not self._have_obstacles:
+        qa, va = as_input(q, self._q.shape, "q"), as_input(v, self._v.shape, "v")
+        xr = as_input(x_ref, self._x_ref.shape, "x_ref")
+        xdr = None if xd_ref is None else as_input(xd_ref, self._xd_ref.shape, "xd_ref")
+        ob = None if obstacles is None else as_input(obstacles, self._obstacles.shape,
+                                                     "obstacles")
+        st = None if stamps is None else as_input(stamps, self._stamps.shape, "stamps")
+        if ob is None and self.n_obstacles and not self._have_obstacles:
             raise MeasurementError(f"no obstacle measurement yet at t = {t:.3f} s: the first "
                                    f"step needs the {self.n_obstacles} obstacles' centres")
-        if stamps is not None:
-            self._put(self._stamps, stamps, "stamps")
-            self._have_stamps = True
+        fault, held = self._screen(t, qa, va, xr, xdr, ob, st)
         kin = self.robot.kinematics(self._q, self._v)
         u = ControlInput(t, kin, self._x_ref, self._xd_ref, self._q_int, self._obstacles,
                          self.radii, self._stamps if self._have_stamps else None)
-        tau_o = self.avoidance.command(u)
+        g = self.guard
+        if fault is None and self._fault_next is not None:  # found by the last advance()
+            fault = self._fault_next
+        self._fault_next = None
+        if fault is None and g.restart_avoidance:  # sane again: the method starts afresh
+            self.avoidance.reset(self.robot, self.slave, self.dt)
+            g.restart_avoidance = False
+            g.release(t)
+        tau_o: np.ndarray | None = None
+        if fault is None:
+            tau_o, fault = self._command(u)
+        if fault is None:
+            assert tau_o is not None
+            tau_o = g.blend(t, tau_o)  # after a fallback: faded in, plus the residual
+            g.note(tau_o)
+            self._mode = 0
+        else:  # the PID alone, with the last sane tau_o decaying (wholearm.guards)
+            g.engage(t, *fault)
+            res = g.residual(t)
+            tau_o = self._zero_n if res is None else res
+            self._mode = 2 if held else 1
         out = self.slave.compute(u, tau_o)
         self._pending = (u, out)
         self._k = k + 1
+        if fault is not None and not (g.have_q and g.have_v):
+            # No sane joint state yet: nothing to hold, no torque is the only safe one.
+            z = _frozen(np.zeros(self.n))
+            return StepResult(k, t, z, z, z, _frozen(np.zeros(self.n, bool)), False,
+                              _frozen(kin.x.copy()), _frozen(out.e.copy()),
+                              _frozen(self._q_int.copy()), True)
         # Copies: the originals are still read by advance().
         return StepResult(k, t, _frozen(out.tau.copy()), _frozen(out.tau_cmd.copy()),
                           _frozen(tau_o.copy()), _frozen(out.saturated.copy()),
                           self.slave.integrating(out), _frozen(kin.x.copy()),
-                          _frozen(out.e.copy()), _frozen(self._q_int.copy()))
+                          _frozen(out.e.copy()), _frozen(self._q_int.copy()),
+                          fault is not None)
 
     def advance(self) -> None:
         """Integrate the internal states over the period of the last :meth:`step`.
@@ -292,15 +321,87 @@ class Controller:
             return
         u, out = self._pending
         self._pending = None
-        self.avoidance.advance(u, out, self.dt)
-        self._q_int += self.dt * self.slave.integral_rate(out)
+        if self._mode == 0:
+            try:
+                self.avoidance.advance(u, out, self.dt)
+            except _STATE_ERRORS as exc:
+                self._fault_next = ("avoidance", failure_text(exc))
+            else:
+                why = self.guard.state(self.avoidance.get_state())
+                if why is not None:
+                    self._fault_next = ("avoidance_state", why)
+        if self._mode < 2:  # not with a held sample: q_I would integrate a stale error
+            self._q_int += self.dt * self.slave.integral_rate(out)
+
+    def _command(self, u: ControlInput) -> tuple[np.ndarray | None,
+                                                 tuple[str, str] | None]:
+        """The avoidance's tau_o, or the fault that keeps it from the motors."""
+        try:
+            tau_o = self.avoidance.command(u)
+        except _STATE_ERRORS as exc:
+            return None, ("avoidance", failure_text(exc))
+        why = self.guard.tau_o(tau_o)
+        return (tau_o, None) if why is None else (None, ("tau_o", why))
+
+    def _screen(self, t: float, q: np.ndarray, v: np.ndarray, x_ref: np.ndarray,
+                xd_ref: np.ndarray | None, obstacles: np.ndarray | None,
+                stamps: np.ndarray | None) -> tuple[tuple[str, str] | None, bool]:
+        """Take the sane inputs into the period's buffers, keep the last sane ones for the
+        others; return the first fault ``(what, why)`` and whether a sample is held."""
+        g = self.guard
+        faults: list[tuple[str, str]] = []
+        why_q, why_v = g.joint(q, v)
+        if why_q is None:
+            self._q[:] = q
+            g.have_q = True
+        else:
+            faults.append(("q", why_q))
+        if why_v is None:
+            self._v[:] = v
+            g.have_v = True
+        else:
+            faults.append(("v", why_v))
+        why_x, why_xd = g.reference(x_ref, xd_ref)
+        if why_x is None and why_xd is None:
+            xd = self._xd_new
+            if xd_ref is not None:
+                xd[:] = xd_ref
+            elif self._have_ref and not self._ref_held:
+                np.subtract(x_ref, self._x_ref, out=xd)
+                xd /= self.dt
+            else:  # the first reference, or the first after held ones: no difference
+                xd[:] = 0.0
+            why_xd = g.reference(x_ref, xd)[1]
+        if why_x is None and why_xd is None:
+            self._xd_ref[:] = self._xd_new
+            self._x_ref[:] = x_ref
+            self._have_ref = True
+            self._ref_held = False
+        else:  # the last sane reference, held still
+            faults.append(("x_ref", why_x) if why_x else ("xd_ref", str(why_xd)))
+            self._xd_ref[:] = 0.0
+            self._ref_held = True
+        if obstacles is not None:
+            why_o = g.obstacles(obstacles)
+            if why_o is None:
+                self._obstacles[:] = obstacles
+                self._have_obstacles = True
+            else:
+                faults.append(("obstacles", why_o))
+        if stamps is not None:
+            if np.isnan(stamps).any() or (stamps == np.inf).any():
+                faults.append(("stamps", "not finite (NaN or +inf)"))
+            else:
+                self._stamps[:] = stamps
+                self._have_stamps = True
+        held = any(w in ("q", "v", "x_ref", "xd_ref") for w, _ in faults)
+        return (faults[0] if faults else None), held
 
     def diagnostics(self) -> dict[str, float]:
         """The avoidance method's scalars (:meth:`Avoidance.diagnostics`) at this point."""
         return self.avoidance.diagnostics()
 
-    @staticmethod
-    def _put(buf: np.ndarray, value, name: str) -> None:
-        if np.shape(value) != buf.shape:
-            raise ParameterError(f"{name} must have shape {buf.shape}, got {np.shape(value)}")
-        buf[...] = value
+    @property
+    def fallbacks(self) -> list[GuardEvent]:
+        """The fallbacks since the last :meth:`reset` (:mod:`wholearm.guards`)."""
+        return list(self.guard.events)

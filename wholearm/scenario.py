@@ -113,7 +113,8 @@ def build(s: dict) -> Simulation:
         config = ControllerConfig(
             kp=c["kp"], kd=c["kd"], ki=c["ki"], anti_windup=c["anti_windup"],
             gravity_compensation=c["gravity_compensation"], joint_damping=c["joint_damping"],
-            rate_hz=c["rate_hz"], avoidance=c["avoidance"], options=c.get(sub, {}))
+            rate_hz=c["rate_hz"], avoidance=c["avoidance"], options=c.get(sub, {}),
+            fallback_decay_s=c["fallback_decay_s"])
         config.slave_controller(robot)  # the gains of (6) and the slave controller (5)
     except ParameterError as exc:
         # The effort limits are the robot model's; the other parameters are [controller]'s.

@@ -25,7 +25,7 @@ from .camera import Camera, CameraStream
 from .exceptions import ParameterError, SimulationError, WholearmError
 from .mapping import WorkspaceMap
 from .master import MasterDevice
-from .metrics import compute_metrics
+from .metrics import compute_metrics, fallback_metrics
 from .obstacle import Obstacle
 from .plant import Plant
 from .robot import Robot
@@ -154,6 +154,7 @@ class Simulation:
             "tau_o": np.zeros((N, n)),
             "tau_cmd": np.zeros((N, n)),
             "saturated": np.zeros((N, n), bool),
+            "fallback": np.zeros(N, bool),
             "q_int": np.zeros((N, m)),
             "q_master": self.qm.copy(),
             "x_master_raw": np.zeros((N, 3)),
@@ -186,6 +187,7 @@ class Simulation:
                 rec["q"][k], rec["v"][k] = q, v
                 rec["tau"][k], rec["tau_o"][k], rec["tau_cmd"][k] = r.tau, r.tau_o, r.tau_cmd
                 rec["saturated"][k] = r.saturated
+                rec["fallback"][k] = r.fallback
                 rec["q_int"][k] = r.q_int
                 rec["x_master_raw"][k], rec["x_master"][k], rec["x_slave"][k] = Xm, x_ref, r.x
                 rec["obstacle_true"][k], rec["obstacle_measured"][k] = true, meas
@@ -214,6 +216,7 @@ class Simulation:
                 break
             except KeyboardInterrupt:
                 error = error or "interrupted"
+        metrics.update(fallback_metrics(arrays, ctl.fallbacks))
         metrics["completed"] = error is None
         if error:
             metrics["error"] = error

@@ -1,0 +1,163 @@
+"""Numerical guards (wholearm.guards): a bad value never reaches the motors.
+
+Each test drives the planar arm in closed loop, breaks one input or the avoidance state
+for a while, and checks the torque (finite, inside the effort limits), the fallback's
+bookkeeping (which steps, what, why), tau_o's exponential decay, and the recovery.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wholearm.exceptions import ParameterError
+from wholearm.guards import Guard, GuardLimits
+from wholearm.runtime import Controller, ControllerConfig
+from wholearm.scenario import build, resolve
+
+SCENE = {"duration": 2.5, "settle_s": 0.5, "controller": {"avoidance": "gradient-flow"},
+         "obstacle": [{"radius": 0.02, "waypoints": [[0.0, -0.2, -0.24]]}]}
+
+
+def _loop(sim, corrupt=lambda k, q, v, seen: (q, v, seen), after_step=None):
+    """The README's hand-written loop, with a hook that corrupts what the step is given."""
+    from wholearm.camera import CameraStream
+
+    ctl, plant = sim.controller, sim.plant
+    camera = CameraStream(sim.camera, np.array([o.position(0.0) for o in sim.obstacles]))
+    q, v = sim.q0.copy(), np.zeros(ctl.n)
+    rows = []
+    ctl.reset()
+    for k in range(sim.steps):
+        t = k * ctl.dt
+        x_ref = sim.mapping(sim.master.dk(sim.qm[k]))
+        seen = camera.step(t, np.array([o.position(t) for o in sim.obstacles]), ctl.radii)
+        qm, vm, sm = corrupt(k, q.copy(), v.copy(), seen.copy())
+        r = ctl.step(qm, vm, x_ref, sm, stamps=camera.stamps)
+        rows.append(r)
+        ctl.advance()
+        if after_step is not None:
+            after_step(k, ctl)
+        q, v = plant.step(q, v, r.tau, ctl.dt)
+    return rows
+
+
+def _check_safe(rows, limit):
+    tau = np.array([r.tau for r in rows])
+    assert np.all(np.isfinite(tau))
+    assert np.all(np.abs(tau) <= limit)
+
+
+@pytest.fixture(scope="module")
+def clean():
+    sim = build(resolve(SCENE))
+    rows = _loop(sim)
+    return np.array([r.tau_o for r in rows]), np.array([r.e for r in rows])
+
+
+def test_a_nan_burst_on_the_obstacle_for_half_a_second(clean):
+    sim = build(resolve(SCENE))
+    k0, k1 = 500, 750  # t in [1.0, 1.5) s
+
+    def corrupt(k, q, v, seen):
+        return q, v, seen * np.nan if k0 <= k < k1 else seen
+
+    rows = _loop(sim, corrupt)
+    _check_safe(rows, sim.robot.effort_limit)
+    fb = np.array([r.fallback for r in rows])
+    assert not fb[:k0].any() and fb[k0:k1].all() and not fb[k1:].any()
+    ev = sim.controller.fallbacks
+    assert len(ev) == 1
+    assert (ev[0].t, ev[0].what, ev[0].why, ev[0].until, ev[0].steps) == \
+        (1.0, "obstacles", "not finite", 1.5, 250)
+    tau_o = np.array([r.tau_o for r in rows])
+    # Up to the burst the run is the clean run, bit for bit (the guard is neutral).
+    assert np.array_equal(tau_o[:k0], clean[0][:k0])
+    t0 = tau_o[k0 - 1]
+    assert np.linalg.norm(t0) > 0.05  # the flow is acting when the camera breaks
+    s = np.arange(k1 - k0) * 0.002
+    np.testing.assert_allclose(tau_o[k0:k1], t0 * np.exp(-s / 0.05)[:, None], rtol=1e-12)
+    # Recovery: the flow starts afresh, faded in from zero, plus the residual, which goes
+    # on decaying: no step at the recovery either.
+    np.testing.assert_allclose(tau_o[k1], t0 * np.exp(-0.5 / 0.05), rtol=1e-9, atol=1e-12)
+    assert np.array_equal(tau_o[k0], t0)  # no step into the fallback
+    assert np.abs(tau_o[k1] - tau_o[k1 - 1]).max() < 0.01 * np.abs(t0).max()
+    # and the flow acts again, as much as before the burst (the residual is gone by then)
+    assert np.abs(tau_o[k1 + 100:]).max() > np.abs(t0).max()
+
+
+def test_an_inf_in_v_holds_the_last_sane_velocity_and_freezes_q_int():
+    sim = build(resolve(SCENE))
+    bad = range(300, 311)  # 11 steps, t in [0.6, 0.62]
+
+    def corrupt(k, q, v, seen):
+        if k in bad:
+            v[1] = np.inf
+        return q, v, seen
+
+    rows = _loop(sim, corrupt)
+    _check_safe(rows, sim.robot.effort_limit)
+    fb = np.array([r.fallback for r in rows])
+    assert np.flatnonzero(fb).tolist() == list(bad)
+    ev = sim.controller.fallbacks
+    assert [(e.what, e.why, e.steps) for e in ev] == [("v", "not finite", 11)]
+    assert ev[0].t == pytest.approx(0.6) and ev[0].until == pytest.approx(0.622)
+    q_int = np.array([r.q_int for r in rows])
+    # q_I is frozen while v is held: the q_I that step 311 uses is that of step 300
+    assert np.array_equal(q_int[311], q_int[300])
+    assert not np.array_equal(q_int[300], q_int[299])
+    e = np.array([r.e for r in rows])
+    assert np.linalg.norm(e[-1]) < 5e-3  # tracks again after the recovery
+
+
+def test_a_corrupt_avoidance_state_is_caught_and_the_flow_restarted():
+    sim = build(resolve(SCENE))
+
+    def after(k, ctl):
+        if k == 400:
+            ctl.avoidance.sens.S[0, 0] = np.nan  # a sensitivity gone bad
+
+    rows = _loop(sim, after_step=after)
+    _check_safe(rows, sim.robot.effort_limit)
+    ev = sim.controller.fallbacks
+    # S is broken after step 400's advance(); step 401's advance() (run by step 402)
+    # integrates it, its state is checked there: step 402 is the fallback, 403 restarts
+    # the flow.
+    assert [(e.what, e.why, e.steps) for e in ev] == [("avoidance_state", "not finite", 1)]
+    assert ev[0].t == pytest.approx(0.804) and ev[0].until == pytest.approx(0.806)
+    fb = np.array([r.fallback for r in rows])
+    assert np.flatnonzero(fb).tolist() == [402]
+    assert np.all(np.isfinite(sim.controller.avoidance.get_state()))
+
+
+def test_absurd_values_start_a_fallback_with_their_size_in_the_reason():
+    sim = build(resolve(SCENE))
+    ctl = sim.controller
+    q, x = np.zeros(3), np.array([0.0, -0.45])
+    ob = np.array([[-0.2, -0.24, 0.0]])
+    ctl.step(q, q, x, ob)
+    r = ctl.step(q, q, x, ob * 1e9)
+    assert r.fallback
+    assert ctl.fallbacks[0].what == "obstacles" and "absurd" in ctl.fallbacks[0].why
+    r = ctl.step(q, q, x * 1e6, ob)
+    assert r.fallback and np.all(np.abs(r.tau) <= sim.robot.effort_limit)
+    assert ctl.guard.active  # the reference is still absurd: the same fallback goes on
+    r = ctl.step(q, q, x, ob)
+    assert not r.fallback and len(ctl.fallbacks) == 1
+    assert Guard(np.ones(3)).tau_o(np.array([0.0, 101.0, 0.0])).startswith("absurd")
+    assert Guard(np.ones(3), limits=GuardLimits(tau_o_ratio=200)).tau_o(
+        np.array([0.0, 101.0, 0.0])) is None
+
+
+def test_wrong_shapes_and_non_numbers_still_raise_parameter_errors():
+    ctl = Controller(build(resolve(SCENE)).robot, ControllerConfig(), obstacle_radii=[0.02])
+    q, x, ob = np.zeros(3), np.zeros(2), np.zeros((1, 3))
+    with pytest.raises(ParameterError, match=r"v must have shape \(3,\)") as err:
+        ctl.step(q, np.zeros(4), x, ob)
+    assert err.value.parameter == "v"
+    with pytest.raises(ParameterError, match="q must hold numbers"):
+        ctl.step(np.array(["a", "b", "c"]), q, x, ob)
+    with pytest.raises(ParameterError, match=r"stamps must have shape \(1,\)"):
+        ctl.step(q, q, x, ob, stamps=np.zeros(2))
+    with pytest.raises(ParameterError, match="fallback_decay_s"):
+        Controller(ctl.robot, ControllerConfig(fallback_decay_s=0.0))
