@@ -349,7 +349,7 @@ def test_ctrl_c_half_way_keeps_the_partial_run(cli, tmp_path):
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "interrupted" in lines[0] and str(out) in lines[0], err
     m = json.loads((out / "metrics.json").read_text())
-    assert m["completed"] is False and m["error"] == "interrupted"
+    assert m["completed"] is False and m["error"] == "interrupted" and m["partial"] is True
     with np.load(out / "run.npz") as z:
         n = len(z["t"])
         assert 0 < n < 30001
@@ -357,6 +357,82 @@ def test_ctrl_c_half_way_keeps_the_partial_run(cli, tmp_path):
     assert m["control_steps"] == n and 0 < m["sim_time_s"] < 60.0
     r = cli("plot", out)  # the partial run is a run folder like any other
     assert r.returncode == 0, r.stderr
+
+
+def test_sigterm_half_way_keeps_the_partial_run(cli, tmp_path):
+    """SIGTERM (a service manager stopping the process) is taken like Ctrl-C: the loop
+    stops, the samples so far are written atomically, metrics.json says partial, the exit
+    code is 143 (128 + SIGTERM)."""
+    from wholearm.io import read_run
+
+    sc = tmp_path / "slow.toml"
+    sc.write_text(SLOW)
+    out = tmp_path / "run"
+    proc = cli.popen("simulate", sc, "--out", out, "--no-progress")
+    try:
+        time.sleep(5.0)
+        assert proc.poll() is None, "the 60 s run ended before SIGTERM"
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "terminated (SIGTERM)" in lines[0] and str(out) in lines[0]
+    _, arrays, m = read_run(out)  # readable: every file whole
+    assert m["partial"] is True and m["completed"] is False and m["error"] == "terminated"
+    n = len(arrays["t"])
+    assert 0 < n < 30001 and m["control_steps"] == n
+    assert arrays["tau"].shape == (n, 3) and np.all(np.isfinite(arrays["tau"]))
+    assert not list(out.glob(".*.tmp"))  # no temporary file left behind
+
+
+def test_each_run_file_is_fsynced_before_its_rename_and_a_failed_write_keeps_the_old(
+        tmp_path, monkeypatch):
+    import os
+    from types import SimpleNamespace
+
+    import wholearm.io as io
+
+    n = 4
+    arrays = {"t": np.arange(n) * 0.002, "q": np.zeros((n, 3)), "x_master": np.zeros((n, 2)),
+              "x_slave": np.ones((n, 2))}
+    res = SimpleNamespace(arrays=arrays, diagnostics={}, metrics={"completed": True})
+    calls: list[tuple[str, str]] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd):
+        calls.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        return real_fsync(fd)
+
+    def replace(a, b):
+        calls.append(("replace", str(b)))
+        return real_replace(a, b)
+
+    monkeypatch.setattr(io.os, "fsync", fsync)
+    monkeypatch.setattr(io.os, "replace", replace)
+    out = io.write_run(tmp_path / "run", {"name": "x"}, res)
+    for name in io.RUN_FILES:
+        target = str(out / name)
+        i = calls.index(("replace", target))
+        assert calls[i - 1][0] == "fsync" and calls[i - 1][1].endswith(".tmp")  # the data
+        assert calls[i + 1] == ("fsync", str(out))  # then the folder's entry
+    monkeypatch.undo()
+    before = (out / "run.npz").read_bytes()
+
+    def broken(*_a, **_k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(io.np, "savez_compressed", broken)
+    arrays2 = {**arrays, "q": np.ones((n, 3))}
+    with pytest.raises(io.RunFolderError, match="No space left"):
+        io.write_run(out, {"name": "x"}, SimpleNamespace(arrays=arrays2, diagnostics={},
+                                                         metrics={}))
+    assert (out / "run.npz").read_bytes() == before  # the old file, whole
+    assert not list(out.glob(".*.tmp"))
 
 
 # -- run folders in process -----------------------------------------------------------------
@@ -382,16 +458,20 @@ def test_write_run_writes_strict_json_and_read_run_checks_shapes(tmp_path):
 
 
 def test_a_run_that_fails_half_way_says_so_and_keeps_its_data(tmp_path, monkeypatch, capsys):
+    # (A non-finite measurement no longer stops a run, the guards take it; a plant whose
+    # state becomes non-finite still does.)
     import wholearm.sim as simmod
     from wholearm.cli import main
 
-    orig = simmod.CameraStream.step
+    orig = simmod.Plant.step
+    calls = {"n": 0}
 
-    def blind_after_1s(self, t, centers, radii):
-        held = orig(self, t, centers, radii)
-        return held * np.nan if t >= 1.0 else held
+    def diverges_at_1s(self, q, v, tau, dt):
+        calls["n"] += 1
+        q, v = orig(self, q, v, tau, dt)
+        return (q * np.nan, v) if calls["n"] >= 500 else (q, v)
 
-    monkeypatch.setattr(simmod.CameraStream, "step", blind_after_1s)
+    monkeypatch.setattr(simmod.Plant, "step", diverges_at_1s)
     sc = tmp_path / "s.toml"
     sc.write_text(SHORT)
     out = tmp_path / "run"
@@ -399,9 +479,9 @@ def test_a_run_that_fails_half_way_says_so_and_keeps_its_data(tmp_path, monkeypa
                  "--no-progress"]) == 1
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("wholearm: error: "), lines
-    assert "not finite" in lines[0] and str(out) in lines[0]
+    assert "non-finite at t = 1.000 s" in lines[0] and str(out) in lines[0]
     m = json.loads((out / "metrics.json").read_text())
-    assert m["completed"] is False and "not finite" in m["error"]
+    assert m["completed"] is False and "non-finite" in m["error"] and m["partial"] is True
     assert len(np.load(out / "run.npz")["t"]) == 500  # the samples before t = 1 s
 
 

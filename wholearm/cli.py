@@ -61,7 +61,7 @@ def _simulate(args) -> int:
         sc = resolve({**sc, "duration": args.duration})
     sim = build(sc)
     prepare_out(args.out)  # refuse a bad --out before the run, not after it
-    with held_sigint(first_raises=True):  # Ctrl-C stops the loop; a second one waits
+    with held_sigint(first_raises=True, sigterm=True):  # Ctrl-C, SIGTERM stop the loop
         with _Progress(args.progress) as bars:
             res = sim.run(on_step=bars(sc["name"], sim.steps))
         write_run(args.out, sc, res)
@@ -86,6 +86,9 @@ def _stopped_early(error: str | None, metrics: dict, duration, out) -> int:
     if error == "interrupted":
         print(f"wholearm: interrupted {at}; {where}", file=sys.stderr)
         return 130
+    if error == "terminated":
+        print(f"wholearm: terminated (SIGTERM) {at}; {where}", file=sys.stderr)
+        return 143
     msg = " ".join(str(error).split())
     print(f"wholearm: error: the run stopped {at}: {msg}; {where}", file=sys.stderr)
     return 1
@@ -111,7 +114,7 @@ def _reproduce(args) -> int:
         if args.duration is not None and (not args.only or name in args.only):
             resolve({**raw, "duration": args.duration})
     prepare_out(args.out)
-    with held_sigint(first_raises=True), _Progress(args.progress) as bars:
+    with held_sigint(first_raises=True, sigterm=True), _Progress(args.progress) as bars:
         results = reproduce(args.out, progress=bars, only=args.only, duration=args.duration)
     print((Path(args.out) / "summary.md").read_text(encoding="utf-8"))
     codes = [_stopped_early(m.get("error"), m, args.duration or runs[name].get("duration"),

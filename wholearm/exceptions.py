@@ -62,3 +62,11 @@ class RunFolderError(WholearmError):
 
 class SuiteError(WholearmError):
     """A scenario suite cannot be read or run (no index, runs of another configuration)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread where Ctrl-C raises :class:`KeyboardInterrupt`.
+
+    Not a :class:`WholearmError`: like Ctrl-C it stops a run, which keeps its samples
+    (``error = "terminated"``) and writes its folder marked partial.
+    """

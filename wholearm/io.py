@@ -1,8 +1,8 @@
 """Run folders: scenario.toml, run.npz and metrics.json (and traceback.txt after a bug).
 
 :func:`write_run` writes a folder (also for a run that stopped early); each file is written
-to a temporary name and renamed, with Ctrl-C held until the three are in place, so a folder
-never holds a half-written file. :func:`read_run` reads one back and refuses a folder that
+to a temporary name, fsync'ed and renamed (the folder fsync'ed after), with Ctrl-C and
+SIGTERM held until the three are in place, so a folder never holds a half-written file. :func:`read_run` reads one back and refuses a folder that
 is not a run folder, or whose files are corrupt, with a :class:`RunFolderError`.
 """
 
@@ -25,6 +25,7 @@ import numpy as np
 from .exceptions import (
     RunFolderError,  # noqa: F401  (re-exported: wholearm.io.RunFolderError)
     ScenarioError,
+    Terminated,
 )
 
 if TYPE_CHECKING:
@@ -58,30 +59,43 @@ def to_json(obj: Any, indent: int | None = None) -> str:
 
 
 @contextlib.contextmanager
-def held_sigint(first_raises: bool = False) -> Iterator[None]:
+def held_sigint(first_raises: bool = False, sigterm: bool = False) -> Iterator[None]:
     """Hold Ctrl-C (SIGINT) inside the block; deliver a held one to the old handler after.
 
     With ``first_raises`` the first Ctrl-C raises :class:`KeyboardInterrupt` at once (a
     simulation loop catches it and keeps its samples) and only later ones are held; they are
-    dropped at the end. Outside the main thread the block runs unguarded.
+    dropped at the end. With ``sigterm`` SIGTERM is treated the same way, raising
+    :class:`~wholearm.exceptions.Terminated` (a KeyboardInterrupt); a held SIGTERM is
+    delivered again after the block, so a process whose SIGTERM kills it still dies, once
+    its files are in place. Outside the main thread the block runs unguarded.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    state = {"raised": False, "held": 0}
+    state = {"raised": False, "held": 0, "term": 0}
 
-    def on_sigint(signum: int, frame: FrameType | None) -> None:
+    def on_signal(signum: int, frame: FrameType | None) -> None:
         if first_raises and not state["raised"]:
             state["raised"] = True
-            raise KeyboardInterrupt
-        state["held"] += 1
+            raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+        state["term" if signum == signal.SIGTERM else "held"] += 1
 
-    old = signal.signal(signal.SIGINT, on_sigint)
+    old = signal.signal(signal.SIGINT, on_signal)
+    old_term = signal.signal(signal.SIGTERM, on_signal) if sigterm else None
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, old)
-    if state["held"] and not first_raises:
+        if sigterm:
+            signal.signal(signal.SIGTERM, old_term)
+    if first_raises:
+        return
+    if state["term"]:
+        if callable(old_term):
+            old_term(signal.SIGTERM, None)
+        elif old_term == signal.SIG_DFL:
+            os.kill(os.getpid(), signal.SIGTERM)  # the default: die, now that files are whole
+    if state["held"]:
         if callable(old):
             old(signal.SIGINT, None)
         elif old != signal.SIG_IGN:
@@ -103,16 +117,42 @@ def prepare_out(out: str | Path) -> Path:
 
 
 def _replace(path: Path, write: Callable[[BinaryIO], object]) -> None:
-    """Write ``path`` through a temporary file in its folder, then rename it into place."""
+    """Write ``path`` atomically: a temporary file in its folder, written and fsync'ed,
+    renamed into place, then the folder fsync'ed, so that after a crash (or a power cut)
+    ``path`` is either the old file or the whole new one."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "wb") as f:
             write(f)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(d: Path) -> None:
+    """Make a rename in ``d`` durable (where the platform can open a folder)."""
+    try:
+        fd = os.open(d, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write a text file atomically (temporary file, fsync, rename); returns its path."""
+    path = Path(path)
+    _replace(path, _writer(text.encode("utf-8")))
+    return path
 
 
 def _writer(data: bytes) -> Callable[[BinaryIO], object]:
@@ -138,7 +178,7 @@ def write_run(out: str | Path, scenario: dict, result: RunResult) -> Path:
     if trace:  # a run stopped by an unforeseen error: where it came from, for a bug report
         texts["traceback.txt"] = trace
     try:
-        with held_sigint():
+        with held_sigint(sigterm=True):
             _replace(out / "run.npz", lambda f: np.savez_compressed(f, **arrays))
             for name, text in texts.items():
                 _replace(out / name, _writer(text.encode("utf-8")))

@@ -114,7 +114,7 @@ def reproduce(out: str | Path, progress: Callable[[str, int], Any] | None = None
     figures are still written for the runs done.
     """
     from .exceptions import ScenarioError
-    from .io import prepare_out, to_json, write_run
+    from .io import prepare_out, to_json, write_run, write_text
 
     runs = paper_runs()
     if only is not None:
@@ -142,10 +142,10 @@ def reproduce(out: str | Path, progress: Callable[[str, int], Any] | None = None
         write_run(out / name, sc, res)
         results[name] = res.metrics
         arrays[name] = res.arrays
-        (out / "summary.md").write_text(_summary_md(results), encoding="utf-8")
+        write_text(out / "summary.md", _summary_md(results))
         if not res.completed:
             break
-    (out / "metrics.json").write_text(to_json(results, indent=2) + "\n", encoding="utf-8")
+    write_text(out / "metrics.json", to_json(results, indent=2) + "\n")
     try:
         figures(robot, arrays, out)
     except Exception as exc:  # plotting is optional; the numbers are already written

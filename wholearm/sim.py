@@ -22,7 +22,7 @@ import numpy as np
 
 from .avoidance.base import Avoidance
 from .camera import Camera, CameraStream
-from .exceptions import ParameterError, SimulationError, WholearmError
+from .exceptions import ParameterError, SimulationError, Terminated, WholearmError
 from .mapping import WorkspaceMap
 from .master import MasterDevice
 from .metrics import compute_metrics, fallback_metrics
@@ -199,6 +199,8 @@ class Simulation:
                 q, v = self.plant.step(q, v, r.tau, dt)
                 if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
                     raise SimulationError(f"state became non-finite at t = {t + dt:.3f} s")
+        except Terminated:
+            error = "terminated"
         except KeyboardInterrupt:
             error = "interrupted"
         except Exception as exc:  # any failure after the start: keep the samples so far
@@ -218,6 +220,7 @@ class Simulation:
                 error = error or "interrupted"
         metrics.update(fallback_metrics(arrays, ctl.fallbacks))
         metrics["completed"] = error is None
+        metrics["partial"] = error is not None  # stopped early: the samples up to then
         if error:
             metrics["error"] = error
         return RunResult(arrays, metrics, error is None, error, diagnostics, trace)
