@@ -31,6 +31,10 @@ class CameraConfig:
         distance: distance from the optical centre to the workspace plane [m].
         focal_px: focal length [px].
         seed: random seed for noise and dropouts.
+        lost_s: windows ``[(t0, t1), ...]`` [s]: a frame exposed inside one is lost (a burst
+            of lost frames).
+        nan_s: windows [s] in which the vision process fails: each frame exposed inside
+            gives NaN centres, which the stream passes on (the controller's guards take them).
     """
 
     rate_hz: float = 10.0
@@ -43,6 +47,8 @@ class CameraConfig:
     distance: float = 1.5
     focal_px: float = 1000.0
     seed: int = 0
+    lost_s: tuple[tuple[float, float], ...] = ()
+    nan_s: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         checks = {
@@ -59,6 +65,15 @@ class CameraConfig:
             val = getattr(self, key)
             if not (ok and math.isfinite(val)):
                 raise ParameterError(f"{key} has an impossible value: {val}", parameter=key)
+        for key in ("lost_s", "nan_s"):
+            try:
+                wins = tuple((float(a), float(b)) for a, b in getattr(self, key))
+            except (TypeError, ValueError):
+                wins = ((math.nan, math.nan),)
+            if any(not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b) for a, b in wins):
+                raise ParameterError(f"{key} windows must be [t0, t1] with 0 <= t0 < t1, got "
+                                     f"{getattr(self, key)!r}", parameter=key)
+            setattr(self, key, wins)
 
     @property
     def metres_per_px(self) -> float:
@@ -74,6 +89,8 @@ class Frame:
     t_available: float  # [s]
     centroids: np.ndarray  # (K, 3) [m]; NaN rows for obstacles not seen
     image: np.ndarray | None = field(default=None, repr=False)
+    #: A failed vision process: the NaN centres are passed on, not taken as "not seen".
+    corrupt: bool = False
 
 
 class Camera:
@@ -169,11 +186,18 @@ class Camera:
     def frame(self, t: float, centers: np.ndarray, radii: np.ndarray, guesses: np.ndarray,
               keep_image: bool = False) -> Frame | None:
         """Expose at time t; ``None`` if the frame is dropped."""
-        if self.config.dropout > 0 and self.rng.random() < self.config.dropout:
+        c = self.config
+        if c.dropout > 0 and self.rng.random() < c.dropout:
+            return None
+        if c.lost_s and any(a - 1e-9 <= t < b - 1e-9 for a, b in c.lost_s):
             return None
         img = self.render(centers, radii)
         cen = self.measure(img, guesses, centers[:, 2])
-        return Frame(t, t + self.config.latency_s, cen, img if keep_image else None)
+        fr = Frame(t, t + c.latency_s, cen, img if keep_image else None)
+        if c.nan_s and any(a - 1e-9 <= t < b - 1e-9 for a, b in c.nan_s):
+            fr.centroids = np.full_like(cen, np.nan)
+            fr.corrupt = True
+        return fr
 
 
 class CameraStream:
@@ -198,7 +222,7 @@ class CameraStream:
             self.next_exposure += self.period
         while self.pending and self.pending[0].t_available <= t + eps:
             fr = self.pending.pop(0)
-            seen = np.all(np.isfinite(fr.centroids), axis=1)
+            seen = np.all(np.isfinite(fr.centroids), axis=1) | fr.corrupt
             self.held[seen] = fr.centroids[seen]
             self.stamps[seen] = fr.t_exposure
             self.last_update = fr.t_available

@@ -16,6 +16,7 @@ states its options, defaults and presets in its own module. The checks are
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -213,6 +214,27 @@ class CameraConfig(Section):
     center: tuple[float, ...] = key("vec", (0.0, -0.25, 0.0), "[m]", sizes=(3,))
     distance: float = key("num", 1.5, "[m]", pos=True)
     focal_px: float = key("num", 1000.0, "[px]", pos=True)
+    lost_s: tuple[tuple[float, float], ...] = key(
+        "custom", (), "[[t0, t1], ...] frames exposed in [t0, t1) are lost",
+        check=lambda k, v: _windows(k, v))
+    nan_s: tuple[tuple[float, float], ...] = key(
+        "custom", (), "[[t0, t1], ...] frames exposed in [t0, t1) give NaN centres",
+        check=lambda k, v: _windows(k, v))
+
+
+def _windows(k: str, v: Any) -> tuple[tuple[float, float], ...]:
+    if not isinstance(v, list | tuple):
+        raise ScenarioError(k, f"expected a list of [t0, t1] windows, got {v!r}")
+    out = []
+    for i, w in enumerate(v):
+        if not isinstance(w, list | tuple) or len(w) != 2 or any(
+                isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x)
+                for x in w):
+            raise ScenarioError(f"{k}[{i}]", f"expected [t0, t1] in seconds, got {w!r}")
+        if not 0 <= w[0] < w[1]:
+            raise ScenarioError(f"{k}[{i}]", f"expected 0 <= t0 < t1, got {list(w)!r}")
+        out.append((float(w[0]), float(w[1])))
+    return tuple(out)
 
 
 def option_table_name(method: str) -> str:
@@ -233,6 +255,18 @@ class ControllerSection(Section):
     joint_damping: Gain = key("num_or_vec", 0.0, "[N m s/rad]", nonneg=True, per="joint")
     avoidance: str = key("str", "none", choices=choices)
     fallback_decay_s: float = key("num", 0.05, "[s] tau_o's decay in a fallback", pos=True)
+    estimation: str = key("str", "none", choices=("none", "kalman"))
+    estimation_k_sigma: float = key("num", 2.0, "radius + k sigma", nonneg=True)
+    estimation_sigma_m: float = key("num", 0.003, "[m]", pos=True)
+    estimation_sigma_a: float = key("num", 1.0, "[m/s^2]", pos=True)
+    estimation_inflation_max_m: float = key("num", 0.05, "[m]", nonneg=True)
+    staleness_s: float = key("num", 0.0, "[s] 0: no limit", nonneg=True)
+    stale_behaviour: str = key("str", "hold", choices=("hold", "slow", "stop"))
+    stale_slow_factor: float = key("num", 0.25, lo=0.0, hi=1.0)
+    stale_catch_up_m_s: float = key("num", 0.05, "[m/s]", pos=True)
+    stop_kq: float = key("num", 2.0, "[N m/rad]", nonneg=True)
+    stop_kd: float = key("num", 0.2, "[N m s/rad]", nonneg=True)
+    stop_blend_s: float = key("num", 0.05, "[s]", pos=True)
     #: The chosen method's options (None for a method without options).
     options: Options | None = None
 

@@ -6,6 +6,7 @@ import numpy as np
 
 from .distance import WholeArmDistance
 from .guards import GuardEvent
+from .supervisor import StaleEvent
 from .robot import Robot
 
 
@@ -85,3 +86,17 @@ def fallback_metrics(arrays: dict, events: list[GuardEvent]) -> dict:
             "fallback_start_s": [float(t[i]) for i in starts],
             "fallback_events": [e.to_dict() for e in events if e.t <= float(t[-1])]
             if len(t) else []}
+
+
+def stale_metrics(arrays: dict, events: list[StaleEvent],
+                  rejected: list[tuple[float, str]] | None = None) -> dict:
+    """``stale_time_s`` (from the run's ``stale`` array) and ``stale_events``: each period
+    with no valid frame for ``staleness_s``, when, until and the behaviour that acted;
+    ``rejected_measurements``: with the estimate, the bursts of bad obstacle measurements
+    dropped like lost frames (time of each burst's start, why)."""
+    t = arrays["t"]
+    flag = np.asarray(arrays.get("stale", np.zeros(len(t), bool)), bool)
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    return {"stale_time_s": float(np.count_nonzero(flag) * dt),
+            "stale_events": [e.to_dict() for e in events if len(t) and e.t <= float(t[-1])],
+            "rejected_measurements": [{"t": a, "why": b} for a, b in rejected or []]}

@@ -43,6 +43,7 @@ from .controller import CartesianPID, ControlInput, ControlOutput, PIDGains, Sla
 from .exceptions import MeasurementError, ParameterError, SimulationError
 from .guards import Guard, GuardEvent, as_input
 from .robot import Robot
+from .supervisor import Supervisor, SupervisorConfig
 
 #: What a corrupt avoidance state raises inside the method; caught by the guard.
 _STATE_ERRORS = (ArithmeticError, np.linalg.LinAlgError, MeasurementError, SimulationError)
@@ -81,6 +82,8 @@ class ControllerConfig:
     avoidance: str = "none"
     options: Mapping[str, Any] = field(default_factory=dict)
     fallback_decay_s: float = 0.05  # [s] tau_o's decay in a fallback (wholearm.guards)
+    #: Estimation of the obstacles and the stale behaviour (wholearm.supervisor).
+    supervision: SupervisorConfig = SupervisorConfig()
 
     def __post_init__(self) -> None:
         rate = self.rate_hz
@@ -131,6 +134,7 @@ class StepResult(NamedTuple):
     e: np.ndarray  # (m,) [m]
     q_int: np.ndarray  # (m,) [m s]
     fallback: bool = False  # the PID alone: an input or the avoidance was not sane
+    stale: bool = False  # no valid frame for staleness_s: stale_behaviour acts
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -179,6 +183,10 @@ class Controller:
         self._xd_new = np.zeros(m)
         self._zero_n = _frozen(np.zeros(n))
         self.guard = Guard(robot.effort_limit, config.fallback_decay_s)
+        self._fresh = False
+        self._last_u: ControlInput | None = None
+        self.supervisor = Supervisor(config.supervision, self.radii, m, self.dt) \
+            if config.supervision.active else None
         self.reset()
 
     # -- state -----------------------------------------------------------------------------
@@ -199,6 +207,8 @@ class Controller:
         self._mode = 0  # 0: normal; 1: fallback; 2: fallback on a held sample (q_I frozen)
         self._fault_next: tuple[str, str] | None = None
         self.guard.reset()
+        if self.supervisor is not None:
+            self.supervisor.reset()
 
     @property
     def k(self) -> int:
@@ -270,8 +280,15 @@ class Controller:
                                    f"step needs the {self.n_obstacles} obstacles' centres")
         fault, held = self._screen(t, qa, va, xr, xdr, ob, st)
         kin = self.robot.kinematics(self._q, self._v)
-        u = ControlInput(t, kin, self._x_ref, self._xd_ref, self._q_int, self._obstacles,
-                         self.radii, self._stamps if self._have_stamps else None)
+        obst, radii, xr, xdr = self._obstacles, self.radii, self._x_ref, self._xd_ref
+        sup = self.supervisor
+        if sup is not None:  # estimation, staleness (wholearm.supervisor)
+            obst, radii = sup.obstacles(t, obst, self._stamps if self._have_stamps else None,
+                                        self._fresh)
+            xr, xdr = sup.reference(xr, xdr, kin.x)
+        u = ControlInput(t, kin, xr, xdr, self._q_int, obst, radii,
+                         self._stamps if self._have_stamps else None)
+        self._last_u = u
         g = self.guard
         if fault is None and self._fault_next is not None:  # found by the last advance()
             fault = self._fault_next
@@ -286,6 +303,8 @@ class Controller:
         if fault is None:
             assert tau_o is not None
             tau_o = g.blend(t, tau_o)  # after a fallback: faded in, plus the residual
+            if sup is not None:  # stale with 'stop': the posture hold, blended in
+                tau_o = sup.posture(t, tau_o, kin.q, kin.v)
             g.note(tau_o)
             self._mode = 0
         else:  # the PID alone, with the last sane tau_o decaying (wholearm.guards)
@@ -301,13 +320,14 @@ class Controller:
             z = _frozen(np.zeros(self.n))
             return StepResult(k, t, z, z, z, _frozen(np.zeros(self.n, bool)), False,
                               _frozen(kin.x.copy()), _frozen(out.e.copy()),
-                              _frozen(self._q_int.copy()), True)
+                              _frozen(self._q_int.copy()), True,
+                              sup is not None and sup.stale)
         # Copies: the originals are still read by advance().
         return StepResult(k, t, _frozen(out.tau.copy()), _frozen(out.tau_cmd.copy()),
                           _frozen(tau_o.copy()), _frozen(out.saturated.copy()),
                           self.slave.integrating(out), _frozen(kin.x.copy()),
                           _frozen(out.e.copy()), _frozen(self._q_int.copy()),
-                          fault is not None)
+                          fault is not None, sup is not None and sup.stale)
 
     def advance(self) -> None:
         """Integrate the internal states over the period of the last :meth:`step`.
@@ -349,6 +369,7 @@ class Controller:
         """Take the sane inputs into the period's buffers, keep the last sane ones for the
         others; return the first fault ``(what, why)`` and whether a sample is held."""
         g = self.guard
+        self._fresh = False
         faults: list[tuple[str, str]] = []
         why_q, why_v = g.joint(q, v)
         if why_q is None:
@@ -381,14 +402,21 @@ class Controller:
             faults.append(("x_ref", why_x) if why_x else ("xd_ref", str(why_xd)))
             self._xd_ref[:] = 0.0
             self._ref_held = True
+        rejected = False
         if obstacles is not None:
             why_o = g.obstacles(obstacles)
             if why_o is None:
                 self._obstacles[:] = obstacles
                 self._have_obstacles = True
+                self._fresh = True
+            elif self.supervisor is not None and self.supervisor.kalman:
+                # With the estimate a bad measurement is a lost frame: dropped (with its
+                # stamps), the estimate goes on; no fallback.
+                self.supervisor.reject(t, why_o)
+                rejected = True
             else:
                 faults.append(("obstacles", why_o))
-        if stamps is not None:
+        if stamps is not None and not rejected:
             if np.isnan(stamps).any() or (stamps == np.inf).any():
                 faults.append(("stamps", "not finite (NaN or +inf)"))
             else:
@@ -400,6 +428,14 @@ class Controller:
     def diagnostics(self) -> dict[str, float]:
         """The avoidance method's scalars (:meth:`Avoidance.diagnostics`) at this point."""
         return self.avoidance.diagnostics()
+
+    def obstacles_seen(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the obstacle centres ``(K, 3)`` and radii ``(K,)`` the avoidance was
+        given at the last step (the estimate and its inflated radii with a supervisor)."""
+        u = self._last_u
+        if u is None:
+            return self._obstacles.copy(), self.radii.copy()
+        return u.obstacles.copy(), u.radii.copy()
 
     @property
     def fallbacks(self) -> list[GuardEvent]:

@@ -67,6 +67,7 @@ def build(s: dict) -> Simulation:
     from .mapping import WorkspaceMap
     from .master import ParallelMaster3
     from .runtime import Controller, ControllerConfig
+    from .supervisor import SUPERVISOR_KEYS, SupervisorConfig
     from .sim import Simulation
     from .task import waypoint_path, writing_path
 
@@ -114,7 +115,8 @@ def build(s: dict) -> Simulation:
             kp=c["kp"], kd=c["kd"], ki=c["ki"], anti_windup=c["anti_windup"],
             gravity_compensation=c["gravity_compensation"], joint_damping=c["joint_damping"],
             rate_hz=c["rate_hz"], avoidance=c["avoidance"], options=c.get(sub, {}),
-            fallback_decay_s=c["fallback_decay_s"])
+            fallback_decay_s=c["fallback_decay_s"],
+            supervision=SupervisorConfig(**{k: c[k] for k in SUPERVISOR_KEYS}))
         config.slave_controller(robot)  # the gains of (6) and the slave controller (5)
     except ParameterError as exc:
         # The effort limits are the robot model's; the other parameters are [controller]'s.

@@ -25,7 +25,7 @@ from .camera import Camera, CameraStream
 from .exceptions import ParameterError, SimulationError, Terminated, WholearmError
 from .mapping import WorkspaceMap
 from .master import MasterDevice
-from .metrics import compute_metrics, fallback_metrics
+from .metrics import compute_metrics, fallback_metrics, stale_metrics
 from .obstacle import Obstacle
 from .plant import Plant
 from .robot import Robot
@@ -155,6 +155,7 @@ class Simulation:
             "tau_cmd": np.zeros((N, n)),
             "saturated": np.zeros((N, n), bool),
             "fallback": np.zeros(N, bool),
+            "stale": np.zeros(N, bool),
             "q_int": np.zeros((N, m)),
             "q_master": self.qm.copy(),
             "x_master_raw": np.zeros((N, 3)),
@@ -164,6 +165,10 @@ class Simulation:
             "obstacle_measured": np.zeros((N, K, 3)),
             "obstacle_radius": radii.copy(),
         }
+        sup = ctl.supervisor
+        if sup is not None:
+            rec["obstacle_estimate"] = np.zeros((N, K, 3))
+            rec["obstacle_radius_seen"] = np.zeros((N, K))
         diag: dict[str, list] = {}
         true0 = np.array([o.position(0.0) for o in self.obstacles]).reshape(K, 3)
         stream = CameraStream(self.camera, true0)
@@ -188,6 +193,10 @@ class Simulation:
                 rec["tau"][k], rec["tau_o"][k], rec["tau_cmd"][k] = r.tau, r.tau_o, r.tau_cmd
                 rec["saturated"][k] = r.saturated
                 rec["fallback"][k] = r.fallback
+                rec["stale"][k] = r.stale
+                if sup is not None:
+                    rec["obstacle_estimate"][k], rec["obstacle_radius_seen"][k] = \
+                        ctl.obstacles_seen()
                 rec["q_int"][k] = r.q_int
                 rec["x_master_raw"][k], rec["x_master"][k], rec["x_slave"][k] = Xm, x_ref, r.x
                 rec["obstacle_true"][k], rec["obstacle_measured"][k] = true, meas
@@ -219,6 +228,8 @@ class Simulation:
             except KeyboardInterrupt:
                 error = error or "interrupted"
         metrics.update(fallback_metrics(arrays, ctl.fallbacks))
+        metrics.update(stale_metrics(arrays, sup.events if sup is not None else [],
+                                     sup.reject_events if sup is not None else []))
         metrics["completed"] = error is None
         metrics["partial"] = error is not None  # stopped early: the samples up to then
         if error:
