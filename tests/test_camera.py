@@ -72,3 +72,63 @@ def test_bad_camera_parameters():
         CameraConfig(rate_hz=-1.0)
     with pytest.raises(ParameterError, match="dropout"):
         CameraConfig(dropout=1.0)
+
+
+# -- the harder camera: reflections, the image's edge, lost frames, merged blobs ----------
+def _run(camera, obstacles, duration=3.0):
+    from wholearm.scenario import build, resolve
+
+    res = build(resolve({"duration": duration, "settle_s": 0.5, "camera": camera,
+                         "controller": {"avoidance": "none"}, "obstacle": obstacles})).run()
+    a = res.arrays
+    return res, np.linalg.norm(a["obstacle_measured"] - a["obstacle_true"], axis=2)
+
+
+MOVING = [{"radius": 0.02, "start": [-0.25, -0.24], "velocity": [0.05, 0.0]}]
+
+
+def test_a_reflection_biases_the_nearest_rule_and_the_gate_rejects_it():
+    refl = {"reflections": [[-0.12, -0.20, 0.015]]}
+    _, e_near = _run(refl, MOVING)
+    res, e_gate = _run({**refl, "association": "gated"}, MOVING)
+    assert e_near.max() > 0.04  # the centroid of obstacle and reflection together
+    # gated: only the held sample's lag is left (5 cm/s x one 0.1 s period)
+    assert e_gate.max() < 0.0052
+    c = res.metrics["camera_blobs"]
+    assert c["rejected"] == 31 and c["clipped"] == 0 and c["merged"] == 0  # one per frame
+
+
+def test_two_obstacles_whose_blobs_merge_are_split_by_the_prediction():
+    two = [{"radius": 0.02, "start": [-0.30, -0.24], "velocity": [0.05, 0.0]},
+           {"radius": 0.02, "start": [0.0, -0.24], "velocity": [-0.05, 0.0]}]
+    _, e_near = _run({}, two, 4.0)
+    res, e_gate = _run({"association": "gated"}, two, 4.0)
+    assert e_near.max() > 0.09  # the nearest rule swaps them after they cross
+    assert e_gate.max() < 0.03  # biased toward each other while they overlap, no swap
+    assert res.metrics["camera_blobs"]["merged"] == 6  # the frames in which they overlap
+
+
+def test_an_obstacle_leaving_the_image_is_not_seen_until_it_is_whole_again():
+    # the image spans x in [-0.48, 0.48] m; the obstacle goes out to -0.55 m and back
+    out = [{"radius": 0.02, "waypoints": [[0.0, -0.40, -0.24], [1.5, -0.55, -0.24],
+                                          [3.0, -0.40, -0.24]]}]
+    res, _ = _run({"association": "gated"}, out, 4.0)
+    a = res.arrays
+    x = a["obstacle_true"][:, 0, 0]
+    inside = x - 0.02 > -0.48 + 0.0015  # wholly in the image (a pixel's margin)
+    assert res.metrics["camera_blobs"]["clipped"] > 0
+    # a held sample is never of the obstacle partly outside: each is within one period's
+    # motion (0.1 m/s x 0.1 s) of a position where the obstacle was whole in the image
+    meas = a["obstacle_measured"][:, 0, 0]
+    assert np.all(meas - 0.02 > -0.48 - 0.011)
+    assert not inside.all()
+
+
+def test_frames_exposed_in_a_lost_window_never_arrive():
+    res, _ = _run({"lost_s": [[1.0, 2.0]]}, MOVING)
+    a = res.arrays
+    held = a["obstacle_measured"][:, 0, 0]
+    t = a["t"]
+    window = (t >= 0.9) & (t < 2.0)
+    assert np.all(held[window] == held[np.searchsorted(t, 0.9)])  # the frame of 0.9 s held
+    assert held[np.searchsorted(t, 2.0)] != held[np.searchsorted(t, 1.99)]

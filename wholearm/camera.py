@@ -5,6 +5,30 @@ camera renders a binarized image (white obstacle on black robot and background) 
 casting one ray per pixel against each obstacle sphere, finds each blob's centroid from its
 image moments, and back-projects it to metres on the obstacle plane with its pinhole
 calibration. Between frames the 500 Hz loop holds the last measurement.
+
+A harder camera (opt-in, ``association = "gated"``, needs scipy: the ``camera`` extra):
+
+- **Reflections** (``reflections``: fixed white discs on the obstacle plane) make blobs
+  that are not an obstacle. Each blob is labelled on its own (``scipy.ndimage.label``); the
+  stream keeps a constant-velocity Kalman track of each obstacle and accepts a blob for an
+  obstacle only inside the Mahalanobis gate ``|z - p| / sqrt(sigma_p^2 + sigma_z^2) <
+  gate_sigma`` (p, sigma_p: the track's prediction at the exposure and its standard
+  deviation; sigma_z: the centroid's, from the pixel size and the noise), then assigns the
+  gated blobs to obstacles by minimum total distance (the Hungarian method,
+  ``scipy.optimize.linear_sum_assignment``). A blob in no gate is rejected and counted.
+- **The image's edge**: a blob that touches the border is clipped, its centroid biased
+  toward the inside, so it is discarded and counted; an obstacle partly or wholly outside
+  the image is then not seen, and the controller's estimate (or its stale behaviour) takes
+  over until it is whole in the image again.
+- **Bursts of lost frames**: ``lost_s`` windows (and ``dropout``).
+- **Merged blobs**: when two obstacles overlap in the image they make one blob. A blob in
+  the gates of two or more obstacles and larger than 1.3 times the largest of their
+  expected areas is split: each of its pixels goes to the nearest predicted obstacle, each
+  part gives that obstacle's centroid. While the obstacles overlap these centroids are
+  biased toward each other (by up to the overlap); the frame is counted as merged.
+
+With the default ``association = "nearest"`` the camera is the paper's: each white pixel
+goes to the nearest previous measurement and a reflection biases the centroid.
 """
 
 from __future__ import annotations
@@ -49,6 +73,9 @@ class CameraConfig:
     seed: int = 0
     lost_s: tuple[tuple[float, float], ...] = ()
     nan_s: tuple[tuple[float, float], ...] = ()
+    reflections: tuple[tuple[float, float, float], ...] = ()  # (x, y, radius) [m]
+    association: str = "nearest"
+    gate_sigma: float = 3.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -74,6 +101,20 @@ class CameraConfig:
                 raise ParameterError(f"{key} windows must be [t0, t1] with 0 <= t0 < t1, got "
                                      f"{getattr(self, key)!r}", parameter=key)
             setattr(self, key, wins)
+        try:
+            refl = tuple((float(x), float(y), float(r)) for x, y, r in self.reflections)
+        except (TypeError, ValueError):
+            refl = ((math.nan, 0.0, 0.0),)
+        if any(not all(math.isfinite(v) for v in b) or b[2] <= 0 for b in refl):
+            raise ParameterError(f"reflections must be [x, y, radius] with a positive radius, "
+                                 f"got {self.reflections!r}", parameter="reflections")
+        self.reflections = refl
+        if self.association not in ("nearest", "gated"):
+            raise ParameterError(f"association must be 'nearest' or 'gated', got "
+                                 f"{self.association!r}", parameter="association")
+        if not (math.isfinite(self.gate_sigma) and self.gate_sigma > 0):
+            raise ParameterError(f"gate_sigma must be positive, got {self.gate_sigma!r}",
+                                 parameter="gate_sigma")
 
     @property
     def metres_per_px(self) -> float:
@@ -91,6 +132,8 @@ class Frame:
     image: np.ndarray | None = field(default=None, repr=False)
     #: A failed vision process: the NaN centres are passed on, not taken as "not seen".
     corrupt: bool = False
+    #: With gated association: counts of ``rejected``, ``clipped`` and ``merged`` blobs.
+    info: dict = field(default_factory=dict)
 
 
 class Camera:
@@ -183,8 +226,70 @@ class Camera:
             out[k] = self.back_project(uv, plane_z[k])[0]
         return out
 
+    def measure_gated(self, image: np.ndarray, pred: np.ndarray, spread: np.ndarray | None,
+                      plane_z: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Centroids ``(K, 3)`` [m] of the blobs gated to each predicted obstacle, and
+        counts ``{"rejected", "clipped", "merged"}`` (see the module's text)."""
+        from scipy import ndimage, optimize
+
+        c = self.config
+        K = len(pred)
+        out = np.full((K, 3), np.nan)
+        info = {"rejected": 0, "clipped": 0, "merged": 0}
+        lab, nb = ndimage.label(image)
+        if nb == 0 or K == 0:
+            info["rejected"] = int(nb)
+            return out, info
+        idx = np.arange(1, nb + 1)
+        edge = set(np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))) - {0}
+        keep = np.array([j not in edge for j in idx])
+        info["clipped"] = int(np.count_nonzero(~keep))
+        area = np.asarray(ndimage.sum_labels(image, lab, idx), float)
+        rc = np.array(ndimage.center_of_mass(image, lab, idx), float).reshape(nb, 2)
+        uv = rc[:, ::-1]  # (u, v) = (column, row)
+        z = self.back_project(uv, float(plane_z[0]))  # (nb, 3)
+        mpp = c.metres_per_px
+        sz = mpp * math.hypot(1.0, c.noise_px)
+        sp = np.zeros(K) if spread is None else np.asarray(spread, float)
+        d = np.linalg.norm(z[None, :, :2] - pred[:, None, :2], axis=2)  # (K, nb) [m]
+        maha = d / np.sqrt(sp[:, None] ** 2 + sz * sz)
+        gated = (maha < c.gate_sigma) & keep[None, :]
+        depth = self.eye[2] - np.asarray(plane_z, float)
+        expected = math.pi * (c.focal_px * np.asarray(radii, float) / depth) ** 2  # [px]
+        used = np.zeros(nb, bool)
+        done = np.zeros(K, bool)
+        for j in range(nb):  # merged blobs: split among the obstacles gating them
+            ks = np.flatnonzero(gated[:, j])
+            if len(ks) >= 2 and area[j] > 1.3 * expected[ks].max():
+                vs, us = np.nonzero(lab == idx[j])
+                pix = np.column_stack([us, vs]).astype(float)
+                g = self.project(pred[ks])
+                near = np.argmin(((pix[:, None, :] - g[None]) ** 2).sum(-1), axis=1)
+                for i, k in enumerate(ks):
+                    sel = near == i
+                    if np.any(sel):
+                        out[k] = self._centroid(pix[sel].mean(axis=0), float(plane_z[k]))
+                        done[k] = True
+                used[j] = True
+                info["merged"] += 1
+        cost = np.where(gated & ~used[None, :] & ~done[:, None], maha, np.inf)
+        if np.isfinite(cost).any():
+            big = 1e6 + float(np.nanmax(cost[np.isfinite(cost)]))
+            rows, cols = optimize.linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
+            for k, j in zip(rows, cols, strict=True):
+                if np.isfinite(cost[k, j]):
+                    out[k] = self._centroid(uv[j], float(plane_z[k]))
+                    used[j] = True
+        info["rejected"] = int(np.count_nonzero(~used & keep))
+        return out, info
+
+    def _centroid(self, uv: np.ndarray, plane_z: float) -> np.ndarray:
+        if self.config.noise_px > 0:
+            uv = uv + self.rng.normal(0.0, self.config.noise_px, 2)
+        return self.back_project(uv, plane_z)[0]
+
     def frame(self, t: float, centers: np.ndarray, radii: np.ndarray, guesses: np.ndarray,
-              keep_image: bool = False) -> Frame | None:
+              keep_image: bool = False, spread: np.ndarray | None = None) -> Frame | None:
         """Expose at time t; ``None`` if the frame is dropped."""
         c = self.config
         if c.dropout > 0 and self.rng.random() < c.dropout:
@@ -192,8 +297,16 @@ class Camera:
         if c.lost_s and any(a - 1e-9 <= t < b - 1e-9 for a, b in c.lost_s):
             return None
         img = self.render(centers, radii)
-        cen = self.measure(img, guesses, centers[:, 2])
+        if c.reflections:
+            z = float(centers[0, 2]) if len(centers) else float(c.center[2])
+            b = np.array(c.reflections)
+            img |= self.render(np.column_stack([b[:, :2], np.full(len(b), z)]), b[:, 2])
+        if c.association == "gated":
+            cen, info = self.measure_gated(img, guesses, spread, centers[:, 2], radii)
+        else:
+            cen, info = self.measure(img, guesses, centers[:, 2]), {}
         fr = Frame(t, t + c.latency_s, cen, img if keep_image else None)
+        fr.info = info
         if c.nan_s and any(a - 1e-9 <= t < b - 1e-9 for a, b in c.nan_s):
             fr.centroids = np.full_like(cen, np.nan)
             fr.corrupt = True
@@ -211,14 +324,32 @@ class CameraStream:
         self.held = np.asarray(initial, float).copy()  # (K, 3)
         self.stamps = np.full(len(self.held), -math.inf)  # (K,) exposure time of each held value
         self.last_update = -math.inf
+        #: Blob counts of the gated association over the frames so far.
+        self.counts = {"rejected": 0, "clipped": 0, "merged": 0}
+        self.tracker = None
+        if camera.config.association == "gated":
+            from .estimation import ObstacleEstimator
+
+            self.tracker = ObstacleEstimator(self.held, sigma_m=camera.config.distance
+                                             / camera.config.focal_px * 2.0)
 
     def step(self, t: float, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
         """Advance to time t (seconds) and return the held measurement ``(K, 3)``."""
         eps = 1e-9
         while self.next_exposure <= t + eps:
-            fr = self.camera.frame(self.next_exposure, centers, radii, self.held)
+            te = self.next_exposure
+            if self.tracker is None:
+                fr = self.camera.frame(te, centers, radii, self.held)
+            else:  # gate against the track's prediction at the exposure
+                fr = self.camera.frame(te, centers, radii, self.tracker.predict(te),
+                                       spread=self.tracker.position_std(te))
             if fr is not None:
                 self.pending.append(fr)
+                for key, n in fr.info.items():
+                    self.counts[key] += n
+                if self.tracker is not None:
+                    for k in np.flatnonzero(np.all(np.isfinite(fr.centroids), axis=1)):
+                        self.tracker.update(int(k), te, fr.centroids[k])
             self.next_exposure += self.period
         while self.pending and self.pending[0].t_available <= t + eps:
             fr = self.pending.pop(0)

@@ -220,6 +220,26 @@ class CameraConfig(Section):
     nan_s: tuple[tuple[float, float], ...] = key(
         "custom", (), "[[t0, t1], ...] frames exposed in [t0, t1) give NaN centres",
         check=lambda k, v: _windows(k, v))
+    reflections: tuple[tuple[float, ...], ...] = key(
+        "custom", (), "[[x, y, radius], ...] [m] white discs that are not obstacles",
+        check=lambda k, v: _discs(k, v))
+    association: str = key("str", "nearest", choices=("nearest", "gated"))
+    gate_sigma: float = key("num", 3.0, "Mahalanobis gate", pos=True)
+
+
+def _discs(k: str, v: Any) -> tuple[tuple[float, ...], ...]:
+    if not isinstance(v, list | tuple):
+        raise ScenarioError(k, f"expected a list of [x, y, radius], got {v!r}")
+    out = []
+    for i, w in enumerate(v):
+        if not isinstance(w, list | tuple) or len(w) != 3 or any(
+                isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x)
+                for x in w):
+            raise ScenarioError(f"{k}[{i}]", f"expected [x, y, radius] in metres, got {w!r}")
+        if not w[2] > 0:
+            raise ScenarioError(f"{k}[{i}]", f"the radius must be positive, got {w[2]!r}")
+        out.append(tuple(float(x) for x in w))
+    return tuple(out)
 
 
 def _windows(k: str, v: Any) -> tuple[tuple[float, float], ...]:
