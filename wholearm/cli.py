@@ -123,6 +123,14 @@ def _reproduce(args) -> int:
     return max(codes, default=0)
 
 
+def _faults(args) -> int:
+    from .faults import run_faults
+
+    run_faults(args.out, only=args.only, duration=args.duration)
+    print((Path(args.out) / "faults.md").read_text(encoding="utf-8"), end="")
+    return 0
+
+
 def _bench(args) -> int:
     from .bench import run_bench
 
@@ -264,6 +272,15 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=_duration, default=None, help="override the duration [s]")
     progress_flags(r)
     r.set_defaults(func=_reproduce)
+
+    f = sub.add_parser("faults", help="the fault table: the recommended method under "
+                       "camera and measurement faults, with and without estimation")
+    f.add_argument("--out", required=True, help="folder for the runs, faults.md, faults.json")
+    f.add_argument("--only", nargs="+", default=None, metavar="FAULT",
+                   help="faults to run (an unknown name is refused with the list)")
+    f.add_argument("--duration", type=_duration, default=None,
+                   help="override the duration [s]")
+    f.set_defaults(func=_faults)
 
     b = sub.add_parser("bench", help="time the loop's parts")
     b.add_argument("--json", action="store_true", help="one JSON object on one line")
