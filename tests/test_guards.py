@@ -12,7 +12,7 @@ import pytest
 
 from wholearm.exceptions import ParameterError
 from wholearm.guards import Guard, GuardLimits
-from wholearm.runtime import Controller, ControllerConfig
+from wholearm.runtime import STATE_CHECK_EVERY, Controller, ControllerConfig
 from wholearm.scenario import build, resolve
 
 SCENE = {"duration": 2.5, "settle_s": 0.5, "controller": {"avoidance": "gradient-flow"},
@@ -120,13 +120,15 @@ def test_a_corrupt_avoidance_state_is_caught_and_the_flow_restarted():
     rows = _loop(sim, after_step=after)
     _check_safe(rows, sim.robot.effort_limit)
     ev = sim.controller.fallbacks
-    # S is broken after step 400's advance(); step 401's advance() (run by step 402)
-    # integrates it, its state is checked there: step 402 is the fallback, 403 restarts
-    # the flow.
+    # S is broken after step 400's advance(). The whole state is checked every
+    # STATE_CHECK_EVERY = 10 periods, in the advance() of step 409 (run by step 410):
+    # step 410 is the fallback, 411 restarts the flow. Until then the broken S had not
+    # reached tau_o (checked every period): the motors never saw it.
+    assert STATE_CHECK_EVERY == 10
     assert [(e.what, e.why, e.steps) for e in ev] == [("avoidance_state", "not finite", 1)]
-    assert ev[0].t == pytest.approx(0.804) and ev[0].until == pytest.approx(0.806)
+    assert ev[0].t == pytest.approx(0.82) and ev[0].until == pytest.approx(0.822)
     fb = np.array([r.fallback for r in rows])
-    assert np.flatnonzero(fb).tolist() == [402]
+    assert np.flatnonzero(fb).tolist() == [410]
     assert np.all(np.isfinite(sim.controller.avoidance.get_state()))
 
 

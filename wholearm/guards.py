@@ -88,12 +88,21 @@ def as_input(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
 
 
 def _bad(a: np.ndarray, bound: float, unit: str) -> str | None:
-    """Why ``a`` is not sane (non-finite, or some |a_i| > bound), or None."""
+    """Why ``a`` is not sane (non-finite, or some |a_i| > bound), or None.
+
+    The sane case, every control period, is a loop over the few values in Python: a
+    third of what numpy's reductions cost on arrays this small (as in the distance
+    query); a NaN fails the comparison.
+    """
+    lo = -bound
+    for x in a.ravel().tolist():
+        if not lo <= x <= bound:
+            break
+    else:
+        return None
     if not np.isfinite(a).all():
         return "not finite"
-    if a.size and float(np.max(np.abs(a))) > bound:
-        return f"absurd: |value| = {float(np.max(np.abs(a))):.3g} {unit} > {bound:g} {unit}"
-    return None
+    return f"absurd: |value| = {float(np.max(np.abs(a))):.3g} {unit} > {bound:g} {unit}"
 
 
 class Guard:
@@ -118,6 +127,7 @@ class Guard:
         self.limits = limits or GuardLimits()
         self.effort_limit = np.asarray(effort_limit, float)
         self._tau_o_bound = self.limits.tau_o_ratio * self.effort_limit
+        self._tau_o_bounds = self._tau_o_bound.tolist()
         n = len(self.effort_limit)
         self._good_tau_o = np.zeros(n)  # the last sane tau_o applied
         self._residual0 = np.zeros(n)  # tau_o at the fault's start, decaying
@@ -147,12 +157,21 @@ class Guard:
         return (_bad(x_ref, lim.position_m, "m"),
                 None if xd_ref is None else _bad(xd_ref, lim.velocity_m_s, "m/s"))
 
+    def velocity(self, xd: np.ndarray) -> str | None:
+        """Why the reference's velocity (given or differenced) is not sane."""
+        return _bad(xd, self.limits.velocity_m_s, "m/s")
+
     def obstacles(self, p: np.ndarray) -> str | None:
         """Why an obstacle measurement ``(K, 3)`` is not sane."""
         return _bad(p, self.limits.position_m, "m")
 
     def tau_o(self, tau_o: np.ndarray) -> str | None:
         """Why the avoidance's tau_o is not sane (beyond ``tau_o_ratio`` effort limits)."""
+        for x, b in zip(tau_o.tolist(), self._tau_o_bounds, strict=True):
+            if not -b <= x <= b:
+                break
+        else:
+            return None
         if not np.isfinite(tau_o).all():
             return "not finite"
         over = np.abs(tau_o) > self._tau_o_bound
@@ -165,7 +184,8 @@ class Guard:
     @staticmethod
     def state(x: np.ndarray) -> str | None:
         """Why the avoidance's internal state (tau_o, sensitivity, ...) is not sane."""
-        return None if np.isfinite(x).all() else "not finite"
+        return None if math.isfinite(float(np.sum(x))) or np.isfinite(x).all() \
+            else "not finite"
 
     # -- the fallback ----------------------------------------------------------------------
     def engage(self, t: float, what: str, why: str) -> None:

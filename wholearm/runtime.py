@@ -45,6 +45,10 @@ from .guards import Guard, GuardEvent, as_input
 from .robot import Robot
 from .supervisor import Supervisor, SupervisorConfig
 
+#: The avoidance's whole state (its sensitivity included) is checked every this many
+#: control periods (8 us a check for the planar flow); its tau_o is checked every period.
+STATE_CHECK_EVERY = 10
+
 #: What a corrupt avoidance state raises inside the method; caught by the guard.
 _STATE_ERRORS = (ArithmeticError, np.linalg.LinAlgError, MeasurementError, SimulationError)
 
@@ -346,10 +350,11 @@ class Controller:
                 self.avoidance.advance(u, out, self.dt)
             except _STATE_ERRORS as exc:
                 self._fault_next = ("avoidance", failure_text(exc))
-            else:
-                why = self.guard.state(self.avoidance.get_state())
-                if why is not None:
-                    self._fault_next = ("avoidance_state", why)
+            else:  # the whole state every STATE_CHECK_EVERY periods (tau_o: every one)
+                if self._k % STATE_CHECK_EVERY == 0:
+                    why = self.guard.state(self.avoidance.get_state())
+                    if why is not None:
+                        self._fault_next = ("avoidance_state", why)
         if self._mode < 2:  # not with a held sample: q_I would integrate a stale error
             self._q_int += self.dt * self.slave.integral_rate(out)
 
@@ -382,8 +387,8 @@ class Controller:
             g.have_v = True
         else:
             faults.append(("v", why_v))
-        why_x, why_xd = g.reference(x_ref, xd_ref)
-        if why_x is None and why_xd is None:
+        why_x, why_xd = g.reference(x_ref, None)
+        if why_x is None:
             xd = self._xd_new
             if xd_ref is not None:
                 xd[:] = xd_ref
@@ -392,7 +397,7 @@ class Controller:
                 xd /= self.dt
             else:  # the first reference, or the first after held ones: no difference
                 xd[:] = 0.0
-            why_xd = g.reference(x_ref, xd)[1]
+            why_xd = g.velocity(xd)
         if why_x is None and why_xd is None:
             self._xd_ref[:] = self._xd_new
             self._x_ref[:] = x_ref
