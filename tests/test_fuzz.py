@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 
 from wholearm.exceptions import MeasurementError, ParameterError
 from wholearm.io import RUN_FILES, read_run, write_run
-from wholearm.metrics import compute_metrics, fallback_metrics
+from wholearm.metrics import compute_metrics, fallback_metrics, stale_metrics
 from wholearm.runtime import Controller, ControllerConfig
 from wholearm.scenario import build, resolve
 
@@ -106,9 +106,16 @@ def scenes(draw):
     q0 = [draw(st.floats(-0.3, 0.3)) for _ in range(3)]
     camera = {"latency_s": draw(st.sampled_from([0.0, 0.05, 0.2])),
               "dropout": draw(st.sampled_from([0.0, 0.3, 0.8])),
-              "noise_px": draw(st.sampled_from([0.0, 1.0, 5.0]))}
+              "noise_px": draw(st.sampled_from([0.0, 1.0, 5.0])),
+              "lost_s": draw(st.sampled_from([[], [[0.5, 1.5]]])),
+              "nan_s": draw(st.sampled_from([[], [[1.0, 1.4]], [[0.2, 0.4], [1.8, 2.4]]])),
+              "reflections": draw(st.sampled_from([[], [[-0.1, -0.2, 0.01]]])),
+              "association": draw(st.sampled_from(["nearest", "gated"]))}
     method = draw(st.sampled_from(["gradient-flow", "potential-field", "none"]))
-    controller: dict = {"avoidance": method}
+    controller: dict = {"avoidance": method,
+                        "estimation": draw(st.sampled_from(["none", "kalman"])),
+                        "staleness_s": draw(st.sampled_from([0.0, 0.3])),
+                        "stale_behaviour": draw(st.sampled_from(["hold", "slow", "stop"]))}
     if method == "gradient-flow":
         controller["gradient_flow"] = {
             "preset": draw(st.sampled_from(["recommended", "gradient", "paper"])),
@@ -125,10 +132,11 @@ def _recomputed(sim, arrays, m):
     out = compute_metrics(sim.robot, arrays, radii, sim.settle_s, m["sim_time_s"],
                           m["wall_time_s"])
     out.update(fallback_metrics(arrays, []))
+    out.update(stale_metrics(arrays, []))
     return out
 
 
-@settings(max_examples=8, derandomize=True, deadline=None,
+@settings(max_examples=12, derandomize=True, deadline=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(scene=scenes())
 def test_short_runs_are_safe_complete_and_their_metrics_agree(tmp_path_factory, scene):
@@ -144,11 +152,17 @@ def test_short_runs_are_safe_complete_and_their_metrics_agree(tmp_path_factory, 
     assert all((out / f).is_file() for f in RUN_FILES)
     _, arrays, metrics = read_run(out)
     assert metrics["control_steps"] == len(arrays["t"]) == sim.steps
-    for k in ("q", "v", "tau", "tau_o", "fallback", "obstacle_true", "obstacle_measured"):
+    for k in ("q", "v", "tau", "tau_o", "fallback", "stale", "obstacle_true",
+              "obstacle_measured"):
         assert len(arrays[k]) == sim.steps, k
     again = json.loads(json.dumps(_recomputed(sim, arrays, metrics)))
     events = metrics.pop("fallback_events")
-    again.pop("fallback_events")
     assert len(events) == metrics["fallbacks"]
+    assert [e["t"] for e in events] == metrics["fallback_start_s"]
+    stale = metrics.pop("stale_events")
+    assert sum(((e["until"] or metrics["sim_time_s"] + 0.002) - e["t"]) for e in stale) \
+        == pytest.approx(metrics["stale_time_s"], abs=1e-9)
+    for k in ("fallback_events", "stale_events", "rejected_measurements"):
+        again.pop(k)
     for k, v in again.items():
         assert metrics[k] == v, k
