@@ -290,8 +290,12 @@ class Controller:
             obst, radii = sup.obstacles(t, obst, self._stamps if self._have_stamps else None,
                                         self._fresh)
             xr, xdr = sup.reference(xr, xdr, kin.x)
-        u = ControlInput(t, kin, xr, xdr, self._q_int, obst, radii,
-                         self._stamps if self._have_stamps else None)
+        # With the supervisor's estimate the obstacles are already predicted to t: no
+        # stamps, so that a method's own prediction (the flow's obstacles = "kalman")
+        # does not compensate the latency a second time.
+        stamps_u = self._stamps if self._have_stamps and (sup is None or not sup.kalman) \
+            else None
+        u = ControlInput(t, kin, xr, xdr, self._q_int, obst, radii, stamps_u)
         self._last_u = u
         g = self.guard
         if fault is None and self._fault_next is not None:  # found by the last advance()
