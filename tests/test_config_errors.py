@@ -16,7 +16,7 @@ import pytest
 from conftest import one_line_error
 
 import wholearm.scenario as scenario
-from wholearm.avoidance.gradient_flow import GradientFlow
+from wholearm.avoidance.gradient_flow import GradientFlow, GradientFlowOptions
 from wholearm.avoidance.potential_field import PotentialField
 from wholearm.config import CircleMotion, ConstantMotion, ScenarioConfig, WaypointMotion
 from wholearm.exceptions import ParameterError, ScenarioError
@@ -122,6 +122,108 @@ def test_an_option_refused_at_reset_is_reported_as_that_option(options, key, mes
     e = build_error(resolve({"controller": {**GF, "gradient_flow": options}}))
     assert e.key == f"controller.gradient_flow.{key}"
     assert str(e) == f"controller.gradient_flow.{key}: {message}"
+
+
+# -- the objective's terms, built at reset: were all "controller.gradient_flow" ---------------
+def _with_robot(monkeypatch, change):
+    load = scenario.robot_from_config
+
+    def changed(table):
+        robot = load(table)
+        change(robot)
+        return robot
+
+    monkeypatch.setattr(scenario, "robot_from_config", changed)
+
+
+def test_a_whole_arm_distance_without_collision_geometry_is_the_distance_key(monkeypatch):
+    import pinocchio as pin
+
+    def no_geometry(robot):
+        robot.collision_model = pin.GeometryModel()
+
+    _with_robot(monkeypatch, no_geometry)
+    e = build_error(resolve({"controller": {**GF, "gradient_flow": {"distance": "whole-arm"}}}))
+    assert e.key == "controller.gradient_flow.distance"
+    assert str(e).startswith("controller.gradient_flow.distance: whole-arm distance: no "
+                             "collision geometry on joint")
+    assert str(e).endswith("; use distance = 'link-ends'")
+
+
+def test_model_joint_limits_that_are_not_finite_are_the_joint_limits_key(monkeypatch):
+    def unbounded(robot):
+        robot.model.upperPositionLimit[1] = float("inf")
+
+    _with_robot(monkeypatch, unbounded)
+    e = build_error(resolve({"controller": {**GF, "gradient_flow": {"joint_limits": "model"}}}))
+    assert (e.key, str(e)) == ("controller.gradient_flow.joint_limits",
+                               "controller.gradient_flow.joint_limits: q_star must be "
+                               "non-negative, scalar or 3 values")
+
+
+def test_model_joint_limits_with_no_range_are_the_joint_limits_key(monkeypatch):
+    def locked(robot):
+        robot.model.upperPositionLimit[2] = robot.model.lowerPositionLimit[2]
+
+    _with_robot(monkeypatch, locked)
+    e = build_error(resolve({"controller": {**GF, "gradient_flow": {"joint_limits": "model"}}}))
+    assert (e.key, str(e)) == ("controller.gradient_flow.joint_limits",
+                               "controller.gradient_flow.joint_limits: q_star must be positive")
+
+
+@pytest.mark.parametrize(("option", "unit"), [("alpha", "m"), ("rho", "m")])
+def test_an_obstacle_weight_of_the_wrong_size_at_reset_is_its_own_key(planar, option, unit):
+    """Through the Python API (the scenario's sizes are checked before build): alpha or rho
+    with one value too few, refused by the obstacle term at reset, names the option and
+    the unit that the recommended distance gives it."""
+    from wholearm.runtime import Controller, ControllerConfig
+
+    cfg = ControllerConfig(avoidance="gradient-flow", options={option: [0.05, 0.05]})
+    with pytest.raises(ParameterError) as err:
+        Controller(planar, cfg, [0.02])
+    assert err.value.parameter == option
+    assert str(err.value) == f"{option} must be non-negative, scalar or 3 values [{unit}]"
+
+
+def test_a_tracking_weight_refused_by_its_term_is_the_tracking_weight(planar):
+    from wholearm.objective import TrackingTerm
+    from wholearm.runtime import ControllerConfig
+
+    flow = GradientFlow(3)
+    slave = ControllerConfig().slave_controller(planar)
+    flow.options = {**flow.options, "tracking_weight": -1.0}  # past the schema, as a caller may
+    with pytest.raises(ParameterError) as err:
+        flow.reset(planar, slave, 0.002)
+    assert err.value.parameter == "tracking_weight"
+    with pytest.raises(ParameterError) as err:
+        TrackingTerm(-1.0)
+    assert err.value.parameter == "weight"  # the term names its own parameter only
+
+
+# -- the unit of alpha and rho follows distance and whole_arm_form -----------------------------
+@pytest.mark.parametrize(("options", "unit", "note"), [
+    ({}, "m", "distance = 'whole-arm', whole_arm_form = 'linear'"),
+    ({"preset": "paper"}, "m^2", "distance = 'link-ends'"),
+    ({"distance": "link-ends"}, "m^2", "distance = 'link-ends'"),
+    ({"whole_arm_form": "squared"}, "m^2", "distance = 'whole-arm', whole_arm_form = 'squared'"),
+])
+def test_errors_about_alpha_and_rho_state_their_unit(planar, options, unit, note):
+    from wholearm.objective import obstacle_term
+
+    opts = GradientFlowOptions.resolve(options)
+    term = obstacle_term(planar, opts["alpha"], opts["rho"], opts["distance"],
+                         opts["whole_arm_form"])
+    assert term.unit == unit == GradientFlowOptions.obstacle_unit(opts["distance"],
+                                                            opts["whole_arm_form"])
+    for key, value, message in (("rho", 0.0, "must be positive, got 0.0"),
+                                ("alpha", -1.0, "must be non-negative, got -1.0")):
+        with pytest.raises(ScenarioError) as err:
+            resolve({"controller": {**GF, "gradient_flow": {**options, key: value}}})
+        assert str(err.value) == (f"controller.gradient_flow.{key}: {message} (alpha and rho "
+                                  f"are in {unit} with {note})")
+    with pytest.raises(ScenarioError) as err:  # other options' errors are left as they are
+        resolve({"controller": {**GF, "gradient_flow": {**options, "mu": -1.0}}})
+    assert str(err.value) == "controller.gradient_flow.mu: must be non-negative, got -1.0"
 
 
 def test_the_library_raises_parameter_errors_that_name_the_option_only(planar):

@@ -116,7 +116,70 @@ def test_the_backend_is_chosen_per_controller(planar):
     assert _fast.enabled == default  # no process-wide switch was touched
     cfg = ControllerConfig(avoidance="gradient-flow", options={"backend": "numpy"})
     assert cfg.avoidance_method(planar.n).backend == "numpy"
-    with pytest.raises(ParameterError, match="unknown backend 'cuda'; choices: numba, numpy"):
+    with pytest.raises(ParameterError) as err:
         GradientFlow(planar.n, backend="cuda")
+    assert (err.value.parameter, str(err.value)) == (
+        "backend", "backend: unknown value 'cuda'; choices: auto, numba, numpy")
     with pytest.raises(ParameterError, match="unknown backend"):
         SensitivitySystem(8, 3, backend="fortran")
+
+
+def test_the_backend_is_a_scenario_option_and_both_give_the_same_torque():
+    """``[controller.gradient_flow] backend``: "auto" is the default backend, "numba" and
+    "numpy" are what they say, and the two give the same torques along a run (the last
+    step to ~1e-12 N m); an unknown name, or numba where it is not installed, names the
+    key."""
+    from wholearm.exceptions import ScenarioError
+    from wholearm.paper import paper_runs
+    from wholearm.scenario import build, resolve
+
+    raw = paper_runs()["obstacle-recommended"]
+    raw["duration"] = 3.0  # past start_s: the flow and the null-space damping act
+    taus = {}
+    for name in ("auto", "numba", "numpy"):
+        r = {**raw, "controller": {**raw["controller"],
+                                   "gradient_flow": {**raw["controller"].get("gradient_flow", {}),
+                                                     "backend": name}}}
+        s = resolve(r)
+        assert s["controller"]["gradient_flow"]["backend"] == name
+        sim = build(s)
+        want = name if name != "auto" else ("numba" if _fast.enabled else "numpy")
+        assert sim.controller.avoidance.backend == want
+        a = sim.run().arrays
+        assert np.max(np.abs(a["tau_o"])) > 0.05  # the flow acted
+        taus[name] = a["tau"]
+        if name == "numba":
+            states = a
+    assert np.array_equal(taus["auto"], taus["numba"])
+    # Closed through the plant, round-off grows along the run; replayed on the same
+    # measured states, the numpy controller gives the numba run's torques to a few 1e-12
+    # of the torque's size.
+    assert np.allclose(taus["numba"], taus["numpy"], rtol=0, atol=1e-9)
+    ctl = build(resolve({**raw, "controller": {**raw["controller"], "gradient_flow": {
+        **raw["controller"].get("gradient_flow", {}), "backend": "numpy"}}})).controller
+    ctl.reset()
+    worst = 0.0
+    for k in range(len(states["t"])):
+        r = ctl.step(states["q"][k], states["v"][k], states["x_master"][k],
+                     states["obstacle_measured"][k])
+        worst = max(worst, float(np.max(np.abs(r.tau - taus["numba"][k]))))
+    scale = float(np.max(np.abs(taus["numba"])))  # a few N m
+    assert 0.0 < worst < 1e-11 * scale  # relative to the torque: a few 1e-12
+    with pytest.raises(ScenarioError) as err:
+        resolve({"controller": {"avoidance": "gradient-flow",
+                                "gradient_flow": {"backend": "cuda"}}})
+    assert str(err.value) == ("controller.gradient_flow.backend: unknown value 'cuda'; "
+                              "choices: auto, numba, numpy")
+
+
+def test_backend_numba_without_numba_names_the_key(monkeypatch):
+    from wholearm.exceptions import ScenarioError
+    from wholearm.scenario import build, resolve
+
+    monkeypatch.setattr(_fast, "AVAILABLE", False)
+    s = resolve({"controller": {"avoidance": "gradient-flow",
+                                "gradient_flow": {"backend": "numba"}}})
+    with pytest.raises(ScenarioError) as err:
+        build(s)
+    assert err.value.key == "controller.gradient_flow.backend"
+    assert "needs numba (the extra 'fast')" in str(err.value)

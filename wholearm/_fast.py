@@ -60,12 +60,14 @@ def backend(name: str | None = None) -> str:
     if name not in BACKENDS:
         from .exceptions import ParameterError
 
-        raise ParameterError(f"unknown backend {name!r}; choices: {', '.join(BACKENDS)}")
+        raise ParameterError(f"unknown backend {name!r}; choices: {', '.join(BACKENDS)}",
+                             parameter="backend")
     if name == "numba" and not AVAILABLE:
         from .exceptions import ParameterError
 
         raise ParameterError("backend 'numba' needs numba (the extra 'fast'), which is not "
-                             "installed (or WHOLEARM_NO_NUMBA is set); use 'numpy'")
+                             "installed (or WHOLEARM_NO_NUMBA is set); use 'numpy'",
+                             parameter="backend")
     return name
 
 

@@ -128,7 +128,8 @@ class TrackingTerm(Term):
 
     def __init__(self, weight: float = 1.0):
         if not weight >= 0:
-            raise ParameterError(f"tracking weight must be non-negative, got {weight}")
+            raise ParameterError(f"tracking weight must be non-negative, got {weight}",
+                                 parameter="weight")
         self.w = float(weight)
 
     def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
@@ -165,10 +166,11 @@ class ObstacleTerm(Term):
 
     def __init__(self, robot: Robot, alpha, rho):
         L = len(robot.link_ids)
-        self.alpha = _per(alpha, L, "alpha")
-        self.rho = _per(rho, L, "rho")
+        self.alpha = _per(alpha, L, "alpha", self.unit)
+        self.rho = _per(rho, L, "rho", self.unit)
         if np.any(self.rho <= 0):
-            raise ParameterError("rho must be positive (it keeps the potential finite)")
+            raise ParameterError(f"rho must be positive (it keeps the potential finite) "
+                                 f"[{self.unit}]", parameter="rho")
         self.robot = robot
         self.L = L
         self.last_clearance = float("nan")
@@ -299,7 +301,8 @@ class ClearanceTerm(ObstacleTerm):
         try:
             self.query = WholeArmDistance(robot)
         except ParameterError as exc:
-            raise ParameterError(f"{exc}; use distance = 'link-ends'") from None
+            raise ParameterError(f"{exc}; use distance = 'link-ends'",
+                                 parameter="distance") from None
 
     def distances(self, ctx: ObjectiveContext):
         """e_o = c ``(K, L)`` [m], dc/dq ``(K, L, n)`` and the clearances ``(K, L)`` [m]."""
@@ -334,15 +337,21 @@ def obstacle_term(robot: Robot, alpha, rho, distance: str = "link-ends",
         ParameterError: an unknown choice, or bad alpha or rho.
     """
     if distance not in ("link-ends", "whole-arm"):
-        raise ParameterError(f"unknown distance '{distance}'; choices: link-ends, whole-arm")
+        raise ParameterError(f"unknown distance '{distance}'; choices: link-ends, whole-arm",
+                             parameter="distance")
     if whole_arm_form not in ("linear", "squared"):
         raise ParameterError(
-            f"unknown whole_arm_form '{whole_arm_form}'; choices: linear, squared")
+            f"unknown whole_arm_form '{whole_arm_form}'; choices: linear, squared",
+            parameter="whole_arm_form")
+    return obstacle_term_class(distance, whole_arm_form)(robot, alpha, rho)
+
+
+def obstacle_term_class(distance: str, whole_arm_form: str = "linear") -> type[ObstacleTerm]:
+    """The class of :func:`obstacle_term` for these options (its :attr:`~ObstacleTerm.unit`
+    is the unit of alpha and rho)."""
     if distance == "link-ends":
-        return LinkEndTerm(robot, alpha, rho)
-    if whole_arm_form == "squared":
-        return SquaredClearanceTerm(robot, alpha, rho)
-    return ClearanceTerm(robot, alpha, rho)
+        return LinkEndTerm
+    return SquaredClearanceTerm if whole_arm_form == "squared" else ClearanceTerm
 
 
 class JointLimitBarrier(Term):
@@ -366,10 +375,10 @@ class JointLimitBarrier(Term):
         self.qs = _per(q_star, n, "q_star")
         c = np.broadcast_to(np.asarray(center, float), (n,)).copy()
         if not np.all(np.isfinite(c)):
-            raise ParameterError("the barrier's centre must be finite")
+            raise ParameterError("the barrier's centre must be finite", parameter="center")
         self.center = c
         if np.any(self.qs <= 0):
-            raise ParameterError("q_star must be positive")
+            raise ParameterError("q_star must be positive", parameter="q_star")
         self.owners = np.arange(n)
         self.qs2 = self.qs**2
         self.q_in = (1 - 1e-6) * self.qs  # where the barrier is evaluated at or beyond q*
@@ -415,12 +424,13 @@ class JointLimitBarrier(Term):
         return tv
 
 
-def _per(value, size: int, what: str) -> np.ndarray:
+def _per(value, size: int, what: str, unit: str = "") -> np.ndarray:
     a = np.asarray(value, float)
     if a.ndim == 0:
         a = np.full(size, float(a))
     if a.shape != (size,) or not np.all(np.isfinite(a)) or np.any(a < 0):
-        raise ParameterError(f"{what} must be non-negative, scalar or {size} values")
+        raise ParameterError(f"{what} must be non-negative, scalar or {size} values"
+                             + (f" [{unit}]" if unit else ""), parameter=what)
     return a
 
 

@@ -251,6 +251,25 @@ class Options(Section):
         return values
 
     @classmethod
+    def from_table(cls: type[O], table: Any, where: str) -> O:
+        """:meth:`Section.from_table`; an error about an option gets the note that
+        :meth:`_error_note` gives for it (such as the unit the other options give it)."""
+        try:
+            return super().from_table(table, where)
+        except ScenarioError as exc:
+            name = (exc.key[len(where) + 1:] if where else exc.key).split("[")[0]
+            note = cls._error_note(name, table) if isinstance(table, dict) else None
+            if not note:
+                raise
+            msg = str(exc)[len(exc.key) + 2:] if exc.key else str(exc)
+            raise ScenarioError(exc.key, f"{msg} ({note})") from None
+
+    @classmethod
+    def _error_note(cls, name: str, table: dict[str, Any]) -> str | None:
+        """What an error about option ``name`` of ``table`` adds, or None."""
+        return None
+
+    @classmethod
     def per(cls, what: str) -> tuple[str, ...]:
         """The options given as a number or one value per ``what`` (joint, link)."""
         return tuple(k for k, s in cls.specs().items() if s.per == what)

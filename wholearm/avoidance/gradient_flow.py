@@ -33,6 +33,8 @@ from .. import _fast
 from ..closed_loop import ClosedLoop
 from ..controller import SlaveController
 from ..estimation import ObstacleEstimator
+from typing import Any
+
 from ..schema import Gain, Options, choice_key, option_key
 from ..exceptions import ParameterError
 from ..objective import (
@@ -42,6 +44,7 @@ from ..objective import (
     Term,
     TrackingTerm,
     obstacle_term,
+    obstacle_term_class,
 )
 from ..robot import Robot
 from ..sensitivity import SensitivitySystem
@@ -84,8 +87,11 @@ class GradientFlowOptions(Options):
     presets = PRESETS
     preset: str = choice_key(PRESETS, "recommended", "the values below this preset sets")
     gamma: Gain = option_key(doc="gain of (10)", per="joint")
-    alpha: Gain = option_key(doc="weight of each obstacle potential (19)", per="link")
-    rho: Gain = option_key(doc="range of the potential (19)", per="link", pos=True)
+    alpha: Gain = option_key(doc="weight of each obstacle potential (19), in the unit of e_o "
+                             "(obstacle_unit: m^2 with 'link-ends', m with 'whole-arm')",
+                             per="link")
+    rho: Gain = option_key(doc="range of the potential (19), in the unit of e_o (as alpha)",
+                           per="link", pos=True)
     mu: Gain = option_key(doc="weight of the joint-limit barrier (20)", per="joint")
     q_star: Gain = option_key(doc="[rad] joint limit of the barrier (20)", per="joint",
                               pos=True)
@@ -142,6 +148,40 @@ class GradientFlowOptions(Options):
                                 "(wholearm.estimation)")
     lookahead_s: float = option_key(0.0, "[s] with 'kalman': obstacles predicted this far "
                                     "ahead", when=("obstacles", "kalman"))
+    backend: str = choice_key(("auto",) + _fast.BACKENDS, "auto",
+                              "the compiled kernels (numba, the extra 'fast'), the numpy "
+                              "reference, or numba when installed (auto)")
+
+
+    #: the options whose unit is that of e_o, which ``distance`` and ``whole_arm_form`` set
+    OBSTACLE_WEIGHTS = ("alpha", "rho")
+
+    @staticmethod
+    def obstacle_unit(distance: str, whole_arm_form: str = "linear") -> str:
+        """The unit of e_o, and so of alpha and rho: "m^2" with ``"link-ends"`` ((18), the
+        squared distance) or ``whole_arm_form = "squared"``, "m" with the linear whole-arm
+        clearance (:attr:`wholearm.objective.ObstacleTerm.unit`)."""
+        return obstacle_term_class(distance, whole_arm_form).unit
+
+    @classmethod
+    def unit_note(cls, distance: str, whole_arm_form: str = "linear") -> str:
+        """What an error about alpha or rho adds: their unit with these options."""
+        form = f", whole_arm_form = '{whole_arm_form}'" if distance == "whole-arm" else ""
+        return (f"alpha and rho are in {cls.obstacle_unit(distance, whole_arm_form)} with "
+                f"distance = '{distance}'{form}")
+
+    @classmethod
+    def _error_note(cls, name: str, table: dict[str, Any]) -> str | None:
+        """An error about alpha or rho also names their unit under this table's
+        ``distance`` and ``whole_arm_form`` (:meth:`unit_note`)."""
+        if name not in cls.OBSTACLE_WEIGHTS:
+            return None
+        preset = table.get("preset", cls.defaults()["preset"])
+        base = {**cls.defaults(), **cls.presets.get(preset, {})}
+        d, f = (table.get(k, base[k]) for k in ("distance", "whole_arm_form"))
+        if d not in ("link-ends", "whole-arm") or f not in ("linear", "squared"):
+            return None
+        return cls.unit_note(d, f)
 
 
 @register
@@ -150,8 +190,10 @@ class GradientFlow(Avoidance):
 
     The objective is the list :attr:`terms` (tracking, obstacle potentials, joint barrier:
     :mod:`wholearm.objective`), summed; ``backend`` chooses the compiled kernels ("numba",
-    :mod:`wholearm._fast`) or the numpy reference ("numpy") for this controller (None: the
-    default, numba when installed). It can be changed after construction (:attr:`backend`).
+    :mod:`wholearm._fast`) or the numpy reference ("numpy") for this controller ("auto" or
+    None: the default, numba when installed). It is also the option ``backend`` (the
+    argument, when given, overrides it) and can be changed after construction
+    (:attr:`backend`).
     """
 
     name = "gradient-flow"
@@ -159,10 +201,12 @@ class GradientFlow(Avoidance):
 
     def __init__(self, n: int, preset: str = "recommended", backend: str | None = None,
                  **options):
+        if backend is not None:
+            options["backend"] = backend
         opts = GradientFlowOptions.resolve({"preset": preset, **options})
         self.options = opts
         self.n = n
-        self._backend = _fast.backend(backend)
+        self._backend = _fast.backend(None if opts["backend"] == "auto" else opts["backend"])
         self.terms: list[Term] = []
         self.gamma = np.broadcast_to(np.asarray(opts["gamma"], float), (n,)).copy()
         self.tau_o = np.zeros(n)
@@ -190,14 +234,20 @@ class GradientFlow(Avoidance):
         self.loop = ClosedLoop(robot, ctl, self._backend)
         self.sens = SensitivitySystem(self.loop.k, robot.n, o["forgetting"], o["sensitivity"],
                                       self._backend)
-        self.track = TrackingTerm(o["tracking_weight"])
-        self.obst = obstacle_term(robot, o["alpha"], o["rho"], o["distance"],
-                                  o["whole_arm_form"])
+        # The terms name their own parameters; an error names the option it came from.
+        with _option_error({"weight": "tracking_weight"}):
+            self.track = TrackingTerm(o["tracking_weight"])
+        with _option_error({}):
+            self.obst = obstacle_term(robot, o["alpha"], o["rho"], o["distance"],
+                                      o["whole_arm_form"])
         if o["joint_limits"] == "model":  # asymmetric limits: centre +- half range
             lo, hi = robot.lower, robot.upper
-            self.barrier = JointLimitBarrier(robot.n, o["mu"], (hi - lo) / 2, (hi + lo) / 2)
+            with _option_error({"center": "joint_limits", "q_star": "joint_limits"}):
+                self.barrier = JointLimitBarrier(robot.n, o["mu"], (hi - lo) / 2,
+                                                 (hi + lo) / 2)
         else:
-            self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
+            with _option_error({}):
+                self.barrier = JointLimitBarrier(robot.n, o["mu"], o["q_star"])
         self.terms = [self.track, self.obst, self.barrier]  # the objective (20)
         if o["gradient"] == "paper" and len(robot.link_ids) != robot.n:
             raise ParameterError("'paper' pairs link i with joint i and needs one link per "
@@ -522,6 +572,22 @@ class GradientFlow(Avoidance):
         return {**out,
                 "clearance_est": self.obst.last_clearance if hasattr(self, "obst") else math.nan,
                 "S_norm": float(np.abs(self.sens.S).max()) if hasattr(self, "sens") else 0.0}
+
+
+class _option_error:
+    """Re-raise a term's :class:`ParameterError` with the option it came from in
+    ``parameter`` (``keys`` maps the term's parameter names that are not option names)."""
+
+    def __init__(self, keys: dict[str, str]):
+        self.keys = keys
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind, exc, tb) -> bool:
+        if isinstance(exc, ParameterError) and exc.parameter in self.keys:
+            exc.parameter = self.keys[exc.parameter]
+        return False
 
 
 def _non_finite(t: float) -> None:
