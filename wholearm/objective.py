@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -20,6 +21,9 @@ from . import _fast
 from .distance import WholeArmDistance
 from .exceptions import ParameterError
 from .robot import Kinematics, Robot
+
+if TYPE_CHECKING:
+    from .self_motion import ScanJob, ScanResult
 
 
 @dataclass
@@ -446,11 +450,21 @@ class SelfMotionTerm(Term):
     arc length [rad]. It is a direction field rather than a potential (its value is
     reported as ``w d``), with the Gauss-Newton model ``(w / d0) n n^T``. Requires one
     degree of redundancy (the planar 3R arm with a 2-D task).
+
+    With ``chunks`` > 0 a scan is spread over control steps (:class:`~wholearm.self_motion.
+    ScanJob`): the step that starts a period copies the reference, the obstacles, q and
+    n(q) of that instant and scores the first of ``chunks`` slices of the grid; each
+    following step (:meth:`update`) does one more part, and the step of the last part,
+    ``chunks + 2`` steps after the start, takes the decision: the one :meth:`scan
+    <wholearm.self_motion.SelfMotionScan.scan>` gives for the inputs of the start, bit for
+    bit, measured from the posture of the start. Until then the previous decision holds. A
+    scan not finished when the next period starts is finished first. ``chunks = 0``: the
+    whole scan in the step that starts the period, its decision at once.
     """
 
     def __init__(self, robot: Robot, weight: float, period: float = 0.1, d0: float = 0.3,
                  q_limit=None, mode: str = "scan", planner: dict | None = None,
-                 drive_speed: float = 1.5, drive_lead: float = 0.5):
+                 drive_speed: float = 1.5, drive_lead: float = 0.5, chunks: int = 0):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -472,6 +486,13 @@ class SelfMotionTerm(Term):
             raise ParameterError("self-motion drive_speed and drive_lead must be positive")
         self.drive_speed, self.drive_lead = float(drive_speed), float(drive_lead)
         self.scanner = SelfMotionScan(arm, q_limit=q_limit)
+        if isinstance(chunks, bool) or not isinstance(chunks, int) \
+                or not 0 <= chunks <= self.scanner.P:
+            raise ParameterError(f"self-motion chunks must be an integer in [0, "
+                                 f"{self.scanner.P}], got {chunks!r}", parameter="chunks")
+        self.chunks = chunks
+        self.job: ScanJob | None = None  # the scan under way
+        self._job_null = np.zeros(robot.n)  # n(q) at its start
         self.planner = (SelfMotionPlanner(arm, q_limit=q_limit, **(planner or {}))
                         if mode == "plan" else None)
         self.plan = None  # the last PlanResult
@@ -487,20 +508,36 @@ class SelfMotionTerm(Term):
         return n / max(float(np.linalg.norm(n)), 1e-12)
 
     def update(self, ctx: ObjectiveContext, t: float) -> None:
-        """Scan again if ``period`` has passed since the last scan."""
-        if t < self.next_t:
-            return
-        self.next_t = t + self.period
-        self.scans += 1
-        if self.planner is not None:
-            self._follow_plan(ctx)
-            return
-        r = self.scanner.scan(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii)
-        n = self._null(ctx.kin.J)
+        """Start a scan if ``period`` has passed since the last one started; do the next
+        part of the scan under way (``chunks`` > 0), and decide when it is done."""
+        if t >= self.next_t:
+            if self.job is not None:  # the last scan has not finished in its period
+                self._decide(self.job.finish(), self.job.q, self._job_null)
+                self.job = None
+            self.next_t = t + self.period
+            self.scans += 1
+            if self.planner is not None:
+                self._follow_plan(ctx)
+                return
+            if self.chunks == 0:
+                r = self.scanner.scan(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii)
+                self._decide(r, ctx.kin.q, self._null(ctx.kin.J))
+                return
+            self.job = self.scanner.start(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii,
+                                          self.chunks)
+            self._job_null = self._null(ctx.kin.J)
+        if self.job is not None and self.job.step():
+            assert self.job.result is not None
+            self._decide(self.job.result, self.job.q, self._job_null)
+            self.job = None
+
+    def _decide(self, r: ScanResult, q: np.ndarray, n: np.ndarray) -> None:
+        """Take the direction and distance of scan ``r`` made from posture q, where the
+        null vector was n."""
         align = float(np.sign(n @ r.tangent))  # the scan's +1 direction against n(q)
         direction, self.dist = r.choose(int(self.sign * align), self.scanner.margin)
         self.sign = direction * align
-        self.q_scan = ctx.kin.q.copy()
+        self.q_scan = q.copy()
 
     def _follow_plan(self, ctx: ObjectiveContext) -> None:
         """Plan again and pull toward the planned posture at the lead time."""

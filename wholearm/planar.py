@@ -66,6 +66,11 @@ class PlanarArm:
 
     n_links = 3
 
+    @property
+    def _one_box_per_link(self) -> bool:
+        return len(self.box_link) == self.n_links and bool(
+            np.array_equal(self.box_link, np.arange(self.n_links)))
+
     @classmethod
     def from_robot(cls, robot) -> PlanarArm:
         """Read the geometry of a planar 3R robot (``planar3r`` or one built alike).
@@ -125,18 +130,24 @@ class PlanarArm:
     # -- kinematics ---------------------------------------------------------------------
     def angles(self, q: np.ndarray) -> np.ndarray:
         """Absolute angle of each joint frame ``(..., 3)`` [rad] for postures ``(..., 3)``."""
-        return np.cumsum(np.asarray(q) + self.rho, axis=-1)
+        th = np.add(q, self.rho)
+        th[..., 1] += th[..., 0]  # the running sum, in cumsum's order
+        th[..., 2] += th[..., 1]
+        return th
 
     def joint_origins(self, q: np.ndarray) -> np.ndarray:
         """Joint 1, 2, 3 origins and the tip ``(..., 4, 2)`` [m] for postures ``(..., 3)``."""
         th = self.angles(q)
         c, s = _rot(th)
-        pts = [np.broadcast_to(self.base, th.shape[:-1] + (2,))]
-        for i in range(3):
-            ox, oy = self.offsets[i]
-            step = np.stack([c[..., i] * ox - s[..., i] * oy, s[..., i] * ox + c[..., i] * oy], -1)
-            pts.append(pts[-1] + step)
-        return np.stack(pts, axis=-2)
+        ox, oy = self.offsets[:, 0], self.offsets[:, 1]
+        pts = np.empty(th.shape[:-1] + (4, 2))
+        pts[..., 0, :] = self.base
+        pts[..., 1:, 0] = c * ox - s * oy  # each link's step, then summed from the base
+        pts[..., 1:, 1] = s * ox + c * oy
+        pts[..., 1, :] += pts[..., 0, :]
+        pts[..., 2, :] += pts[..., 1, :]
+        pts[..., 3, :] += pts[..., 2, :]
+        return pts
 
     def link_point(self, q: np.ndarray, link: int, frac: float) -> np.ndarray:
         """Point at fraction ``frac`` from the start to the end of ``link`` (0-2) ``(..., 2)``."""
@@ -169,7 +180,7 @@ class PlanarArm:
         (l1, a2), (l2, a3) = ((math.hypot(*p), math.atan2(p[1], p[0])) for p in self.offsets[:2])
         cd = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2 * l1 * l2)
         reached = np.abs(cd) <= 1.0
-        cd = np.clip(cd, -1.0, 1.0)
+        cd = np.minimum(np.maximum(cd, -1.0), 1.0)  # np.clip's values, with less overhead
         d = np.arccos(cd)  # elbow angle of branch 0 (>= 0); branch 1 has -d
         e = np.arctan2(l2 * np.sqrt(1.0 - cd * cd), l1 + l2 * cd)  # its share of the wrist angle
         aw = np.arctan2(wy, wx)
@@ -202,26 +213,30 @@ class PlanarArm:
         o = self.joint_origins(q)  # (..., 4, 2)
         centers = np.asarray(centers, float)
         radii = np.asarray(radii, float)
-        out = np.full(np.broadcast_shapes(th.shape[:-1], centers.shape[:-2])
-                      + (centers.shape[-2], self.n_links), np.inf)
-        for b in range(len(self.box_link)):
-            i = self.box_link[b]
-            ang = th[..., i]  # (...,)
-            c, s = _rot(ang)
-            bc, h = self.box_center[b], self.box_half[b]
-            ctr = o[..., i, :] + np.stack([c * bc[0] - s * bc[1], s * bc[0] + c * bc[1]], -1)
-            rx = centers[..., 0] - ctr[..., 0, None]  # (..., K)
-            ry = centers[..., 1] - ctr[..., 1, None]
-            ca, sa = _rot(ang + self.box_angle[b])
-            ca, sa = ca[..., None], sa[..., None]
-            ax = np.abs(ca * rx + sa * ry) - h[0]  # per box axis: distance beyond the face
-            ay = np.abs(ca * ry - sa * rx) - h[1]
-            az = np.abs(centers[..., 2] - bc[2]) - h[2]  # (..., K): planar joints, no q
-            outside = np.sqrt(np.maximum(ax, 0.0) ** 2 + np.maximum(ay, 0.0) ** 2
-                              + np.maximum(az, 0.0) ** 2)
-            inside = np.maximum(np.maximum(ax, ay), az)
-            signed = np.where(inside > 0, outside, inside)
-            out[..., i] = np.minimum(out[..., i], signed - radii)
+        # Every box at once (..., B, K): the same arithmetic per element as box by box.
+        i = self.box_link
+        ang = th[..., i]  # (..., B)
+        c, s = _rot(ang)
+        bc, h = self.box_center, self.box_half
+        cx = o[..., i, 0] + (c * bc[:, 0] - s * bc[:, 1])  # (..., B) box centres
+        cy = o[..., i, 1] + (s * bc[:, 0] + c * bc[:, 1])
+        rx = centers[..., None, :, 0] - cx[..., None]  # (..., B, K)
+        ry = centers[..., None, :, 1] - cy[..., None]
+        ca, sa = _rot(ang + self.box_angle)
+        ca, sa = ca[..., None], sa[..., None]
+        ax = np.abs(ca * rx + sa * ry) - h[:, 0, None]  # per box axis: distance beyond the face
+        ay = np.abs(ca * ry - sa * rx) - h[:, 1, None]
+        az = np.abs(centers[..., None, :, 2] - bc[:, 2, None]) - h[:, 2, None]  # no q: planar
+        outside = np.sqrt(np.maximum(ax, 0.0) ** 2 + np.maximum(ay, 0.0) ** 2
+                          + np.maximum(az, 0.0) ** 2)
+        inside = np.maximum(np.maximum(ax, ay), az)
+        signed = np.where(inside > 0, outside, inside) - radii  # (..., B, K)
+        signed = np.swapaxes(signed, -1, -2)  # (..., K, B)
+        if self._one_box_per_link:
+            return signed
+        out = np.full(signed.shape[:-1] + (self.n_links,), np.inf)
+        for b in range(len(i)):
+            out[..., i[b]] = np.minimum(out[..., i[b]], signed[..., b])
         return out
 
 

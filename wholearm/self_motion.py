@@ -19,6 +19,7 @@ reference is computed or tracked: the PID still acts on the Cartesian error alon
 from __future__ import annotations
 
 import math
+from collections.abc import Generator
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,14 +127,18 @@ class SelfMotionScan:
         """
         P = self.P
         ar = np.arange(1, P + 1)
-        parts = []
+        branch: list[int] = []  # the runs' branches, lengths and indices
+        length: list[int] = []
+        index: list[np.ndarray] = []
         count = 0
         while count < 2 * P:
             idx = (i + step * ar) % P
             run = reached[b, idx]
-            m = P if run.all() else int(np.argmin(run))  # reached samples in a row
+            m = P if run.all() else int(run.argmin())  # reached samples in a row
             if m:
-                parts.append(np.stack([np.full(m, b), idx[:m]], axis=1))
+                branch.append(b)
+                length.append(m)
+                index.append(idx[:m])
                 count += m
                 i = int(idx[m - 1])
             if m == P:
@@ -141,11 +146,16 @@ class SelfMotionScan:
             if not reached[1 - b, i]:  # the end of both branches' arcs
                 break
             b, step = 1 - b, -step  # the other branch continues the curve, going back
-            parts.append(np.array([[b, i]]))
+            branch.append(b)
+            length.append(1)
+            index.append(np.array([i]))
             count += 1
-        if not parts:
+        if not branch:
             return np.zeros((0, 2), np.int64)
-        out = np.concatenate(parts)[: 2 * P]
+        out = np.empty((count, 2), np.int64)
+        out[:, 0] = np.repeat(branch, length)
+        out[:, 1] = np.concatenate(index)
+        out = out[: 2 * P]
         back = np.nonzero((out[2:, 0] == out[0, 0]) & (out[2:, 1] == out[0, 1]))[0]
         return out[: back[0] + 3] if len(back) else out
 
@@ -153,6 +163,19 @@ class SelfMotionScan:
              radii: np.ndarray) -> ScanResult:
         """Where along the self-motion of x_ref lies the best posture reachable from q?"""
         Q, reached, V = self.scores(x_ref, obstacles, radii)
+        return _finish(self._decide(Q, reached, V, q, obstacles, radii))
+
+    def start(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
+              radii: np.ndarray, chunks: int) -> ScanJob:
+        """:meth:`scan` of these inputs (copied), to be done in parts (:class:`ScanJob`):
+        the grid's scores in ``chunks`` slices of phi, then the decision in
+        :data:`DECISION_PARTS` parts. The result is :meth:`scan`'s, exactly."""
+        return ScanJob(self, q, x_ref, obstacles, radii, chunks)
+
+    def _decide(self, Q: np.ndarray, reached: np.ndarray, V: np.ndarray, q: np.ndarray,
+                obstacles: np.ndarray, radii: np.ndarray) -> Generator[None, None, ScanResult]:
+        """The walk and the choice of :meth:`scan` on the scored grid, yielding between
+        its :data:`DECISION_PARTS` parts (the current posture, then each way)."""
         now = float(self._score(np.asarray(q, float)[None], obstacles, radii)[0])
         dq = Q - np.asarray(q, float)
         dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))
@@ -167,6 +190,7 @@ class SelfMotionScan:
         best = (0, 0.0, now)
         options = []
         for sign in (1, -1):
+            yield
             nodes = self._walk(int(b0), int(i0), sign, reached)
             if not len(nodes):
                 continue
@@ -185,6 +209,89 @@ class SelfMotionScan:
             if u > best[2] - self.per_rad * best[1] + (0.0 if best[0] else self.margin):
                 best = (sign, d, float(v[k]))
         return ScanResult(best[0], best[1], best[2], now, tangent, tuple(options))
+
+
+#: The parts of a scan's decision after its scores: the current posture, each way's walk.
+DECISION_PARTS = 3
+
+
+def _finish(parts: Generator[None, None, ScanResult]) -> ScanResult:
+    """Run the generator ``parts`` to its end and return its result."""
+    while True:
+        try:
+            next(parts)
+        except StopIteration as stop:
+            return stop.value
+
+
+class ScanJob:
+    """One :meth:`SelfMotionScan.scan` spread over calls of :meth:`step`.
+
+    The inputs are copied when the job starts; each :meth:`step` does one part: the
+    self-motion postures and scores of one slice of the phi grid (``chunks`` slices, each
+    elementwise the same computation as the whole grid's), then the decision of
+    :meth:`SelfMotionScan.scan` in :data:`DECISION_PARTS` parts. After
+    ``chunks + DECISION_PARTS`` steps :attr:`result` is what :meth:`SelfMotionScan.scan`
+    returns for the same inputs, bit for bit (``tests/test_self_motion_scan.py``).
+
+    Args:
+        scanner: the scan.
+        q, x_ref, obstacles, radii: its inputs (as :meth:`SelfMotionScan.scan`).
+        chunks: slices of the grid, 1 to the grid's size.
+    """
+
+    def __init__(self, scanner: SelfMotionScan, q: np.ndarray, x_ref: np.ndarray,
+                 obstacles: np.ndarray, radii: np.ndarray, chunks: int):
+        P = scanner.P
+        if not 1 <= int(chunks) <= P:
+            raise ParameterError(f"scan chunks must lie in [1, {P}], got {chunks!r}",
+                                 parameter="chunks")
+        self.scanner = scanner
+        self.q = np.array(q, float)
+        self.x_ref = np.array(x_ref, float)
+        self.obstacles = np.array(obstacles, float)
+        self.radii = np.array(radii, float)
+        self.bounds = np.linspace(0, P, int(chunks) + 1).round().astype(int)
+        self.parts = int(chunks) + DECISION_PARTS
+        self.result: ScanResult | None = None
+        self._parts = self._run()
+
+    @property
+    def done(self) -> bool:
+        """Whether :attr:`result` is there."""
+        return self.result is not None
+
+    def step(self) -> bool:
+        """Do the next part; returns :attr:`done`."""
+        if self.result is None:
+            try:
+                next(self._parts)
+            except StopIteration as stop:
+                self.result = stop.value
+        return self.result is not None
+
+    def finish(self) -> ScanResult:
+        """Do every part left and return the result."""
+        while not self.step():
+            pass
+        assert self.result is not None
+        return self.result
+
+    def _run(self) -> Generator[None, None, ScanResult]:
+        sc = self.scanner
+        P = sc.P
+        x = self.x_ref[None, :2]
+        Q = np.empty((2, P, 3))
+        reached = np.empty((2, P), bool)
+        V = np.empty((2, P))
+        for a, b in zip(self.bounds[:-1], self.bounds[1:], strict=True):
+            q, r = sc.arm.self_motion(x, sc.phi[a:b])
+            Q[:, a:b], reached[:, a:b] = q[0], r[0]
+            V[:, a:b] = sc._score(q[0], self.obstacles, self.radii)
+            if b < P:
+                yield
+        yield
+        return (yield from sc._decide(Q, reached, V, self.q, self.obstacles, self.radii))
 
 
 # -- search over time layers (shared with the feasibility oracle) --------------------------

@@ -35,7 +35,7 @@ from ..controller import SlaveController
 from ..estimation import ObstacleEstimator
 from typing import Any
 
-from ..schema import Gain, Options, choice_key, option_key
+from ..schema import Gain, Options, choice_key, key, option_key
 from ..exceptions import ParameterError
 from ..objective import (
     JointLimitBarrier,
@@ -125,6 +125,10 @@ class GradientFlowOptions(Options):
                                     "planar 3R)")
     self_motion_period: float = option_key(0.1, "[s] how often the self-motion curve is "
                                            "scanned", when=("self_motion", ">0"))
+    self_motion_chunks: int = key("int", 8, "slices of the scan's grid: the scan is spread "
+                                  "over chunks + 3 control steps from its start (0: all in "
+                                  "one step)", nonneg=True, hi=360,
+                                  when=("self_motion", ">0"))
     self_motion_mode: str = choice_key(("scan", "plan"), "scan",
                                        "obstacles as seen now, or predicted "
                                        "(wholearm.self_motion.SelfMotionPlanner)")
@@ -283,7 +287,8 @@ class GradientFlow(Avoidance):
                                                  float(o["self_motion_period"]), q_limit=lim,
                                                  mode=o["self_motion_mode"], planner=planner,
                                                  drive_speed=float(o["drive_speed"]),
-                                                 drive_lead=float(o["drive_lead_s"])))
+                                                 drive_lead=float(o["drive_lead_s"]),
+                                                 chunks=int(o["self_motion_chunks"])))
             except ParameterError as exc:
                 raise ParameterError(f"{exc}; set self_motion = 0 for this robot",
                                      parameter="self_motion") from None
