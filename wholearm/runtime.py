@@ -274,11 +274,15 @@ class Controller:
         out = self.slave.compute(u, tau_o)
         self._pending = (u, out)
         self._k = k + 1
-        # Copies: the originals are still read by advance().
-        return StepResult(k, t, _frozen(out.tau.copy()), _frozen(out.tau_cmd.copy()),
-                          _frozen(tau_o.copy()), _frozen(out.saturated.copy()),
-                          self.slave.integrating(out), _frozen(kin.x.copy()),
-                          _frozen(out.e.copy()), _frozen(self._q_int.copy()))
+        # Copies (the originals are still read by advance()), in one read-only buffer whose
+        # views the record holds: one allocation instead of six.
+        n, m = self.n, self.m
+        buf = _frozen(np.concatenate((out.tau, out.tau_cmd, tau_o, kin.x, out.e,
+                                      self._q_int)))
+        return StepResult(k, t, buf[:n], buf[n:2 * n], buf[2 * n:3 * n],
+                          _frozen(out.saturated.copy()), self.slave.integrating(out),
+                          buf[3 * n:3 * n + m], buf[3 * n + m:3 * n + 2 * m],
+                          buf[3 * n + 2 * m:])
 
     def advance(self) -> None:
         """Integrate the internal states over the period of the last :meth:`step`.

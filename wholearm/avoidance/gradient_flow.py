@@ -499,7 +499,8 @@ class GradientFlow(Avoidance):
         kernels = [term.kernel(ctx) for term in self.terms]
         if hessian:
             gx, Hx = self._extra_terms(ctx)
-            gq, H = gx.copy(), Hx.copy()
+            # _extra_terms' arrays are new when there are further terms, else shared zeros
+            gq, H = (gx, Hx) if self.extra else (gx.copy(), Hx.copy())
         else:
             gq, H = self._gq_zero.copy(), self._H_none
         values = []
