@@ -1,8 +1,8 @@
 """The self-motion scan spread over control steps (wholearm.self_motion.ScanJob).
 
 A scan done in parts must give the whole scan's result for the same inputs, exactly; the
-term that uses it (SelfMotionTerm with ``chunks`` > 0) takes that decision ``chunks + 2``
-steps after the scan's start, measured from the posture of the start, and holds the
+term that uses it (SelfMotionTerm with ``chunks`` > 0) takes that decision
+``2 chunks + 3`` steps after the scan's start, measured from the posture of the start, and holds the
 previous one until then.
 """
 
@@ -47,8 +47,9 @@ def test_a_scan_in_parts_is_the_whole_scan_exactly(planar, chunks):
             steps += 1
         assert same(job.result, whole)
         # chunks slices, then the decision's parts (one when the arm is clear already)
-        assert steps in (chunks + 1, chunks + DECISION_PARTS)
-        assert steps == chunks + DECISION_PARTS or not whole.options
+        assert job.parts == 2 * chunks + DECISION_PARTS
+        assert steps in (job.parts - 2, job.parts)  # two fewer when the walk is not needed
+        assert steps == job.parts or not whole.options
         chose += whole.direction != 0
     assert chose > 10  # the states exercise the walk and the choice, not only "stay"
 
@@ -76,12 +77,13 @@ def test_chunks_out_of_range_are_refused(planar):
         SelfMotionTerm(planar, 0.5, chunks=2.5)
 
 
-def test_the_term_decides_chunks_plus_two_steps_after_the_start(planar):
-    """Two terms see the same steps: one scans at once (chunks = 0), one in 8 slices.
-    The spread one keeps its previous decision for 10 steps, then takes the immediate
+def test_the_term_decides_2_chunks_plus_3_steps_after_the_start(planar):
+    """Two terms see the same steps: one scans at once (chunks = 0), one in 4 slices.
+    The spread one keeps its previous decision for 11 steps, then takes the immediate
     one's decision of the start, from the start's posture; across periods, with the
     hysteresis of ScanResult.choose, the two stay the same once each decision is in."""
-    dt, period, chunks = 0.002, 0.1, 8
+    dt, period, chunks = 0.002, 0.1, 4
+    last = 2 * chunks + DECISION_PARTS - 1  # steps from the start to the decision
     at_once = SelfMotionTerm(planar, 0.5, period, q_limit=2.618, chunks=0)
     spread = SelfMotionTerm(planar, 0.5, period, q_limit=2.618, chunks=chunks)
     states = list(near_states(planar, 12, seed=11))
@@ -99,17 +101,17 @@ def test_the_term_decides_chunks_plus_two_steps_after_the_start(planar):
                 scans, start, q_start = spread.scans, k, q.copy()
             s = k - start  # steps since the scan's start
             if spread.job is not None:  # the scan is under way: the last decision holds
-                assert 0 <= s < chunks + 2
+                assert 0 <= s < last
                 assert (spread.sign, spread.dist) == before[:2]
                 assert np.array_equal(spread.q_scan, before[2])
-            elif chunks <= s <= chunks + 2:  # just decided (at chunks + 2, or at chunks
-                # when the arm was clear and the walk was not needed)
+            elif last - 2 <= s <= last:  # just decided (two steps earlier when the arm
+                # was clear and the walk was not needed)
                 assert (spread.sign, spread.dist) == (at_once.sign, at_once.dist)
                 assert np.array_equal(spread.q_scan, q_start)
                 assert np.array_equal(at_once.q_scan, q_start)
-                decided += s == chunks + 2 and at_once.sign != 0
+                decided += s == last and at_once.sign != 0
             else:
-                assert s > chunks + 2
+                assert s > last
             k += 1
     assert spread.scans == at_once.scans >= len(states) - 1
     assert decided > 2

@@ -453,9 +453,10 @@ class SelfMotionTerm(Term):
 
     With ``chunks`` > 0 a scan is spread over control steps (:class:`~wholearm.self_motion.
     ScanJob`): the step that starts a period copies the reference, the obstacles, q and
-    n(q) of that instant and scores the first of ``chunks`` slices of the grid; each
+    n(q) of that instant and computes the postures of the first of ``chunks`` slices of
+    the grid; each
     following step (:meth:`update`) does one more part, and the step of the last part,
-    ``chunks + 2`` steps after the start, takes the decision: the one :meth:`scan
+    ``2 chunks + 3`` steps after the start, takes the decision: the one :meth:`scan
     <wholearm.self_motion.SelfMotionScan.scan>` gives for the inputs of the start, bit for
     bit, measured from the posture of the start. Until then the previous decision holds. A
     scan not finished when the next period starts is finished first. ``chunks = 0``: the

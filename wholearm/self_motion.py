@@ -175,8 +175,9 @@ class SelfMotionScan:
     def _decide(self, Q: np.ndarray, reached: np.ndarray, V: np.ndarray, q: np.ndarray,
                 obstacles: np.ndarray, radii: np.ndarray) -> Generator[None, None, ScanResult]:
         """The walk and the choice of :meth:`scan` on the scored grid, yielding between
-        its :data:`DECISION_PARTS` parts (the current posture, then each way)."""
+        its :data:`DECISION_PARTS` parts."""
         now = float(self._score(np.asarray(q, float)[None], obstacles, radii)[0])
+        yield
         dq = Q - np.asarray(q, float)
         dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))
         dist = np.where(reached, np.abs(dq).max(axis=-1), np.inf)
@@ -211,8 +212,9 @@ class SelfMotionScan:
         return ScanResult(best[0], best[1], best[2], now, tangent, tuple(options))
 
 
-#: The parts of a scan's decision after its scores: the current posture, each way's walk.
-DECISION_PARTS = 3
+#: The parts of a scan's decision after its scores: the current posture's score, the
+#: nearest grid posture, each way's walk.
+DECISION_PARTS = 4
 
 
 def _finish(parts: Generator[None, None, ScanResult]) -> ScanResult:
@@ -228,11 +230,12 @@ class ScanJob:
     """One :meth:`SelfMotionScan.scan` spread over calls of :meth:`step`.
 
     The inputs are copied when the job starts; each :meth:`step` does one part: the
-    self-motion postures and scores of one slice of the phi grid (``chunks`` slices, each
-    elementwise the same computation as the whole grid's), then the decision of
-    :meth:`SelfMotionScan.scan` in :data:`DECISION_PARTS` parts. After
-    ``chunks + DECISION_PARTS`` steps :attr:`result` is what :meth:`SelfMotionScan.scan`
-    returns for the same inputs, bit for bit (``tests/test_self_motion_scan.py``).
+    self-motion postures of one slice of the phi grid, or their scores (``chunks`` slices,
+    each elementwise the same computation as the whole grid's), then the decision of
+    :meth:`SelfMotionScan.scan` in :data:`DECISION_PARTS` parts. After :attr:`parts`
+    ``= 2 chunks + DECISION_PARTS`` steps (two fewer when the arm is clear and the walk is
+    not needed) :attr:`result` is what :meth:`SelfMotionScan.scan` returns for the same
+    inputs, bit for bit (``tests/test_self_motion_scan.py``).
 
     Args:
         scanner: the scan.
@@ -252,7 +255,7 @@ class ScanJob:
         self.obstacles = np.array(obstacles, float)
         self.radii = np.array(radii, float)
         self.bounds = np.linspace(0, P, int(chunks) + 1).round().astype(int)
-        self.parts = int(chunks) + DECISION_PARTS
+        self.parts = 2 * int(chunks) + DECISION_PARTS
         self.result: ScanResult | None = None
         self._parts = self._run()
 
@@ -287,10 +290,9 @@ class ScanJob:
         for a, b in zip(self.bounds[:-1], self.bounds[1:], strict=True):
             q, r = sc.arm.self_motion(x, sc.phi[a:b])
             Q[:, a:b], reached[:, a:b] = q[0], r[0]
+            yield
             V[:, a:b] = sc._score(q[0], self.obstacles, self.radii)
-            if b < P:
-                yield
-        yield
+            yield
         return (yield from sc._decide(Q, reached, V, self.q, self.obstacles, self.radii))
 
 
