@@ -125,7 +125,7 @@ class GradientFlowOptions(Options):
                                     "planar 3R)")
     self_motion_period: float = option_key(0.1, "[s] how often the self-motion curve is "
                                            "scanned", when=("self_motion", ">0"))
-    self_motion_chunks: int = key("int", 4, "slices of the scan's grid: the scan is spread "
+    self_motion_chunks: int = key("int", 8, "slices of the scan's grid: the scan is spread "
                                   "over 2 chunks + 4 control steps from its start (0: all in "
                                   "one step)", nonneg=True, hi=360,
                                   when=("self_motion", ">0"))
