@@ -326,3 +326,20 @@ def test_the_configuration_is_typed_and_frozen():
                                           "start": [0.0, 0.0], "velocity": [0.1, 0.0],
                                           "t0": 0.0}
     assert ScenarioConfig.from_table(c.to_dict(), "") == c  # resolved: read back the same
+
+
+def test_self_motion_chunks_refused_at_reset_is_its_own_key(planar):
+    """Past the schema (which refuses it as controller.gradient_flow.self_motion_chunks),
+    the term's own refusal names the option, not self_motion."""
+    from wholearm.runtime import ControllerConfig
+
+    flow = GradientFlow(3)
+    flow.options = {**flow.options, "self_motion_chunks": 361}
+    with pytest.raises(ParameterError) as err:
+        flow.reset(planar, ControllerConfig().slave_controller(planar), 0.002)
+    assert err.value.parameter == "self_motion_chunks"
+    assert str(err.value) == "self-motion chunks must be an integer in [0, 360], got 361"
+    with pytest.raises(ScenarioError) as e:
+        resolve({"controller": {**GF, "gradient_flow": {"self_motion_chunks": 2.5}}})
+    assert str(e.value) == ("controller.gradient_flow.self_motion_chunks: expected an "
+                            "integer, got 2.5")

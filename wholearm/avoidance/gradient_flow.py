@@ -290,6 +290,8 @@ class GradientFlow(Avoidance):
                                                  drive_lead=float(o["drive_lead_s"]),
                                                  chunks=int(o["self_motion_chunks"])))
             except ParameterError as exc:
+                if exc.parameter == "chunks":
+                    raise ParameterError(str(exc), parameter="self_motion_chunks") from None
                 raise ParameterError(f"{exc}; set self_motion = 0 for this robot",
                                      parameter="self_motion") from None
         self.drive = None  # the self-motion term whose velocity the damping tracks
