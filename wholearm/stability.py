@@ -185,7 +185,10 @@ class LoopMap:
 
     It uses the simulation's robot, controller and avoidance method (whose state it
     overwrites: build it after the run) and a plant with its own Pinocchio data. The
-    exogenous inputs come from a :class:`~wholearm.sim.StepSnapshot`.
+    exogenous inputs come from a :class:`~wholearm.sim.StepSnapshot`. The gradient flow's
+    self-motion scan is taken whole in the map (``GradientFlow.scan_whole``): its decision,
+    made at the first evaluation, is held fixed, as a scan in parts would otherwise move on
+    at each evaluation of the same period.
 
     Args:
         sim: the simulation whose loop is mapped.
@@ -203,6 +206,11 @@ class LoopMap:
         self.controller = sim.controller.slave
         self.avoidance = sim.avoidance
         sim.controller.reset()
+        # Every evaluation of the map is the same period: the self-motion scan, which may be
+        # spread over periods, is taken whole, its decision held after the first evaluation.
+        scan_whole = getattr(self.avoidance, "scan_whole", None)
+        if scan_whole is not None:
+            scan_whole()
         self.plant = Plant(sim.robot, sim.plant.substeps)
         self.dt = sim.dt
         self.radii = sim.controller.radii

@@ -324,6 +324,16 @@ class GradientFlow(Avoidance):
             _fast.null_space_damping(np.eye(robot.n), np.eye(robot.m, robot.n), self.nsd,
                                      1e-6, np.zeros((robot.n, robot.n)))
 
+    def scan_whole(self) -> None:
+        """From now on take each self-motion scan whole, its decision at once
+        (``self_motion_chunks = 0``), dropping a scan under way: for a one-period map
+        (:class:`wholearm.stability.LoopMap`), whose repeated evaluations of one period must
+        all see the same decision rather than advance a scan in parts."""
+        for term in self.extra:
+            if isinstance(term, SelfMotionTerm):
+                term.chunks = 0
+                term.job = None
+
     def command(self, u) -> np.ndarray:
         """The flow's current tau_o, plus the null-space damping ``-b M N v`` if set."""
         if self.nsd <= 0.0:
