@@ -440,7 +440,8 @@ class SelfMotionTerm(Term):
 
     def __init__(self, robot: Robot, weight: float, period: float = 0.1, d0: float = 0.3,
                  q_limit=None, mode: str = "scan", planner: dict | None = None,
-                 drive_speed: float = 1.5, drive_lead: float = 0.5):
+                 drive_speed: float = 1.5, drive_lead: float = 0.5,
+                 foresight_s: float = 0.0, foresight_slack: float = 0.02):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -461,7 +462,8 @@ class SelfMotionTerm(Term):
                 and drive_lead > 0):
             raise ParameterError("self-motion drive_speed and drive_lead must be positive")
         self.drive_speed, self.drive_lead = float(drive_speed), float(drive_lead)
-        self.scanner = SelfMotionScan(arm, q_limit=q_limit)
+        self.scanner = SelfMotionScan(arm, q_limit=q_limit, foresight_s=foresight_s,
+                                      foresight_slack=foresight_slack)
         self.planner = (SelfMotionPlanner(arm, q_limit=q_limit, **(planner or {}))
                         if mode == "plan" else None)
         self.plan = None  # the last PlanResult
@@ -485,7 +487,11 @@ class SelfMotionTerm(Term):
         if self.planner is not None:
             self._follow_plan(ctx)
             return
-        r = self.scanner.scan(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii)
+        if self.scanner.foresight_s > 0 and ctx.estimate is not None:
+            pos, vel = ctx.estimate
+            r = self.scanner.scan(ctx.kin.q, ctx.x_ref, pos, ctx.radii, vel)
+        else:
+            r = self.scanner.scan(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii)
         n = self._null(ctx.kin.J)
         align = float(np.sign(n @ r.tangent))  # the scan's +1 direction against n(q)
         direction, self.dist = r.choose(int(self.sign * align), self.scanner.margin)

@@ -84,11 +84,16 @@ class SelfMotionScan:
         rad_to_m: weight of a joint margin [m/rad] in the score.
         per_rad: what a posture further along the curve must gain per radian of joint
             travel [m/rad]: the nearer of two good postures is chosen.
+        foresight_s: [s] how far ahead :meth:`scan` also scores postures against the
+            obstacles predicted at constant velocity (0: the present only).
+        foresight_slack: [m/s] a prediction tau ahead counts with this times tau added.
+        foresight_samples: predicted instants in (0, foresight_s].
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 360, q_limit=None, floor: float = 0.02,
                  cap: float = 0.12, margin: float = 0.01, rad_to_m: float = 0.25,
-                 per_rad: float = 0.005):
+                 per_rad: float = 0.005, foresight_s: float = 0.0,
+                 foresight_slack: float = 0.02, foresight_samples: int = 4):
         if int(samples) < 8:
             raise ParameterError(f"scan samples must be at least 8, got {samples!r}")
         for name, val in (("floor", floor), ("cap", cap), ("rad_to_m", rad_to_m)):
@@ -102,6 +107,15 @@ class SelfMotionScan:
             raise ParameterError(f"scan per_rad must be non-negative, got {per_rad!r}")
         self.floor, self.cap, self.margin, self.rad_to_m = floor, cap, margin, rad_to_m
         self.per_rad = per_rad
+        if not (math.isfinite(foresight_s) and foresight_s >= 0 and math.isfinite(
+                foresight_slack) and foresight_slack >= 0):
+            raise ParameterError("scan foresight_s and foresight_slack must be non-negative, "
+                                 f"got {foresight_s!r}, {foresight_slack!r}")
+        if int(foresight_samples) < 1:
+            raise ParameterError(f"scan foresight_samples must be at least 1, got "
+                                 f"{foresight_samples!r}")
+        self.foresight_s, self.foresight_slack = float(foresight_s), float(foresight_slack)
+        self.foresight_samples = int(foresight_samples)
 
     def scores(self, x_ref: np.ndarray, obstacles: np.ndarray, radii: np.ndarray):
         """Postures ``(2, P, 3)``, reached ``(2, P)`` and scores ``(2, P)`` [m] at x_ref."""
@@ -149,11 +163,38 @@ class SelfMotionScan:
         back = np.nonzero((out[2:, 0] == out[0, 0]) & (out[2:, 1] == out[0, 1]))[0]
         return out[: back[0] + 3] if len(back) else out
 
+    def foresight_scores(self, Q: np.ndarray, V: np.ndarray, centers: np.ndarray,
+                         velocities: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Scores ``(..., P)`` [m] that also look ahead: the smaller of the present score
+        V and, at each of the :attr:`foresight_samples` instants tau in (0, foresight_s],
+        the clearance from the obstacles predicted at constant velocity
+        (``centers + tau velocities``) plus ``foresight_slack * tau`` (a prediction
+        further ahead is trusted less), capped like V."""
+        out = V.copy()
+        for tau in self.foresight_s * np.arange(1, self.foresight_samples + 1) \
+                / self.foresight_samples:
+            pred = centers + tau * velocities
+            c = self.arm.clearance(Q, pred, radii).min(axis=(-1, -2))
+            np.minimum(out, c + self.foresight_slack * tau, out=out)
+        return np.minimum(out, self.cap)
+
     def scan(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
-             radii: np.ndarray) -> ScanResult:
-        """Where along the self-motion of x_ref lies the best posture reachable from q?"""
+             radii: np.ndarray, velocities: np.ndarray | None = None) -> ScanResult:
+        """Where along the self-motion of x_ref lies the best posture reachable from q?
+
+        With ``velocities`` ``(K, 3)`` [m/s] and ``foresight_s > 0`` the postures are
+        ranked by :meth:`foresight_scores` (``obstacles`` then being the estimate's
+        present positions); the path there is still held to the present clearances."""
         Q, reached, V = self.scores(x_ref, obstacles, radii)
-        now = float(self._score(np.asarray(q, float)[None], obstacles, radii)[0])
+        q = np.asarray(q, float)
+        now = float(self._score(q[None], obstacles, radii)[0])
+        G = V
+        now_goal = now
+        if velocities is not None and self.foresight_s > 0 and len(radii):
+            vel = np.asarray(velocities, float)
+            G = self.foresight_scores(Q, V, obstacles, vel, radii)
+            now_goal = float(self.foresight_scores(q[None], np.array([now]), obstacles, vel,
+                                                   radii)[0])
         dq = Q - np.asarray(q, float)
         dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))
         dist = np.where(reached, np.abs(dq).max(axis=-1), np.inf)
@@ -161,18 +202,18 @@ class SelfMotionScan:
         t = Q[b0, (i0 + 1) % self.P] - Q[b0, i0]
         t -= (2 * math.pi) * np.rint(t / (2 * math.pi))
         tangent = t / max(float(np.linalg.norm(t)), 1e-12)
-        if not np.isfinite(dist[b0, i0]) or now >= self.cap:
-            return ScanResult(0, 0.0, now, now, tangent)
+        if not np.isfinite(dist[b0, i0]) or now_goal >= self.cap:
+            return ScanResult(0, 0.0, now_goal, now_goal, tangent)
         floor = min(now, self.floor)
-        best = (0, 0.0, now)
+        best = (0, 0.0, now_goal)
         options = []
         for sign in (1, -1):
             nodes = self._walk(int(b0), int(i0), sign, reached)
             if not len(nodes):
                 continue
             bb, ii = nodes.T
-            v = V[bb, ii]
-            ok = np.minimum.accumulate(v) >= floor  # the path so far keeps the floor
+            v = G[bb, ii]
+            ok = np.minimum.accumulate(V[bb, ii]) >= floor  # the path so far keeps the floor
             if not ok[0]:
                 continue
             steps = np.diff(Q[np.r_[b0, bb], np.r_[i0, ii]], axis=0)
@@ -184,7 +225,7 @@ class SelfMotionScan:
             u = v[k] - self.per_rad * d
             if u > best[2] - self.per_rad * best[1] + (0.0 if best[0] else self.margin):
                 best = (sign, d, float(v[k]))
-        return ScanResult(best[0], best[1], best[2], now, tangent, tuple(options))
+        return ScanResult(best[0], best[1], best[2], now_goal, tangent, tuple(options))
 
 
 # -- search over time layers (shared with the feasibility oracle) --------------------------

@@ -130,6 +130,13 @@ class GradientFlowOptions(Options):
                                          when=("self_motion_mode", "plan"))
     plan_spread: float = option_key(0.5, "[-] the planned obstacle may be this much slower "
                                     "than estimated", when=("self_motion_mode", "plan"))
+    scan_foresight_s: float = option_key(0.0, "[s] the scan also ranks postures against the "
+                                         "obstacles predicted this far ahead (Kalman "
+                                         "estimate; 0: the present only)",
+                                         when=("self_motion_mode", "scan"))
+    scan_foresight_slack: float = option_key(0.02, "[m/s] a prediction tau ahead counts with "
+                                             "this times tau added to its clearance",
+                                             when=("scan_foresight_s", ">0"))
     self_motion_drive: str = choice_key(
         ("flow", "damping"), "flow", "the flow's pull moves the arm along the self-motion, or "
         "the null-space damping tracks a velocity toward the chosen posture")
@@ -233,7 +240,10 @@ class GradientFlow(Avoidance):
                                                  float(o["self_motion_period"]), q_limit=lim,
                                                  mode=o["self_motion_mode"], planner=planner,
                                                  drive_speed=float(o["drive_speed"]),
-                                                 drive_lead=float(o["drive_lead_s"])))
+                                                 drive_lead=float(o["drive_lead_s"]),
+                                                 foresight_s=float(o["scan_foresight_s"]),
+                                                 foresight_slack=float(
+                                                     o["scan_foresight_slack"])))
             except ParameterError as exc:
                 raise ParameterError(f"{exc}; set self_motion = 0 for this robot",
                                      parameter="self_motion") from None
@@ -245,7 +255,8 @@ class GradientFlow(Avoidance):
             self.drive = self.extra[-1]
         self.kalman = o["obstacles"] == "kalman"
         # the planner predicts with the estimator's velocities, whatever the objective sees
-        self.estimate = self.kalman or (o["self_motion"] > 0 and o["self_motion_mode"] == "plan")
+        self.estimate = self.kalman or (o["self_motion"] > 0 and (
+            o["self_motion_mode"] == "plan" or o["scan_foresight_s"] > 0))
         self._estimate: tuple[np.ndarray, np.ndarray] | None = None
         self.lookahead = float(o["lookahead_s"])
         self.estimator: ObstacleEstimator | None = None
