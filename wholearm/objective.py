@@ -465,7 +465,8 @@ class SelfMotionTerm(Term):
 
     def __init__(self, robot: Robot, weight: float, period: float = 0.1, d0: float = 0.3,
                  q_limit=None, mode: str = "scan", planner: dict | None = None,
-                 drive_speed: float = 1.5, drive_lead: float = 0.5, chunks: int = 0):
+                 drive_speed: float = 1.5, drive_lead: float = 0.5, chunks: int = 0,
+                 foresight_s: float = 0.0, foresight_slack: float = 0.02):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -486,7 +487,8 @@ class SelfMotionTerm(Term):
                 and drive_lead > 0):
             raise ParameterError("self-motion drive_speed and drive_lead must be positive")
         self.drive_speed, self.drive_lead = float(drive_speed), float(drive_lead)
-        self.scanner = SelfMotionScan(arm, q_limit=q_limit)
+        self.scanner = SelfMotionScan(arm, q_limit=q_limit, foresight_s=foresight_s,
+                                      foresight_slack=foresight_slack)
         if isinstance(chunks, bool) or not isinstance(chunks, int) \
                 or not 0 <= chunks <= self.scanner.P:
             raise ParameterError(f"self-motion chunks must be an integer in [0, "
@@ -520,12 +522,15 @@ class SelfMotionTerm(Term):
             if self.planner is not None:
                 self._follow_plan(ctx)
                 return
+            obstacles, vel = ctx.obstacles, None
+            if self.scanner.foresight_s > 0 and ctx.estimate is not None:
+                obstacles, vel = ctx.estimate  # the estimate now, and its velocities
             if self.chunks == 0:
-                r = self.scanner.scan(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii)
+                r = self.scanner.scan(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii, vel)
                 self._decide(r, ctx.kin.q, self._null(ctx.kin.J))
                 return
-            self.job = self.scanner.start(ctx.kin.q, ctx.x_ref, ctx.obstacles, ctx.radii,
-                                          self.chunks)
+            self.job = self.scanner.start(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii,
+                                          self.chunks, vel)
             self._job_null = self._null(ctx.kin.J)
         if self.job is not None and self.job.step():
             assert self.job.result is not None

@@ -68,7 +68,7 @@ GRADIENT = {
 RECOMMENDED = {
     **GRADIENT, "flow": "levenberg-marquardt", "gamma": 40.0, "tau_o_leak": 0.0,
     "null_space_damping": 20.0, "relative_leak": 0.5, "lm_mu": 0.05, "lm_step_max": 0.3,
-    "self_motion": 0.5, "self_motion_drive": "damping",
+    "self_motion": 0.5, "self_motion_drive": "damping", "scan_foresight_s": 1.0,
 }
 
 PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED}
@@ -140,6 +140,14 @@ class GradientFlowOptions(Options):
                                          when=("self_motion_mode", "plan"))
     plan_spread: float = option_key(0.5, "[-] the planned obstacle may be this much slower "
                                     "than estimated", when=("self_motion_mode", "plan"))
+    scan_foresight_s: float = option_key(0.0, "[s] the scan also ranks postures against the "
+                                         "obstacles predicted this far ahead (Kalman "
+                                         "estimate; 0: the present only; with the "
+                                         "scan, not the plan)",
+                                         when=("self_motion", ">0"))
+    scan_foresight_slack: float = option_key(0.02, "[m/s] a prediction tau ahead counts with "
+                                             "this times tau added to its clearance",
+                                             when=("scan_foresight_s", ">0"))
     self_motion_drive: str = choice_key(
         ("flow", "damping"), "flow", "the flow's pull moves the arm along the self-motion, or "
         "the null-space damping tracks a velocity toward the chosen posture")
@@ -288,7 +296,10 @@ class GradientFlow(Avoidance):
                                                  mode=o["self_motion_mode"], planner=planner,
                                                  drive_speed=float(o["drive_speed"]),
                                                  drive_lead=float(o["drive_lead_s"]),
-                                                 chunks=int(o["self_motion_chunks"])))
+                                                 chunks=int(o["self_motion_chunks"]),
+                                                 foresight_s=float(o["scan_foresight_s"]),
+                                                 foresight_slack=float(
+                                                     o["scan_foresight_slack"])))
             except ParameterError as exc:
                 if exc.parameter == "chunks":
                     raise ParameterError(str(exc), parameter="self_motion_chunks") from None
@@ -302,7 +313,8 @@ class GradientFlow(Avoidance):
             self.drive = self.extra[-1]
         self.kalman = o["obstacles"] == "kalman"
         # the planner predicts with the estimator's velocities, whatever the objective sees
-        self.estimate = self.kalman or (o["self_motion"] > 0 and o["self_motion_mode"] == "plan")
+        self.estimate = self.kalman or (o["self_motion"] > 0 and (
+            o["self_motion_mode"] == "plan" or o["scan_foresight_s"] > 0))
         self._estimate: tuple[np.ndarray, np.ndarray] | None = None
         self.lookahead = float(o["lookahead_s"])
         self.estimator: ObstacleEstimator | None = None
