@@ -115,3 +115,24 @@ def test_the_term_decides_2_chunks_plus_3_steps_after_the_start(planar):
             k += 1
     assert spread.scans == at_once.scans >= len(states) - 1
     assert decided > 2
+
+
+@pytest.mark.parametrize("chunks", [1, 8])
+def test_a_foreseeing_scan_in_parts_is_the_whole_scan_exactly(planar, chunks):
+    """With foresight (obstacle velocities given) each slice adds a step for its predicted
+    scores, and the result is still the whole scan's, bit for bit."""
+    sc = SelfMotionScan(PlanarArm.from_robot(planar), q_limit=2.618, foresight_s=1.0)
+    rng = np.random.default_rng(11)
+    differs = 0
+    for q, x, o, r in near_states(planar, 40, seed=20 + chunks):
+        vel = np.c_[rng.normal(0.0, 0.1, (len(r), 2)), np.zeros(len(r))]
+        whole = sc.scan(q, x, o, r, vel)
+        job = sc.start(q, x, o, r, chunks, vel)
+        steps = 1
+        while not job.step():
+            steps += 1
+        assert same(job.result, whole)
+        assert job.parts == 3 * chunks + DECISION_PARTS
+        assert steps in (job.parts - 2, job.parts)
+        differs += not same(whole, sc.scan(q, x, o, r))
+    assert differs > 5  # the velocities change the answer in these states

@@ -85,11 +85,16 @@ class SelfMotionScan:
         rad_to_m: weight of a joint margin [m/rad] in the score.
         per_rad: what a posture further along the curve must gain per radian of joint
             travel [m/rad]: the nearer of two good postures is chosen.
+        foresight_s: [s] how far ahead :meth:`scan` also scores postures against the
+            obstacles predicted at constant velocity (0: the present only).
+        foresight_slack: [m/s] a prediction tau ahead counts with this times tau added.
+        foresight_samples: predicted instants in (0, foresight_s].
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 360, q_limit=None, floor: float = 0.02,
                  cap: float = 0.12, margin: float = 0.01, rad_to_m: float = 0.25,
-                 per_rad: float = 0.005):
+                 per_rad: float = 0.005, foresight_s: float = 0.0,
+                 foresight_slack: float = 0.02, foresight_samples: int = 4):
         if int(samples) < 8:
             raise ParameterError(f"scan samples must be at least 8, got {samples!r}")
         for name, val in (("floor", floor), ("cap", cap), ("rad_to_m", rad_to_m)):
@@ -103,6 +108,15 @@ class SelfMotionScan:
             raise ParameterError(f"scan per_rad must be non-negative, got {per_rad!r}")
         self.floor, self.cap, self.margin, self.rad_to_m = floor, cap, margin, rad_to_m
         self.per_rad = per_rad
+        if not (math.isfinite(foresight_s) and foresight_s >= 0 and math.isfinite(
+                foresight_slack) and foresight_slack >= 0):
+            raise ParameterError("scan foresight_s and foresight_slack must be non-negative, "
+                                 f"got {foresight_s!r}, {foresight_slack!r}")
+        if int(foresight_samples) < 1:
+            raise ParameterError(f"scan foresight_samples must be at least 1, got "
+                                 f"{foresight_samples!r}")
+        self.foresight_s, self.foresight_slack = float(foresight_s), float(foresight_slack)
+        self.foresight_samples = int(foresight_samples)
 
     def scores(self, x_ref: np.ndarray, obstacles: np.ndarray, radii: np.ndarray):
         """Postures ``(2, P, 3)``, reached ``(2, P)`` and scores ``(2, P)`` [m] at x_ref."""
@@ -159,24 +173,58 @@ class SelfMotionScan:
         back = np.nonzero((out[2:, 0] == out[0, 0]) & (out[2:, 1] == out[0, 1]))[0]
         return out[: back[0] + 3] if len(back) else out
 
+    def foresees(self, velocities: np.ndarray | None, radii: np.ndarray) -> bool:
+        """Whether a scan with these obstacle velocities looks ahead."""
+        return velocities is not None and self.foresight_s > 0 and len(radii) > 0
+
+    def foresight_scores(self, Q: np.ndarray, V: np.ndarray, centers: np.ndarray,
+                         velocities: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Scores ``(..., P)`` [m] that also look ahead: the smaller of the present score
+        V and, at each of the ``foresight_samples`` instants tau in (0, foresight_s], the
+        clearance from the obstacles predicted at constant velocity
+        (``centers + tau velocities``) plus ``foresight_slack * tau`` (a prediction
+        further ahead is trusted less), capped like V. One clearance call for every
+        instant: the predictions are stacked as further obstacles."""
+        taus = self.foresight_s * np.arange(1, self.foresight_samples + 1) \
+            / self.foresight_samples
+        K = len(radii)
+        pred = (np.asarray(centers, float)[None] + taus[:, None, None]
+                * np.asarray(velocities, float)[None]).reshape(-1, 3)  # (T K, 3)
+        c = self.arm.clearance(Q, pred, np.tile(radii, len(taus))).min(axis=-1)  # (..., T K)
+        c += np.repeat(self.foresight_slack * taus, K)
+        return np.minimum(np.minimum(V, c.min(axis=-1)), self.cap)
+
     def scan(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
-             radii: np.ndarray) -> ScanResult:
-        """Where along the self-motion of x_ref lies the best posture reachable from q?"""
+             radii: np.ndarray, velocities: np.ndarray | None = None) -> ScanResult:
+        """Where along the self-motion of x_ref lies the best posture reachable from q?
+
+        With ``velocities`` ``(K, 3)`` [m/s] and ``foresight_s > 0`` the postures are
+        ranked by :meth:`foresight_scores` (``obstacles`` then being the estimate's
+        present positions); the path there is still held to the present clearances."""
         Q, reached, V = self.scores(x_ref, obstacles, radii)
-        return _finish(self._decide(Q, reached, V, q, obstacles, radii))
+        G = (self.foresight_scores(Q, V, obstacles, velocities, radii)
+             if self.foresees(velocities, radii) else V)
+        return _finish(self._decide(Q, reached, V, G, q, obstacles, radii, velocities))
 
     def start(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
-              radii: np.ndarray, chunks: int) -> ScanJob:
+              radii: np.ndarray, chunks: int, velocities: np.ndarray | None = None) -> ScanJob:
         """:meth:`scan` of these inputs (copied), to be done in parts (:class:`ScanJob`):
         the grid's scores in ``chunks`` slices of phi, then the decision in
         :data:`DECISION_PARTS` parts. The result is :meth:`scan`'s, exactly."""
-        return ScanJob(self, q, x_ref, obstacles, radii, chunks)
+        return ScanJob(self, q, x_ref, obstacles, radii, chunks, velocities)
 
-    def _decide(self, Q: np.ndarray, reached: np.ndarray, V: np.ndarray, q: np.ndarray,
-                obstacles: np.ndarray, radii: np.ndarray) -> Generator[None, None, ScanResult]:
-        """The walk and the choice of :meth:`scan` on the scored grid, yielding between
-        its :data:`DECISION_PARTS` parts."""
-        now = float(self._score(np.asarray(q, float)[None], obstacles, radii)[0])
+    def _decide(self, Q: np.ndarray, reached: np.ndarray, V: np.ndarray, G: np.ndarray,
+                q: np.ndarray, obstacles: np.ndarray, radii: np.ndarray,
+                velocities: np.ndarray | None) -> Generator[None, None, ScanResult]:
+        """The walk and the choice of :meth:`scan` on the scored grid (V: the present
+        scores, which the path must keep; G: the scores that rank the postures), yielding
+        between its :data:`DECISION_PARTS` parts."""
+        q = np.asarray(q, float)
+        now = float(self._score(q[None], obstacles, radii)[0])
+        now_goal = now
+        if self.foresees(velocities, radii):
+            now_goal = float(self.foresight_scores(q[None], np.array([now]), obstacles,
+                                                   velocities, radii)[0])
         yield
         dq = Q - np.asarray(q, float)
         dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))
@@ -185,10 +233,10 @@ class SelfMotionScan:
         t = Q[b0, (i0 + 1) % self.P] - Q[b0, i0]
         t -= (2 * math.pi) * np.rint(t / (2 * math.pi))
         tangent = t / max(float(np.linalg.norm(t)), 1e-12)
-        if not np.isfinite(dist[b0, i0]) or now >= self.cap:
-            return ScanResult(0, 0.0, now, now, tangent)
+        if not np.isfinite(dist[b0, i0]) or now_goal >= self.cap:
+            return ScanResult(0, 0.0, now_goal, now_goal, tangent)
         floor = min(now, self.floor)
-        best = (0, 0.0, now)
+        best = (0, 0.0, now_goal)
         options = []
         for sign in (1, -1):
             yield
@@ -196,8 +244,8 @@ class SelfMotionScan:
             if not len(nodes):
                 continue
             bb, ii = nodes.T
-            v = V[bb, ii]
-            ok = np.minimum.accumulate(v) >= floor  # the path so far keeps the floor
+            v = G[bb, ii]
+            ok = np.minimum.accumulate(V[bb, ii]) >= floor  # the path so far keeps the floor
             if not ok[0]:
                 continue
             steps = np.diff(Q[np.r_[b0, bb], np.r_[i0, ii]], axis=0)
@@ -209,7 +257,7 @@ class SelfMotionScan:
             u = v[k] - self.per_rad * d
             if u > best[2] - self.per_rad * best[1] + (0.0 if best[0] else self.margin):
                 best = (sign, d, float(v[k]))
-        return ScanResult(best[0], best[1], best[2], now, tangent, tuple(options))
+        return ScanResult(best[0], best[1], best[2], now_goal, tangent, tuple(options))
 
 
 #: The parts of a scan's decision after its scores: the current posture's score, the
@@ -233,7 +281,8 @@ class ScanJob:
     self-motion postures of one slice of the phi grid, or their scores (``chunks`` slices,
     each elementwise the same computation as the whole grid's), then the decision of
     :meth:`SelfMotionScan.scan` in :data:`DECISION_PARTS` parts. After :attr:`parts`
-    ``= 2 chunks + DECISION_PARTS`` steps (two fewer when the arm is clear and the walk is
+    ``= 2 chunks + DECISION_PARTS`` steps (``3 chunks + ...`` with foresight: each slice's
+    predicted scores are a step of their own) (two fewer when the arm is clear and the walk is
     not needed) :attr:`result` is what :meth:`SelfMotionScan.scan` returns for the same
     inputs, bit for bit (``tests/test_self_motion_scan.py``).
 
@@ -244,7 +293,8 @@ class ScanJob:
     """
 
     def __init__(self, scanner: SelfMotionScan, q: np.ndarray, x_ref: np.ndarray,
-                 obstacles: np.ndarray, radii: np.ndarray, chunks: int):
+                 obstacles: np.ndarray, radii: np.ndarray, chunks: int,
+                 velocities: np.ndarray | None = None):
         P = scanner.P
         if not 1 <= int(chunks) <= P:
             raise ParameterError(f"scan chunks must lie in [1, {P}], got {chunks!r}",
@@ -254,8 +304,11 @@ class ScanJob:
         self.x_ref = np.array(x_ref, float)
         self.obstacles = np.array(obstacles, float)
         self.radii = np.array(radii, float)
+        self.velocities = (np.array(velocities, float)
+                           if scanner.foresees(velocities, self.radii) else None)
         self.bounds = np.linspace(0, P, int(chunks) + 1).round().astype(int)
-        self.parts = 2 * int(chunks) + DECISION_PARTS
+        # each slice: postures, scores, and with foresight the predicted scores
+        self.parts = (2 if self.velocities is None else 3) * int(chunks) + DECISION_PARTS
         self.result: ScanResult | None = None
         self._parts = self._run()
 
@@ -287,13 +340,20 @@ class ScanJob:
         Q = np.empty((2, P, 3))
         reached = np.empty((2, P), bool)
         V = np.empty((2, P))
+        vel = self.velocities
+        G = V if vel is None else np.empty((2, P))
         for a, b in zip(self.bounds[:-1], self.bounds[1:], strict=True):
             q, r = sc.arm.self_motion(x, sc.phi[a:b])
             Q[:, a:b], reached[:, a:b] = q[0], r[0]
             yield
             V[:, a:b] = sc._score(q[0], self.obstacles, self.radii)
             yield
-        return (yield from sc._decide(Q, reached, V, self.q, self.obstacles, self.radii))
+            if vel is not None:
+                G[:, a:b] = sc.foresight_scores(q[0], V[:, a:b], self.obstacles, vel,
+                                                self.radii)
+                yield
+        return (yield from sc._decide(Q, reached, V, G, self.q, self.obstacles, self.radii,
+                                      vel))
 
 
 # -- search over time layers (shared with the feasibility oracle) --------------------------
