@@ -20,5 +20,6 @@ def choices() -> list[str]:
 
 from . import gradient_flow  # noqa: E402,F401  (registers "gradient-flow")
 from . import potential_field  # noqa: E402,F401  (registers "potential-field")
+from . import null_space  # noqa: E402,F401  (registers "null-space")
 
 __all__ = ["Avoidance", "NoAvoidance", "REGISTRY", "register", "choices"]
