@@ -21,5 +21,6 @@ def choices() -> list[str]:
 from . import gradient_flow  # noqa: E402,F401  (registers "gradient-flow")
 from . import potential_field  # noqa: E402,F401  (registers "potential-field")
 from . import null_space  # noqa: E402,F401  (registers "null-space")
+from . import cbf_qp  # noqa: E402,F401  (registers "cbf-qp")
 
 __all__ = ["Avoidance", "NoAvoidance", "REGISTRY", "register", "choices"]
