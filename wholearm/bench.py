@@ -143,6 +143,30 @@ def step_percentiles(calls: int = 100_000, duration: float = 60.0) -> dict[str, 
     return res
 
 
+def cbf_qp_timing(raw: dict[str, Any], q: np.ndarray, v: np.ndarray, q_int: np.ndarray,
+                  x_ref: np.ndarray, xd_ref: np.ndarray, obs: np.ndarray, radii: np.ndarray,
+                  reps: int) -> dict[str, tuple[Callable[[], object], int]]:
+    """The ``cbf-qp`` filter's whole controller step at the benchmark's state, to be timed
+    in the same blocks as the gradient flow's (``cbf_qp_step_us``): kinematics, the PID's
+    nominal torque, the distance query, the barriers, the QP and (5). Empty without the
+    ``qp`` extra."""
+    try:
+        import qpsolvers  # noqa: F401
+    except ImportError:
+        return {}
+    ctl_raw = {k: v for k, v in raw["controller"].items() if k != "gradient_flow"}
+    sim = build(resolve({**raw, "controller": {**ctl_raw, "avoidance": "cbf-qp"}}))
+    robot, slave, filt = sim.robot, sim.controller.slave, sim.avoidance
+
+    def step() -> None:
+        kin = robot.kinematics(q, v)
+        u = ControlInput(10.0, kin, x_ref, xd_ref, q_int, obs, radii)
+        slave.compute(u, filt.command(u))
+
+    step()
+    return {"cbf_qp_step_us": (step, reps)}
+
+
 def run_bench(quick: bool = False) -> dict[str, float | bool]:
     """Measure and return the figures (see the README for each key)."""
     reps = 200 if quick else 2000
@@ -283,6 +307,7 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
         fns["avoidance_controller_step_numpy_us"] = (numpy_path(full_step), reps)
         fns["jacobians_analytic_numpy_us"] = (
             numpy_path(lambda: loop.jacobians_at(xi, to, x_ref, xd_ref)), reps)
+    fns.update(cbf_qp_timing(raw, q, v, q_int, x_ref, xd_ref, obs, radii, reps))
     res.update(_side_by_side_us(fns))
     av.tau_o = tau_o0.copy()
     res["fast_kernels"] = backend == "numba"

@@ -133,6 +133,7 @@ class CbfQp(Avoidance):
         self.limit = o["tau_max"] * controller.limit
         self.tau_o = np.zeros(robot.n)
         self._zero = np.zeros(robot.n)
+        self._joint_rows = np.vstack([-np.eye(robot.n), np.eye(robot.n)])  # upper, lower
         self._last_obs: np.ndarray | None = None
         self._last_obs_t = -math.inf
         self._v_obs: np.ndarray | None = None
@@ -160,45 +161,51 @@ class CbfQp(Avoidance):
         return self._v_obs
 
     def barriers(self, u: ControlInput) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The active barriers: psi ``(p,)``, psi' ``(p,)`` and d(psi'')/dq'' ``(p, n)``."""
-        o, n = self.options, self.n
+        """The active barriers: psi ``(p,)``, psi' ``(p,)`` and d(psi'')/dq'' ``(p, n)``.
+
+        The link-obstacle pairs closer than ``influence`` first, then each joint's upper and
+        lower limit.
+        """
+        o = self.options
         q, v = u.kin.q, u.kin.v
-        psi, dpsi, rows = [], [], []
-        if len(u.radii):
-            r = self.distance.query(u.obstacles, u.radii)
-            v_obs = self.obstacle_velocity(u)
-            near = np.argwhere(r.clearance < o["influence"])
-            for k, link in near:
-                g = r.gradient[k, link]
-                psi.append(r.clearance[k, link] - o["margin"])
-                dpsi.append(g @ v + r.normal[k, link] @ v_obs[k])
-                rows.append(g)
         qmax = o["q_star"] - o["joint_margin"]
-        for j in range(n):
-            e = np.zeros(n)
-            e[j] = 1.0
-            psi += [qmax - q[j], q[j] + qmax]
-            dpsi += [-v[j], v[j]]
-            rows += [-e, e]
-        return np.asarray(psi), np.asarray(dpsi), np.asarray(rows).reshape(-1, n)
+        psi_j = np.concatenate([qmax - q, q + qmax])
+        dpsi_j = np.concatenate([-v, v])
+        if not len(u.radii):
+            return psi_j, dpsi_j, self._joint_rows
+        r = self.distance.query(u.obstacles, u.radii)
+        near = r.clearance < o["influence"]
+        g = r.gradient[near]  # (p, n)
+        k = np.nonzero(near)[0]
+        v_obs = self.obstacle_velocity(u)
+        dpsi_o = g @ v + np.einsum("pa,pa->p", r.normal[near], v_obs[k])
+        return (np.concatenate([r.clearance[near] - o["margin"], psi_j]),
+                np.concatenate([dpsi_o, dpsi_j]), np.vstack([g, self._joint_rows]))
 
     # -- the filter ------------------------------------------------------------------------
     def problem(self, u: ControlInput, tau_nom: np.ndarray) -> dict[str, np.ndarray]:
         """The QP of (CBF) at this instant, as ``solve_qp`` takes it (x = [tau, s])."""
         o, n = self.options, self.n
         q, v = u.kin.q, u.kin.v
-        M = pin.crba(self.robot.model, self.data, q)
-        M = np.triu(M) + np.triu(M, 1).T
+        M = np.triu(pin.crba(self.robot.model, self.data, q))  # upper triangle filled
+        M += np.triu(M, 1).T
         h = pin.nonLinearEffects(self.robot.model, self.data, q, v) + self.friction * v
         psi, dpsi, R = self.barriers(u)
         p = len(psi)
         A = np.linalg.solve(M, R.T).T  # R M^-1 (M symmetric)
-        b = A @ h - (o["a1"] + o["a2"]) * dpsi - o["a1"] * o["a2"] * psi
-        P = np.diag(np.r_[np.ones(n), np.full(p, o["slack_weight"])])
-        qv = np.r_[-tau_nom, np.zeros(p)]
-        G = -np.hstack([A, np.eye(p)])  # A tau + s >= b
-        return {"P": P, "q": qv, "G": G, "h": -b, "lb": np.r_[-self.limit, np.zeros(p)],
-                "ub": np.r_[self.limit, np.full(p, np.inf)], "M": M, "A": A, "b": b}
+        b = A @ h - (o["a1"] + o["a2"]) * dpsi - (o["a1"] * o["a2"]) * psi
+        P = np.eye(n + p)
+        P[n:, n:] *= o["slack_weight"]
+        qv = np.zeros(n + p)
+        qv[:n] = -tau_nom
+        G = np.empty((p, n + p))
+        G[:, :n] = -A
+        G[:, n:] = -np.eye(p)  # A tau + s >= b
+        lb = np.zeros(n + p)
+        lb[:n] = -self.limit
+        ub = np.full(n + p, np.inf)
+        ub[:n] = self.limit
+        return {"P": P, "q": qv, "G": G, "h": -b, "lb": lb, "ub": ub, "M": M, "A": A, "b": b}
 
     def braking(self, u: ControlInput, M: np.ndarray) -> np.ndarray:
         """The fallback torque: gravity held, the joints braked at ``brake`` [1/s]."""
