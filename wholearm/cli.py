@@ -190,6 +190,24 @@ def _suite_run(args) -> int:
     return 0
 
 
+def _compare(args) -> int:
+    from .suite.compare import compare, summary
+    from .suite.runner import SuiteInterrupted
+
+    try:
+        rows = compare(args.suite, args.out, args.methods, jobs=args.jobs,
+                       progress=args.progress)
+    except SuiteInterrupted as exc:
+        print(f"wholearm: {exc.message}", file=sys.stderr)
+        return 130
+    for m in dict.fromkeys(r["method"] for r in rows):
+        s = summary(rows, m)
+        print(f"{m}: {s['success']} of {s['n']} counted scenarios")
+    out = Path(args.out)
+    print(f"results in {out / 'compare.csv'} and {out / 'compare.md'}")
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """An argument parser whose usage errors are one line, ``wholearm: error: ...``."""
 
@@ -311,6 +329,18 @@ def parser() -> argparse.ArgumentParser:
                     help="run again scenarios whose run folder is already complete")
     progress_flags(sr)
     sr.set_defaults(func=_suite_run)
+
+    c = sub.add_parser("compare", help="every method on every counted scenario of a suite")
+    c.add_argument("--suite", required=True, help="a suite folder (wholearm suite generate)")
+    c.add_argument("--methods", default="none,potential-field,null-space,cbf-qp,"
+                   "gradient-flow:paper,gradient-flow:gradient,gradient-flow:recommended",
+                   help="comma-separated avoidance names; gradient-flow:PRESET for a preset")
+    c.add_argument("--jobs", type=_int_at_least(1), default=1, help="worker processes")
+    c.add_argument("--out", required=True,
+                   help="folder for compare.csv, compare.md, the figures and one run "
+                   "folder per method")
+    progress_flags(c)
+    c.set_defaults(func=_compare)
     return p
 
 

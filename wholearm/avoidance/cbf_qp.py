@@ -220,8 +220,12 @@ class CbfQp(Avoidance):
         n = self.n
         tau_nom = self.controller.compute(u, self._zero).tau_cmd
         qp = self.problem(u, tau_nom)
-        x = solve_qp(qp["P"], qp["q"], qp["G"], qp["h"], qp["lb"], qp["ub"],
-                     self.options["solver"])
+        if np.all(qp["A"] @ tau_nom >= qp["b"]) and np.all(np.abs(tau_nom) <= self.limit):
+            # tau_nom keeps every condition: it is the QP's solution, with no slack
+            x = np.concatenate([tau_nom, np.zeros(len(qp["b"]))])
+        else:
+            x = solve_qp(qp["P"], qp["q"], qp["G"], qp["h"], qp["lb"], qp["ub"],
+                         self.options["solver"])
         if x is None:
             self.fallbacks += 1
             tau = self.braking(u, qp["M"])

@@ -170,14 +170,49 @@ def _error_row(index_row: dict, method: str, ov_text: str, message: str) -> dict
     return row
 
 
-def _run_one(job) -> dict:
-    """Run one scenario, write its folder and return its row (in a worker or here)."""
+#: The file a timed run (``wholearm compare``) writes beside the run folder's others.
+STEP_TIME_FILE = "step_time.json"
+
+
+def _timed(ctl) -> list[int]:
+    """Time every ``ctl.step`` call (perf_counter_ns); returns the list that fills up."""
+    inner, times = ctl.step, []
+
+    def step(*args, **kwargs):
+        t0 = time.perf_counter_ns()
+        r = inner(*args, **kwargs)
+        times.append(time.perf_counter_ns() - t0)
+        return r
+
+    ctl.step = step
+    return times
+
+
+def step_time_stats(times_ns) -> dict:
+    """Mean and 99th percentile [us] of the controller's step times, and their count."""
+    import numpy as np
+
+    t = np.asarray(times_ns, dtype=float) / 1e3
+    if not len(t):
+        return {"step_mean_us": None, "step_p99_us": None, "steps": 0}
+    return {"step_mean_us": float(t.mean()), "step_p99_us": float(np.percentile(t, 99)),
+            "steps": int(len(t))}
+
+
+def _run_one(job, step_times: bool = False) -> dict:
+    """Run one scenario, write its folder and return its row (in a worker or here).
+
+    With ``step_times``, every ``Controller.step`` (the whole control period: the
+    previous period's ``advance`` and this one's torque) is timed, and the mean and 99th
+    percentile go to :data:`STEP_TIME_FILE` in the run folder and to the row.
+    """
     from ..io import write_run
     from ..scenario import build
 
     name, s, run_dir, index_row, method, ov_text = job
     try:
         sim = build(s)
+        times = _timed(sim.controller) if step_times else None
         res = sim.run()
     except KeyboardInterrupt:
         return {"scenario": name, "_interrupted": True}
@@ -192,6 +227,12 @@ def _run_one(job) -> dict:
         if res.error == "interrupted":
             return {"scenario": name, "_interrupted": True}
         row = row_from_run(run_dir, index_row, method, ov_text)
+        if times is not None:
+            import json
+
+            stats = step_time_stats(times)
+            (Path(run_dir) / STEP_TIME_FILE).write_text(json.dumps(stats), encoding="utf-8")
+            row.update(stats)
     if stop.hit:
         row["_stop"] = True
     return row
@@ -223,7 +264,7 @@ def _completed(run_dir: Path) -> bool:
 def run(suite_dir: str | Path, out: str | Path, *, method: str,
         overrides: Sequence[str] | Mapping | None = None, jobs: int = 1,
         include_all: bool = False, force: bool = False,
-        progress: bool | None = None) -> list[dict]:
+        progress: bool | None = None, job=None, label: str | None = None) -> list[dict]:
     """Run a suite with one avoidance method; returns the rows of ``OUT/suite.csv``.
 
     Args:
@@ -236,6 +277,9 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
         include_all: run every scenario, not only the counted ones.
         force: run again scenarios whose folder already holds a completed run.
         progress: show the progress bar (default: on a terminal).
+        job: the module-level function that runs one scenario (default: the runner's own;
+            ``wholearm compare`` passes one that also times the controller's steps).
+        label: the progress bar's label (default ``suite METHOD``).
 
     Raises:
         ScenarioError: a bad method or override (checked on every scenario before any run).
@@ -307,8 +351,8 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
                 raise KeyboardInterrupt
 
         try:
-            run_pool(_run_one, jobs_todo, jobs, done, progress=progress,
-                     label=f"suite {method}")
+            run_pool(job or _run_one, jobs_todo, jobs, done, progress=progress,
+                     label=label or f"suite {method}")
         except KeyboardInterrupt:
             missing = len(selected) - len(rows)
             ordered = finish(missing)
