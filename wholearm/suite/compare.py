@@ -7,7 +7,8 @@ results are gathered into
 * ``OUT/compare.csv``: one row per method and scenario, the suite's columns
   (:data:`~wholearm.suite.runner.SUITE_COLUMNS`) plus ``step_mean_us`` and ``step_p99_us``,
   the mean and 99th percentile of the controller's step (:meth:`Controller.step`, which
-  includes the previous period's ``advance``) over the run;
+  includes the previous period's ``advance``) over the run, its first step (which loads
+  the compiled kernels) left out;
 * ``OUT/compare.md``: per method, the success rate, the failures by cause, the median and
   worst clearance and tracking, the saturation time, the joint margin and the step time;
 * with matplotlib (the ``plot`` extra), ``OUT/success_vs_obstacle_speed.png``,

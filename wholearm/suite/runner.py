@@ -189,10 +189,13 @@ def _timed(ctl) -> list[int]:
 
 
 def step_time_stats(times_ns) -> dict:
-    """Mean and 99th percentile [us] of the controller's step times, and their count."""
+    """Mean and 99th percentile [us] of the controller's step times, and their count.
+
+    The first step is left out: it loads the compiled kernels (seconds, once a process).
+    """
     import numpy as np
 
-    t = np.asarray(times_ns, dtype=float) / 1e3
+    t = np.asarray(times_ns[1:], dtype=float) / 1e3
     if not len(t):
         return {"step_mean_us": None, "step_p99_us": None, "steps": 0}
     return {"step_mean_us": float(t.mean()), "step_p99_us": float(np.percentile(t, 99)),
