@@ -108,3 +108,25 @@ def test_the_potential_fields_stated_defaults():
     m = re.search(r"Its parameters are `eta` \(([0-9.e-]+) N m\^3\) and `influence` c0 "
                   r"\(([0-9.]+) m\)", README)
     assert m and (float(m.group(1)), float(m.group(2))) == (d["eta"], d["influence"])
+
+
+@pytest.mark.parametrize("table, cls", [("null_space", "NullSpaceOptions"),
+                                        ("cbf_qp", "CbfQpOptions")])
+def test_the_baselines_tables_state_every_option_and_its_default(table, cls):
+    from wholearm.avoidance import cbf_qp, null_space
+
+    options = {"NullSpaceOptions": null_space.NullSpaceOptions,
+               "CbfQpOptions": cbf_qp.CbfQpOptions}[cls]
+    head = f"| `[controller.{table}]` key | default | meaning |"
+    assert head in README
+    rows = {}
+    for line in README[README.index(head):].splitlines()[2:]:
+        if not line.startswith("|"):
+            break
+        k, default, _ = [c.strip() for c in line.strip("|").split(" | ")]
+        rows[k.strip("`")] = default
+    defaults = options.defaults()
+    assert set(rows) == set(defaults)
+    for k, cell in rows.items():
+        want = defaults[k]
+        assert (cell == want) if isinstance(want, str) else (float(cell) == want), (k, cell)

@@ -222,7 +222,7 @@ class CbfQp(Avoidance):
         qp = self.problem(u, tau_nom)
         if np.all(qp["A"] @ tau_nom >= qp["b"]) and np.all(np.abs(tau_nom) <= self.limit):
             # tau_nom keeps every condition: it is the QP's solution, with no slack
-            x = np.concatenate([tau_nom, np.zeros(len(qp["b"]))])
+            x: np.ndarray | None = np.concatenate([tau_nom, np.zeros(len(qp["b"]))])
         else:
             x = solve_qp(qp["P"], qp["q"], qp["G"], qp["h"], qp["lb"], qp["ub"],
                          self.options["solver"])
