@@ -208,6 +208,16 @@ def _compare(args) -> int:
     return 0
 
 
+def _sweep(args) -> int:
+    from .suite.sweep import sweep
+
+    rows = sweep(args.spec, args.out, jobs=args.jobs, cluster=args.cluster,
+                 resume=args.resume, progress=args.progress)
+    ok = sum(1 for r in rows if r.get("success"))
+    print(f"{len(rows)} points, {ok} successes; results in {Path(args.out) / 'sweep.csv'}")
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """An argument parser whose usage errors are one line, ``wholearm: error: ...``."""
 
@@ -341,6 +351,19 @@ def parser() -> argparse.ArgumentParser:
                    "folder per method")
     progress_flags(c)
     c.set_defaults(func=_compare)
+
+    w = sub.add_parser("sweep", help="a grid or random sample over scenario and method "
+                       "parameters")
+    w.add_argument("spec", help="the sweep's TOML file (README: Sweeps)")
+    w.add_argument("--out", required=True, help="folder for points/ and sweep.csv")
+    w.add_argument("--jobs", type=_int_at_least(1), default=1,
+                   help="worker processes of the local pool")
+    w.add_argument("--cluster", default=None, metavar="ADDRESS",
+                   help="a Dask distributed scheduler (tcp://host:8786) instead of the pool")
+    w.add_argument("--resume", action="store_true",
+                   help="keep the finished points in OUT and run the others")
+    progress_flags(w)
+    w.set_defaults(func=_sweep)
     return p
 
 

@@ -1,0 +1,239 @@
+"""``wholearm sweep``: a grid or a random sample over scenario and method parameters.
+
+A sweep is described by a TOML file::
+
+    scenario = "base.toml"        # the scenario every point starts from (path from this file)
+    method = "gradient-flow"      # controller.avoidance; a list makes it an axis
+    sample = "grid"               # or "random"
+    count = 16                    # random: the number of points
+    seed = 0                      # random: the draws
+
+    [parameters]                  # dotted scenario keys (as `suite run --set` takes them)
+    "controller.kp" = [800.0, 1200.0]                 # grid: the values
+    "controller.gradient_flow.gamma" = [10.0, 80.0]   # random: [low, high], uniform
+
+Every point is the base scenario with ``controller.avoidance`` and the point's keys set,
+resolved (so that a bad key or value is refused before anything runs), simulated, and
+reduced to one row of metrics and the suite's verdict (:func:`wholearm.suite.report.verdict`).
+No wall-clock figure enters a row, so the rows are identical whichever backend runs them.
+Each finished point is kept at once as ``OUT/points/<point>.json``; ``OUT/sweep.csv`` holds
+every finished row in point order. A sweep that dies keeps its finished points, and
+``--resume`` runs only the others.
+
+By default the points run on a local process pool (:func:`wholearm.suite.pool.run_pool`);
+``cluster=ADDRESS`` submits them to a running Dask distributed scheduler (the ``cluster``
+extra). Why Dask rather than Ray: Dask distributed is pure Python, installs with pip beside
+the package (no separate runtime or object store), takes the same picklable function the
+local pool does, starts a local cluster inside a test in a few seconds, and streams results
+back as they finish (``as_completed``), which is all a sweep of independent simulations
+needs.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from ..exceptions import ScenarioError, SuiteError, WholearmError
+
+#: Metric columns of a sweep row (after ``point``, ``method`` and the parameters).
+METRICS = ("completed", "collided", "min_clearance_m", "tracking_rms_m", "tracking_max_m",
+           "min_joint_margin_rad", "joints_inside_limits", "torques_inside_limits",
+           "saturated_fraction", "success", "failure", "error")
+_SPEC_KEYS = ("scenario", "method", "sample", "count", "seed", "parameters")
+
+
+# -- the spec -------------------------------------------------------------------------------
+def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
+    """The base scenario (raw) and the points ``[{"method": ..., key: value, ...}]``.
+
+    Raises:
+        ScenarioError: a malformed spec (the message names the key).
+    """
+    path = Path(path)
+    try:
+        spec = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ScenarioError("SPEC", f"sweep file not found: {path}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError("SPEC", f"{path}: not valid TOML: {exc}") from None
+    for k in spec:
+        if k not in _SPEC_KEYS:
+            raise ScenarioError(k, f"unknown key in the sweep file; valid keys: "
+                                f"{', '.join(_SPEC_KEYS)}")
+    if "scenario" not in spec or not isinstance(spec["scenario"], str):
+        raise ScenarioError("scenario", "missing: the base scenario file (a path)")
+    base_path = (path.parent / spec["scenario"]).resolve()
+    try:
+        base = tomllib.loads(base_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ScenarioError("scenario", f"file not found: {base_path}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError("scenario", f"{base_path}: not valid TOML: {exc}") from None
+    methods = spec.get("method", base.get("controller", {}).get("avoidance", "none"))
+    methods = methods if isinstance(methods, list) else [methods]
+    if not methods or not all(isinstance(m, str) for m in methods):
+        raise ScenarioError("method", "expected a method name or a list of them")
+    params = spec.get("parameters", {})
+    if not isinstance(params, dict):
+        raise ScenarioError("parameters", "expected a table of dotted keys")
+    sample = spec.get("sample", "grid")
+    if sample not in ("grid", "random"):
+        raise ScenarioError("sample", f"unknown value '{sample}'; choices: grid, random")
+    for k, v in params.items():
+        if not isinstance(v, list) or not v:
+            raise ScenarioError(f"parameters.{k}", "expected a non-empty list")
+        if sample == "random" and (len(v) != 2 or not all(
+                isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+                or not v[0] <= v[1]):
+            raise ScenarioError(f"parameters.{k}", "expected [low, high] numbers for a "
+                                "random sample")
+    if sample == "grid":
+        keys = list(params)
+        points = [{"method": m, **dict(zip(keys, combo, strict=True))}
+                  for m in methods for combo in itertools.product(*params.values())]
+    else:
+        import numpy as np
+
+        count = spec.get("count")
+        seed = spec.get("seed", 0)
+        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+            raise ScenarioError("count", f"must be a positive integer, got {count!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ScenarioError("seed", f"must be a non-negative integer, got {seed!r}")
+        rng = np.random.default_rng(seed)
+        points = []
+        for _ in range(count):
+            p: dict[str, Any] = {"method": methods[int(rng.integers(len(methods)))]}
+            for k, (lo, hi) in params.items():
+                p[k] = float(rng.uniform(lo, hi))
+            points.append(p)
+    return base, points
+
+
+def _jobs(base: dict, points: list[dict]) -> list[tuple[str, dict, dict]]:
+    """``(point id, resolved scenario, point)`` for every point; each resolved here."""
+    from ..scenario import resolve
+    from .runner import apply_overrides, parse_overrides
+
+    out = []
+    for i, p in enumerate(points):
+        ov = parse_overrides({k: v for k, v in p.items() if k != "method"})
+        out.append((f"{i:04d}", resolve(apply_overrides(base, p["method"], ov)), p))
+    return out
+
+
+# -- one point ------------------------------------------------------------------------------
+def run_point(job: tuple[str, dict, dict]) -> dict:
+    """Simulate one point and return its row (on a pool worker or a Dask worker)."""
+    from ..scenario import build
+    from .report import verdict
+
+    pid, scenario, point = job
+    row: dict[str, Any] = {"point": pid, **point}
+    try:
+        metrics = build(scenario).run().metrics
+    except WholearmError as exc:
+        metrics = {"completed": False, "error": " ".join(str(exc).split())}
+    ok, causes = verdict(metrics)
+    for c in METRICS:
+        row[c] = metrics.get(c)
+    row["success"], row["failure"] = ok, causes[0] if causes else None
+    return row
+
+
+# -- the sweep ------------------------------------------------------------------------------
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, sort_keys=True), encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _on_cluster(address: str, todo: list, done, progress: bool | None) -> None:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise SuiteError("--cluster needs Dask distributed: pip install "
+                         "'wholearm[cluster]'") from None
+    from .pool import progress_bar
+
+    try:
+        client = Client(address, timeout="10s")
+    except (OSError, TimeoutError) as exc:
+        raise SuiteError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+    bar = progress_bar(len(todo), "sweep (cluster)", progress)
+    futures = client.map(run_point, todo, pure=False)
+    try:
+        for f in as_completed(futures):
+            bar.update(1)
+            done(f.result())
+    except KeyboardInterrupt:
+        client.cancel(futures)
+        raise
+    finally:
+        bar.close()
+        client.close()
+
+
+def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | None = None,
+          resume: bool = False, progress: bool | None = None) -> list[dict]:
+    """Run a sweep; returns the rows of ``OUT/sweep.csv`` (every finished point).
+
+    Raises:
+        ScenarioError: a bad spec, key or value (before anything runs).
+        SuiteError: ``OUT`` holds another sweep's points, or holds points and ``resume``
+            is not given; the cluster cannot be reached.
+        KeyboardInterrupt: Ctrl-C, after the finished points and sweep.csv were written.
+    """
+    from ..io import prepare_out
+    from .pool import run_pool
+    from .table import write_csv
+
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ScenarioError("--jobs", f"must be a positive integer, got {jobs!r}")
+    base, points = load_spec(spec)
+    jobs_all = _jobs(base, points)
+    out = prepare_out(out)
+    pdir = out / "points"
+    pdir.mkdir(exist_ok=True)
+    rows: dict[str, dict] = {}
+    for pid, _, point in jobs_all:
+        f = pdir / f"{pid}.json"
+        if not f.is_file():
+            continue
+        if not resume:
+            raise SuiteError(f"{out} holds the points of a sweep; pass --resume to run the "
+                             "rest or choose another --out")
+        stored = json.loads(f.read_text(encoding="utf-8"))
+        if {k: stored.get(k) for k in point} != point:
+            raise SuiteError(f"{f} is a point of another sweep (other parameters); choose "
+                             "another --out")
+        rows[pid] = stored
+    todo = [j for j in jobs_all if j[0] not in rows]
+    keys = list(dict.fromkeys(k for p in points for k in p if k != "method"))
+    columns = ["point", "method", *keys, *METRICS]
+
+    def done(row: dict) -> None:
+        _write_json(pdir / f"{row['point']}.json", row)
+        rows[row["point"]] = row
+
+    try:
+        if cluster:
+            _on_cluster(cluster, todo, done, progress)
+        else:
+            run_pool(run_point, todo, jobs, done, progress=progress, label="sweep")
+    finally:
+        write_csv(out / "sweep.csv", [rows[k] for k in sorted(rows)], columns)
+    return [rows[k] for k in sorted(rows)]
+
+
+def nan_equal(a: Any, b: Any) -> bool:
+    """Equality of two row values, NaN equal to NaN."""
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return bool(a == b)
