@@ -120,3 +120,15 @@ def test_parse_method():
     assert parse_method("cbf-qp") == ("cbf-qp", [])
     assert parse_method("gradient-flow:gradient") == (
         "gradient-flow", ['controller.gradient_flow.preset="gradient"'])
+
+
+def test_first_takes_the_first_counted_scenarios(cli, mini, compared, tmp_path):
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(compared[0], out)  # the finished runs are read, not run again
+    r = cli("compare", "--suite", mini, "--methods", "none", "--first", 1, "--out", out,
+            "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert [x["scenario"] for x in read_csv(out / "compare.csv")] == ["link1"]
+    one_line_error(cli("compare", "--suite", mini, "--first", 0, "--out", out), "--first")

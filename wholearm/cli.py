@@ -196,7 +196,7 @@ def _compare(args) -> int:
 
     try:
         rows = compare(args.suite, args.out, args.methods, jobs=args.jobs,
-                       progress=args.progress)
+                       progress=args.progress, first=args.first)
     except SuiteInterrupted as exc:
         print(f"wholearm: {exc.message}", file=sys.stderr)
         return 130
@@ -346,6 +346,8 @@ def parser() -> argparse.ArgumentParser:
                    "gradient-flow:paper,gradient-flow:gradient,gradient-flow:recommended",
                    help="comma-separated avoidance names; gradient-flow:PRESET for a preset")
     c.add_argument("--jobs", type=_int_at_least(1), default=1, help="worker processes")
+    c.add_argument("--first", type=_int_at_least(1), default=None, metavar="N",
+                   help="only the first N counted scenarios of the suite")
     c.add_argument("--out", required=True,
                    help="folder for compare.csv, compare.md, the figures and one run "
                    "folder per method")

@@ -94,8 +94,11 @@ def _step_times(run_dir: Path) -> dict:
 
 
 def compare(suite_dir: str | Path, out: str | Path, methods: str | Sequence[str],
-            jobs: int = 1, progress: bool | None = None) -> list[dict]:
+            jobs: int = 1, progress: bool | None = None,
+            first: int | None = None) -> list[dict]:
     """Run every method on the suite's counted scenarios; write compare.csv, .md, figures.
+
+    ``first``: only the first ``first`` counted scenarios (index order).
 
     Returns:
         the rows of compare.csv (method as given, e.g. ``gradient-flow:paper``).
@@ -119,7 +122,7 @@ def compare(suite_dir: str | Path, out: str | Path, methods: str | Sequence[str]
         d = out / _folder(m)
         try:
             got = run(suite_dir, d, method=name, overrides=overrides, jobs=jobs,
-                      progress=progress, job=timed,
+                      progress=progress, job=timed, first=first,
                       label=f"compare {i + 1}/{len(items)} {m}")
         except SuiteInterrupted as exc:
             _write(out, rows, items[:i], suite_dir, time.perf_counter() - t0)

@@ -267,7 +267,8 @@ def _completed(run_dir: Path) -> bool:
 def run(suite_dir: str | Path, out: str | Path, *, method: str,
         overrides: Sequence[str] | Mapping | None = None, jobs: int = 1,
         include_all: bool = False, force: bool = False,
-        progress: bool | None = None, job=None, label: str | None = None) -> list[dict]:
+        progress: bool | None = None, job=None, label: str | None = None,
+        first: int | None = None) -> list[dict]:
     """Run a suite with one avoidance method; returns the rows of ``OUT/suite.csv``.
 
     Args:
@@ -283,6 +284,7 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
         job: the module-level function that runs one scenario (default: the runner's own;
             ``wholearm compare`` passes one that also times the controller's steps).
         label: the progress bar's label (default ``suite METHOD``).
+        first: run only the first ``first`` scenarios of the selection (index order).
 
     Raises:
         ScenarioError: a bad method or override (checked on every scenario before any run).
@@ -306,6 +308,10 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
     ov_text = overrides_text(ov)
     resolve(apply_overrides({}, method, ov))  # the method and keys, even with no scenario
     selected = index if include_all else [r for r in index if r.get("counted")]
+    if first is not None:
+        if isinstance(first, bool) or not isinstance(first, int) or first < 1:
+            raise ScenarioError("--first", f"must be a positive integer, got {first!r}")
+        selected = selected[:first]
     resolved = []
     for r in selected:  # every scenario is checked before anything runs
         name = str(r["scenario"])
