@@ -197,12 +197,14 @@ def report(rows: list[dict], items: list[str], suite: str, wall_s: float) -> str
     n = max((s["n"] for s in S), default=0)
     lines = [f"# Comparison on {suite}", "",
              f"{n} counted scenarios, {len(items)} methods; `wholearm compare` "
-             f"({wall_s / 60:.0f} min). Success: the suite's rule (README, \"Running a "
+             f"(this call: {wall_s / 60:.0f} min; finished runs are read, not run again). "
+             "Success: the suite's rule (README, \"Running a "
              "suite\"). Clearance: the smallest over the run; tracking: after settle_s; "
              "saturation: the fraction of the run with a joint at its effort limit; joint "
              "margin: the smallest distance to a joint limit; step: the controller's "
              "`Controller.step` (mean over each run, then the median over runs; p99: the "
-             "largest of the runs' 99th percentiles).", "",
+             "largest of the runs' 99th percentiles), wall-clock time, so a busy machine "
+             "inflates it.", "",
              "| method | success | median / worst clearance [mm] | median / worst tracking "
              "rms [mm] | median / worst tracking max [mm] | median / worst saturated [%] | "
              "median / worst joint margin [rad] | step mean / p99 [us] |",
