@@ -54,7 +54,8 @@ def paper_arrays():
 def _drive(ctl: Controller, a: dict, steps: range, split: bool = False):
     out = []
     for k in steps:
-        r = ctl.step(a["q"][k], a["v"][k], a["x_master"][k], a["obstacle_measured"][k])
+        r = ctl.step(a["q"][k], a["v"][k], a["x_master"][k], a["obstacle_measured"][k],
+                     stamps=a["obstacle_stamp"][k])
         if split:
             ctl.advance()
         out.append(r)

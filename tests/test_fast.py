@@ -161,7 +161,7 @@ def test_the_backend_is_a_scenario_option_and_both_give_the_same_torque():
     worst = 0.0
     for k in range(len(states["t"])):
         r = ctl.step(states["q"][k], states["v"][k], states["x_master"][k],
-                     states["obstacle_measured"][k])
+                     states["obstacle_measured"][k], stamps=states["obstacle_stamp"][k])
         worst = max(worst, float(np.max(np.abs(r.tau - taus["numba"][k]))))
     scale = float(np.max(np.abs(taus["numba"])))  # a few N m
     assert 0.0 < worst < 1e-11 * scale  # relative to the torque: a few 1e-12

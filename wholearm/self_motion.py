@@ -202,8 +202,9 @@ class SelfMotionScan:
         ranked by :meth:`foresight_scores` (``obstacles`` then being the estimate's
         present positions); the path there is still held to the present clearances."""
         Q, reached, V = self.scores(x_ref, obstacles, radii)
-        G = (self.foresight_scores(Q, V, obstacles, velocities, radii)
-             if self.foresees(velocities, radii) else V)
+        G = V
+        if velocities is not None and self.foresees(velocities, radii):
+            G = self.foresight_scores(Q, V, obstacles, velocities, radii)
         return _finish(self._decide(Q, reached, V, G, q, obstacles, radii, velocities))
 
     def start(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
@@ -222,7 +223,7 @@ class SelfMotionScan:
         q = np.asarray(q, float)
         now = float(self._score(q[None], obstacles, radii)[0])
         now_goal = now
-        if self.foresees(velocities, radii):
+        if velocities is not None and self.foresees(velocities, radii):
             now_goal = float(self.foresight_scores(q[None], np.array([now]), obstacles,
                                                    velocities, radii)[0])
         yield

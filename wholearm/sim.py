@@ -163,6 +163,7 @@ class Simulation:
             "x_slave": np.zeros((N, m)),
             "obstacle_true": np.zeros((N, K, 3)),
             "obstacle_measured": np.zeros((N, K, 3)),
+            "obstacle_stamp": np.zeros((N, K)),
             "obstacle_radius": radii.copy(),
         }
         sup = ctl.supervisor
@@ -200,6 +201,7 @@ class Simulation:
                 rec["q_int"][k] = r.q_int
                 rec["x_master_raw"][k], rec["x_master"][k], rec["x_slave"][k] = Xm, x_ref, r.x
                 rec["obstacle_true"][k], rec["obstacle_measured"][k] = true, meas
+                rec["obstacle_stamp"][k] = stream.stamps
                 for key, val in ctl.diagnostics().items():
                     diag.setdefault(key, []).append(val)
                 done = k + 1

@@ -421,6 +421,7 @@ def replay(sim: Simulation, arrays: dict[str, np.ndarray],
     want = sorted(set(int(k) for k in steps))
     q, v, q_int = arrays["q"], arrays["v"], arrays["q_int"]
     x_ref, meas = arrays["x_master"], arrays["obstacle_measured"]
+    stamps = arrays.get("obstacle_stamp")  # the frames' exposure times (estimators use them)
     N = len(q)
     if not want:
         return []
@@ -442,7 +443,8 @@ def replay(sim: Simulation, arrays: dict[str, np.ndarray],
             if j == len(want):
                 break
         kin = robot.kinematics(q[k].copy(), v[k].copy())
-        u = ControlInput(t[k], kin, x_ref[k], xd, q_int[k], meas[k], radii)
+        u = ControlInput(t[k], kin, x_ref[k], xd, q_int[k], meas[k], radii,
+                         stamps[k] if stamps is not None else None)
         tau_o = av.command(u)
         out = ctl.compute(u, tau_o)
         av.advance(u, out, dt)
