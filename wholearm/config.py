@@ -105,10 +105,16 @@ class MasterConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class MappingConfig(Section):
-    """``[mapping]``: x_ref = offset + scale R(rotation) X_m[axes]."""
+    """``[mapping]``: x_ref = offset + scale R X_m[axes]; R from ``rotation_deg`` (planar)
+    or ``board`` and ``rotation_rpy_deg`` (spatial)."""
 
     scale: float = key("num", 1.0, pos=True)
-    rotation_deg: float = key("num", 0.0, "[deg]")
+    rotation_deg: float = key("num", 0.0, "[deg] planar tasks")
+    board: str = key("str", "flat", "spatial tasks: the board's orientation",
+                     choices=("flat", "vertical"))
+    rotation_rpy_deg: tuple[float, ...] = key("vec", (0.0, 0.0, 0.0),
+                                              "[deg] spatial tasks: roll, pitch, yaw",
+                                              sizes=(3,))
     offset: tuple[float, ...] = key("vec", (0.0, 0.0), "[m]", sizes=(2, 3))
     axes: tuple[int, ...] | None = key(
         "custom", None, check=lambda k, v: _axes(k, v, distinct=False))

@@ -10,24 +10,51 @@ import numpy as np
 from .exceptions import ParameterError
 
 
+#: The board's orientations: the master's axes in the slave's frame before ``rpy``.
+BOARDS = {
+    "flat": np.eye(3),
+    "vertical": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),  # R_x(90 deg)
+}
+
+
+def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """``R_z(yaw) R_y(pitch) R_x(roll)`` ``(3, 3)``: rotations about the fixed x, y, z axes."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
 @dataclass(frozen=True)
 class WorkspaceMap:
     """Map a master position X_m to the slave's task reference.
 
-    ``x_ref = offset + scale * R(rotation) @ X_m[axes]``, with R a rotation about the normal
-    of the task plane (planar tasks) or the identity (spatial tasks, ``rotation`` = 0).
+    ``x_ref = offset + scale * R @ X_m[axes]``. On a planar task R is the rotation by
+    ``rotation`` about the normal of the task plane. On a spatial task (m = 3)
+    ``R = R_rpy(rpy) @ R_board``: ``board = "flat"`` keeps the master's board (its x-y plane,
+    the pen lifting along +z) parallel to the slave's x-y plane (``R_board = I``);
+    ``"vertical"`` stands it up (``R_board = R_x(90 deg)``: master y goes to slave z, the
+    pen lifts along slave -y); ``rpy`` (roll, pitch, yaw about the slave's fixed x, y, z
+    axes, ``R_rpy = R_z(yaw) R_y(pitch) R_x(roll)``) then orients the board in the slave's
+    workspace.
 
     Attributes:
         axes: master axes read into the task ``(m,)``.
         scale: uniform scale [-].
         rotation: in-plane rotation [rad] (planar tasks only).
         offset: translation ``(m,)`` [m].
+        board: ``"flat"`` or ``"vertical"`` (spatial tasks only).
+        rpy: roll, pitch, yaw [rad] (spatial tasks only).
     """
 
     axes: tuple[int, ...] = (0, 1)
     scale: float = 1.0
     rotation: float = 0.0
     offset: tuple[float, ...] = (0.0, 0.0)
+    board: str = "flat"
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         m = len(self.axes)
@@ -40,6 +67,15 @@ class WorkspaceMap:
         if not math.isfinite(self.rotation) or (m != 2 and self.rotation != 0.0):
             raise ParameterError("rotation must be finite, and 0 for a spatial task",
                                  parameter="rotation")
+        if self.board not in BOARDS:
+            raise ParameterError(f"board must be one of {', '.join(BOARDS)}, got "
+                                 f"{self.board!r}", parameter="board")
+        if len(self.rpy) != 3 or not all(math.isfinite(a) for a in self.rpy):
+            raise ParameterError(f"rpy must be 3 finite angles, got {self.rpy}",
+                                 parameter="rpy")
+        if m != 3 and (self.board != "flat" or any(self.rpy)):
+            raise ParameterError("a board orientation needs a spatial task (3 task axes)",
+                                 parameter="board" if self.board != "flat" else "rpy")
 
     @property
     def matrix(self) -> np.ndarray:
@@ -48,7 +84,9 @@ class WorkspaceMap:
         if m == 2:
             c, s = math.cos(self.rotation), math.sin(self.rotation)
             return self.scale * np.array([[c, -s], [s, c]])
-        return self.scale * np.eye(m)
+        if m != 3:
+            return self.scale * np.eye(m)
+        return self.scale * rpy_matrix(*self.rpy) @ BOARDS[self.board]
 
     def __call__(self, X_m: np.ndarray) -> np.ndarray:
         """Reference for the slave, for one ``(3,)`` or many ``(N, 3)`` master positions."""

@@ -547,3 +547,48 @@ class SelfMotionTerm(Term):
         """Value and pull."""
         v, g, _ = self.value_grad_hess_q(ctx)
         return v, g
+
+
+class PostureTerm(Term):
+    """A pull toward a rest posture: ``I_p = 1/2 w |q - q_p|^2`` (not in the paper).
+
+    On a spatial arm the task leaves several joint directions free (four on the Panda with a
+    position task); the flow's obstacle and barrier terms move the arm along them and
+    nothing brings it back. This term does, with ``dI/dq = w (q - q_p)`` and the exact
+    Hessian ``w I``. Its tip component is small against the tracking term's (its weight is
+    of order 1 against 1e4), so in effect it acts on the self-motion. ``q_p`` is the
+    posture given, or the first one the term sees (:meth:`update`): the initial posture.
+    """
+
+    name = "posture"
+
+    def __init__(self, n: int, weight: float, q_rest: np.ndarray | None = None):
+        if not (math.isfinite(weight) and weight >= 0):
+            raise ParameterError(f"posture weight must be finite and non-negative, got "
+                                 f"{weight}", parameter="posture")
+        self.n, self.w = n, float(weight)
+        self.q_rest: np.ndarray | None = None
+        if q_rest is not None:
+            self.q_rest = np.asarray(q_rest, float)
+            if self.q_rest.shape != (n,) or not np.all(np.isfinite(self.q_rest)):
+                raise ParameterError(f"rest posture must be {n} finite values",
+                                     parameter="posture")
+        self._H = self.w * np.eye(n)
+
+    def update(self, ctx: ObjectiveContext, t: float) -> None:
+        """Take the rest posture from the first instant seen, if none was given."""
+        if self.q_rest is None:
+            self.q_rest = np.array(ctx.kin.q, float)
+
+    def value_grad_hess_q(self, ctx: ObjectiveContext):
+        """Value, ``w (q - q_p)`` and ``w I``."""
+        if self.q_rest is None:
+            self.update(ctx, 0.0)
+        assert self.q_rest is not None
+        d = ctx.kin.q - self.q_rest
+        return 0.5 * self.w * float(d @ d), self.w * d, self._H
+
+    def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
+        """Value and ``w (q - q_p)``."""
+        v, g, _ = self.value_grad_hess_q(ctx)
+        return v, g

@@ -97,9 +97,11 @@ def build(s: dict) -> Simulation:
     if len(offset) != robot.m:
         offset = (offset + [0.0] * robot.m)[: robot.m]
     try:
-        mapping = WorkspaceMap(axes, mp["scale"], math.radians(mp["rotation_deg"]), tuple(offset))
+        mapping = WorkspaceMap(axes, mp["scale"], math.radians(mp["rotation_deg"]), tuple(offset),
+                               mp["board"], tuple(math.radians(a) for a in mp["rotation_rpy_deg"]))
     except ParameterError as exc:
-        raise _relabel(exc, {"rotation": "mapping.rotation_deg"}, "mapping", "mapping.") from None
+        raise _relabel(exc, {"rotation": "mapping.rotation_deg",
+                             "rpy": "mapping.rotation_rpy_deg"}, "mapping", "mapping.") from None
     if len(axes) != robot.m:
         raise ScenarioError("mapping.axes", f"must have {robot.m} entries (the task dimension)")
     obstacles = build_obstacles(s)

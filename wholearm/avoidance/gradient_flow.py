@@ -38,6 +38,7 @@ from ..exceptions import ParameterError
 from ..objective import (
     JointLimitBarrier,
     ObjectiveContext,
+    PostureTerm,
     SelfMotionTerm,
     Term,
     TrackingTerm,
@@ -115,6 +116,9 @@ class GradientFlowOptions(Options):
                               when=("flow", "levenberg-marquardt"))
     lm_step_max: float = option_key(0.3, "[rad] trust region: largest self-motion a step may "
                                     "predict", when=("flow", "levenberg-marquardt"))
+    posture: float = option_key(0.0, "weight w of 1/2 w |q - q0|^2: pulls what the task "
+                                "leaves free back to the initial posture (spatial arms)",
+                                when=("flow", "levenberg-marquardt"))
     self_motion: float = option_key(0.0, "weight of the self-motion scan's pull (0: off; "
                                     "planar 3R)")
     self_motion_period: float = option_key(0.1, "[s] how often the self-motion curve is "
@@ -243,6 +247,8 @@ class GradientFlow(Avoidance):
                 raise ParameterError("'damping' needs null_space_damping > 0",
                                      parameter="self_motion_drive")
             self.drive = self.extra[-1]
+        if o["posture"] > 0:  # after the drive's term: the drive follows the scan alone
+            self.extra.append(PostureTerm(robot.n, float(o["posture"])))
         self.kalman = o["obstacles"] == "kalman"
         # the planner predicts with the estimator's velocities, whatever the objective sees
         self.estimate = self.kalman or (o["self_motion"] > 0 and o["self_motion_mode"] == "plan")
