@@ -322,26 +322,85 @@ class SquaredClearanceTerm(ClearanceTerm):
         return cp * cp, (2.0 * cp)[:, :, None] * de, clear
 
 
+class InfluenceClearanceTerm(ClearanceTerm):
+    """An obstacle potential that ends at an influence distance d0 (not the paper's form).
+
+    ``p(c) = alpha (1/(c + rho) - 1/(d0 + rho))^2`` for ``0 <= c < d0``, zero beyond d0,
+    and below contact continued linearly with its slope at contact (alpha in m^2, rho and
+    d0 in m). Its Gauss-Newton step on one pair, ``-(c + rho) (1 - (c + rho)/(d0 + rho))``,
+    goes to zero at d0: an obstacle beyond d0 asks for no motion at all. With (19)'s
+    ``alpha / (c + rho)`` the Levenberg-Marquardt step is ``-(c + rho) / 2`` whatever alpha
+    and however far the obstacle, so on a spatial arm distant obstacles drive the free
+    joints as fast as near ones (README "Spatial arms").
+    """
+
+    unit = "m^2"
+    linear_inside = True
+
+    def __init__(self, robot: Robot, alpha, rho, influence: float):
+        super().__init__(robot, alpha, rho)
+        if not (math.isfinite(influence) and influence > 0):
+            raise ParameterError(f"influence must be positive and finite, got {influence}",
+                                 parameter="influence")
+        self.d0 = float(influence)
+
+    def kernel(self, ctx: ObjectiveContext):
+        """None: evaluated with numpy on the compiled path too."""
+        return None
+
+    def _pieces(self, ctx: ObjectiveContext):
+        e, de, clear = self.distances(ctx)
+        a, rho = self.alpha, self.rho
+        cc = np.clip(e, 0.0, self.d0)  # the potential's argument; linear below 0
+        den = cc + rho
+        r = 1.0 / den - 1.0 / (self.d0 + rho)  # >= 0, zero at and beyond d0
+        dr = -1.0 / (den * den)
+        pot = a * r * r
+        slope = 2.0 * a * r * dr  # dp/dc
+        inside = e < 0.0
+        pot = np.where(inside, pot + slope * e, pot)
+        return float(pot.sum()), slope, de, float(clear.min()), 2.0 * a * dr * dr
+
+    def _potential(self, ctx: ObjectiveContext):
+        value, slope, de, cmin, _ = self._pieces(ctx)
+        return value, slope, de, cmin
+
+    def value_grad_hess_q(self, ctx: ObjectiveContext):
+        """Value, gradient and the Gauss-Newton model ``2 alpha r'(c)^2 dc^T dc`` (zero
+        beyond d0)."""
+        n = ctx.n
+        if len(ctx.radii) == 0:
+            self.last_clearance = float("nan")
+            return 0.0, np.zeros(n), np.zeros((n, n))
+        value, slope, de, _, curv = self._pieces(ctx)
+        curv = np.where(slope != 0.0, curv, 0.0)
+        D = de.reshape(-1, n)
+        return value, slope.ravel() @ D, (D.T * curv.ravel()) @ D
+
+
 def obstacle_term(robot: Robot, alpha, rho, distance: str = "link-ends",
-                  whole_arm_form: str = "linear") -> ObstacleTerm:
+                  whole_arm_form: str = "linear", influence: float = 0.1) -> ObstacleTerm:
     """The obstacle term of the options ``distance`` and ``whole_arm_form``.
 
     ``"link-ends"``: :class:`LinkEndTerm` (alpha, rho in m^2); ``"whole-arm"`` with
     ``"linear"``: :class:`ClearanceTerm` (m), with ``"squared"``:
-    :class:`SquaredClearanceTerm` (m^2).
+    :class:`SquaredClearanceTerm` (m^2), with ``"influence"``:
+    :class:`InfluenceClearanceTerm` (alpha in m^2, zero beyond ``influence`` [m]).
 
     Raises:
         ParameterError: an unknown choice, or bad alpha or rho.
     """
     if distance not in ("link-ends", "whole-arm"):
         raise ParameterError(f"unknown distance '{distance}'; choices: link-ends, whole-arm")
-    if whole_arm_form not in ("linear", "squared"):
+    if whole_arm_form not in ("linear", "squared", "influence"):
         raise ParameterError(
-            f"unknown whole_arm_form '{whole_arm_form}'; choices: linear, squared")
+            f"unknown whole_arm_form '{whole_arm_form}'; choices: linear, squared, influence")
     if distance == "link-ends":
         return LinkEndTerm(robot, alpha, rho)
     if whole_arm_form == "squared":
         return SquaredClearanceTerm(robot, alpha, rho)
+    if whole_arm_form == "influence":
+        return InfluenceClearanceTerm(robot, alpha, rho, influence)
     return ClearanceTerm(robot, alpha, rho)
 
 

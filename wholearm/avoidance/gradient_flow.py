@@ -102,8 +102,11 @@ class GradientFlowOptions(Options):
     start_s: float = option_key(1.0, "[s] the flow starts after the saturated start (note 6)")
     sensitivity: str = choice_key(("implicit-euler", "explicit-euler"), "implicit-euler",
                                   "A-stable for the stiff loop (note 7)")
-    whole_arm_form: str = choice_key(("linear", "squared"), "linear",
-                                     "e_o = c (README: the square's slope vanishes at contact)")
+    whole_arm_form: str = choice_key(("linear", "squared", "influence"), "linear",
+                                     "e_o = c (README: the square's slope vanishes at contact)"
+                                     "; 'influence': a potential that ends at influence")
+    influence: float = option_key(0.1, "[m] d0: with 'influence', no push beyond this "
+                                  "clearance", pos=True, when=("whole_arm_form", "influence"))
     joint_limits: str = choice_key(("q_star", "model"), "q_star",
                                    "barrier on +-q* (20), or each joint's URDF limits")
     flow: str = choice_key(("gradient", "levenberg-marquardt"), "gradient",
@@ -196,7 +199,7 @@ class GradientFlow(Avoidance):
                                       self._backend)
         self.track = TrackingTerm(o["tracking_weight"])
         self.obst = obstacle_term(robot, o["alpha"], o["rho"], o["distance"],
-                                  o["whole_arm_form"])
+                                  o["whole_arm_form"], o["influence"])
         if o["joint_limits"] == "model":  # asymmetric limits: centre +- half range
             lo, hi = robot.lower, robot.upper
             self.barrier = JointLimitBarrier(robot.n, o["mu"], (hi - lo) / 2, (hi + lo) / 2)
