@@ -57,3 +57,20 @@ def test_the_floors_distance_model_gives_the_controllers_clearances(planar, rng)
         floor = np.array([r.min_distance for r in gd.distanceResults]).reshape(2, L)
         assert np.allclose(floor, clear, atol=1e-12)
         assert clear.min() < 0.3  # the obstacles are near the arm, not a trivial case
+
+
+def test_the_panda_benchmark_state_has_its_spheres_near_the_arm_but_clear_of_it():
+    """panda_step_us_1 and _16 time the avoiding step at q0 with 1 and 16 resting spheres:
+    every sphere within the potential's reach of the arm, none touching it."""
+    from wholearm.bench import PANDA_Q0, panda_scenario
+    from wholearm.distance import WholeArmDistance
+    from wholearm.scenario import build, resolve
+
+    for k in (1, 16):
+        sim = build(resolve(panda_scenario(k)))
+        assert len(sim.obstacles) == k and sim.robot.n == 7
+        obs = np.array([o.position(0.0) for o in sim.obstacles])
+        c = WholeArmDistance(sim.robot).query(obs, np.full(k, 0.04), q=np.array(PANDA_Q0),
+                                              gradient=False)
+        assert c.clearance.shape == (k, 7)
+        assert 0.0 < c.min < 0.5

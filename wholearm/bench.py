@@ -324,5 +324,97 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
                                                          - traj[1]["x_slave"])))
     res["plant_halving_joint_diff_rad"] = float(np.max(np.abs(traj[0]["q"] - traj[1]["q"])))
     res.update(step_percentiles(10_000 if quick else 100_000, 10.0 if quick else 60.0))
+    res.update(panda_step_figures(quick))
     res["quick"] = bool(quick)
     return {k: (float(f"{v:.4g}") if isinstance(v, float) else v) for k, v in res.items()}
+
+
+#: The Panda's ready posture, the initial posture of the spatial scenarios.
+PANDA_Q0 = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+
+
+def panda_scenario(k: int) -> dict:
+    """A Panda scenario with ``k`` resting spheres around its workspace and the spatial
+    settings of scenarios/spatial/panda-board.toml (the benchmark's state)."""
+    ang = np.linspace(0.0, 2 * np.pi, k, endpoint=False)
+    obstacles = [{"radius": 0.04, "waypoints": [[0.0, 0.45 * math.cos(a), 0.45 * math.sin(a),
+                                                 0.35 + 0.3 * (i % 2)]]}
+                 for i, a in enumerate(ang)]
+    return {
+        "name": f"panda-{k}-spheres", "duration": 1.0, "settle_s": 0.5,
+        "robot": {"model": "erd:panda", "gravity": [0.0, 0.0, -9.81], "q0": list(PANDA_Q0)},
+        "master": {"text": "a", "start": [0.06, -0.283, 0.143]},
+        "mapping": {"board": "vertical", "rotation_rpy_deg": [0.0, 0.0, -90.0],
+                    "offset": [0.45, 0.06, 0.77]},
+        "obstacle": obstacles,
+        "controller": {"avoidance": "gradient-flow", "gradient_flow": {
+            "self_motion": 0.0, "joint_limits": "model", "relative_leak": 2.0,
+            "posture": 0.1}},
+    }
+
+
+def panda_step_figures(quick: bool = False) -> dict[str, float]:
+    """The Panda's avoiding step [us] with 1 and 16 spheres, and the 1-sphere step over its
+    bare Pinocchio/coal floor, timed side by side (``panda_step_us_1``,
+    ``panda_step_us_16``, ``panda_step_over_floor``)."""
+    reps = 100 if quick else 1000
+    fns: dict[str, tuple[Callable[[], object], int]] = {}
+    for k in (1, 16):
+        sim = build(resolve(panda_scenario(k)))
+        robot, ctl, av = sim.robot, sim.controller.slave, sim.avoidance
+        sim.controller.reset()
+        q = np.array(PANDA_Q0)
+        v = np.zeros(robot.n)
+        x_ref = robot.tip_position(q)
+        obs = np.array([o.position(0.0) for o in sim.obstacles])
+        radii = np.array([o.radius for o in sim.obstacles])
+        q_int, xd = np.zeros(robot.m), np.zeros(robot.m)
+
+        def step(robot=robot, ctl=ctl, av=av, q=q, v=v, x_ref=x_ref, obs=obs, radii=radii,
+                 q_int=q_int, xd=xd, dt=sim.dt) -> None:
+            u = ControlInput(10.0, robot.kinematics(q, v), x_ref, xd, q_int, obs, radii)
+            av.advance(u, ctl.compute(u, av.command(u)), dt)
+
+        fns[f"panda_step_us_{k}"] = (step, reps)
+        if k == 1:
+            fns["panda_floor_us"] = (_floor(robot, av, q, v, obs, radii), reps)
+    res = _side_by_side_us(fns)
+    res["panda_step_over_floor"] = res["panda_step_us_1"] / res["panda_floor_us"]
+    return res
+
+
+def _floor(robot: Robot, av: GradientFlow, q: np.ndarray, v: np.ndarray, obs: np.ndarray,
+           radii: np.ndarray) -> Callable[[], None]:
+    """The bare Pinocchio and coal calls of one avoiding step of ``av`` (the same as the
+    planar floor of :func:`run_bench`), on data of its own."""
+    model = robot.model
+    data, d2, dgc, mdata = (model.createData() for _ in range(4))
+    tip, LWA = robot.tip_id, pin.LOCAL_WORLD_ALIGNED
+    gm, gd, spheres = distance_model(robot, radii)
+    npairs = len(gd.distanceResults)
+    tau = np.zeros(robot.n)
+
+    def floor() -> None:
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        pin.getFrameJacobian(model, data, tip, LWA)
+        pin.computeGeneralizedGravity(model, dgc, q)
+        pin.computeJointKinematicHessians(model, data, q)
+        pin.getFrameKinematicHessian(model, data, tip, LWA)
+        pin.computeGeneralizedGravityDerivatives(model, d2, q)
+        pin.computeABADerivatives(model, d2, q, v, tau)
+        if av.nsd > 0:
+            pin.crba(model, mdata, q)
+        for o, p in zip(spheres, obs, strict=True):
+            o.placement.translation = p
+        pin.updateGeometryPlacements(model, data, gm, gd)
+        pin.computeDistances(gm, gd)
+        results = gd.distanceResults
+        for k in range(npairs):
+            pair = results[k]
+            pair.min_distance
+            pair.getNearestPoint1()
+            pair.normal
+        data.J
+
+    return floor

@@ -1,0 +1,65 @@
+"""The spatial scenarios (scenarios/spatial/) and the variants of their settings.
+
+    python benchmarks/spatial.py            # about 4 min on 2 shared cores
+
+Prints one Markdown row per scenario and variant: collision, minimum clearance, tracking
+after settling, the largest joint motion from q0 (the drift of what the task leaves free),
+the smallest joint-limit margin, the largest |v| / velocity limit and the torque check.
+"""
+
+from __future__ import annotations
+
+import copy
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from wholearm import scenario
+
+ROOT = Path(__file__).resolve().parent.parent / "scenarios" / "spatial"
+
+VARIANTS = [
+    ("PID only (avoidance = none)", None),
+    ("shipped settings", {}),
+    ("posture = 0", {"posture": 0.0}),
+    ("posture = 0.2", {"posture": 0.2}),
+    ("null_space_damping = 0", {"null_space_damping": 0.0}),
+    ("relative_leak = 0.5 (the planar preset's)", {"relative_leak": 0.5}),
+    ("whole_arm_form = influence, alpha = 0.01", {"whole_arm_form": "influence",
+                                                  "alpha": 0.01}),
+]
+
+
+def row(name: str, raw: dict) -> str:
+    sim = scenario.build(scenario.resolve(raw))
+    r = sim.run()
+    m = r.metrics
+    q = r.arrays["q"]
+    vfrac = float(np.max(np.abs(r.arrays["v"]) / sim.robot.model.velocityLimit))
+    clr = m["min_clearance_m"]
+    return (f"| {name} | {'yes' if m['collided'] else 'no'} | "
+            f"{'-' if clr is None else f'{1e3 * clr:.1f}'} | {1e3 * m['tracking_rms_m']:.2f} | "
+            f"{1e3 * m['tracking_max_m']:.2f} | {np.abs(q - q[0]).max():.2f} | "
+            f"{m['min_joint_margin_rad']:.2f} | {vfrac:.2f} | "
+            f"{'yes' if m['torques_inside_limits'] else 'no'} |")
+
+
+def main(files: list[str]) -> None:
+    print("| scenario, variant | collided | min clearance [mm] | rms [mm] | max [mm] | "
+          "drift [rad] | min joint margin [rad] | max \\|v\\|/limit | torques inside |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for f in files:
+        base = tomllib.loads(Path(f).read_text())
+        for label, over in VARIANTS:
+            raw = copy.deepcopy(base)
+            if over is None:
+                raw["controller"] = {"avoidance": "none"}
+            else:
+                raw["controller"]["gradient_flow"].update(over)
+            print(row(f"{base['name']}: {label}", raw), flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:] or [str(ROOT / "panda-board.toml"), str(ROOT / "ur5-table.toml")])
