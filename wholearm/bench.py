@@ -361,26 +361,35 @@ def panda_step_figures(quick: bool = False) -> dict[str, float]:
     fns: dict[str, tuple[Callable[[], object], int]] = {}
     for k in (1, 16):
         sim = build(resolve(panda_scenario(k)))
-        robot, ctl, av = sim.robot, sim.controller.slave, sim.avoidance
+        av = sim.avoidance
+        if not isinstance(av, GradientFlow):  # pragma: no cover - the scenario's method
+            raise WholearmError("the Panda benchmark avoids with the gradient flow")
         sim.controller.reset()
         q = np.array(PANDA_Q0)
-        v = np.zeros(robot.n)
-        x_ref = robot.tip_position(q)
         obs = np.array([o.position(0.0) for o in sim.obstacles])
         radii = np.array([o.radius for o in sim.obstacles])
-        q_int, xd = np.zeros(robot.m), np.zeros(robot.m)
-
-        def step(robot=robot, ctl=ctl, av=av, q=q, v=v, x_ref=x_ref, obs=obs, radii=radii,
-                 q_int=q_int, xd=xd, dt=sim.dt) -> None:
-            u = ControlInput(10.0, robot.kinematics(q, v), x_ref, xd, q_int, obs, radii)
-            av.advance(u, ctl.compute(u, av.command(u)), dt)
-
-        fns[f"panda_step_us_{k}"] = (step, reps)
+        fns[f"panda_step_us_{k}"] = (_avoiding_step(sim.robot, sim.controller.slave, av, q,
+                                                    obs, radii, sim.dt), reps)
         if k == 1:
-            fns["panda_floor_us"] = (_floor(robot, av, q, v, obs, radii), reps)
+            fns["panda_floor_us"] = (_floor(sim.robot, av, q, np.zeros(7), obs, radii), reps)
     res = _side_by_side_us(fns)
     res["panda_step_over_floor"] = res["panda_step_us_1"] / res["panda_floor_us"]
     return res
+
+
+def _avoiding_step(robot: Robot, ctl: Any, av: GradientFlow, q: np.ndarray, obs: np.ndarray,
+                   radii: np.ndarray, dt: float) -> Callable[[], None]:
+    """One avoiding control step at rest at q, reference on the tip: the torque and the
+    flow's advance."""
+    v = np.zeros(robot.n)
+    x_ref = robot.tip_position(q)
+    q_int, xd = np.zeros(robot.m), np.zeros(robot.m)
+
+    def step() -> None:
+        u = ControlInput(10.0, robot.kinematics(q, v), x_ref, xd, q_int, obs, radii)
+        av.advance(u, ctl.compute(u, av.command(u)), dt)
+
+    return step
 
 
 def _floor(robot: Robot, av: GradientFlow, q: np.ndarray, v: np.ndarray, obs: np.ndarray,

@@ -54,7 +54,7 @@ class WorkspaceMap:
     rotation: float = 0.0
     offset: tuple[float, ...] = (0.0, 0.0)
     board: str = "flat"
-    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, ...] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         m = len(self.axes)
