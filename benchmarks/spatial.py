@@ -1,6 +1,8 @@
 """The spatial scenarios (scenarios/spatial/) and the variants of their settings.
 
     python benchmarks/spatial.py            # about 4 min on 2 shared cores
+    python benchmarks/spatial.py --step     # the 16-sphere Panda step, with and without
+                                            # the broad phase (about 30 s)
 
 Prints one Markdown row per scenario and variant: collision, minimum clearance, tracking
 after settling, the largest joint motion from q0 (the drift of what the task leaves free),
@@ -61,5 +63,29 @@ def main(files: list[str]) -> None:
             print(row(f"{base['name']}: {label}", raw), flush=True)
 
 
+def step_costs() -> None:
+    """The Panda's 16-sphere avoiding step [us], the linear potential (every pair computed)
+    against the influence form (the broad phase skips pairs beyond d0 = 0.1 m), side by
+    side in the same blocks."""
+    from wholearm.bench import PANDA_Q0, _avoiding_step, _side_by_side_us, panda_scenario
+
+    fns = {}
+    for form, over in (("linear", {}), ("influence", {"whole_arm_form": "influence",
+                                                      "alpha": 0.01})):
+        raw = panda_scenario(16)
+        raw["controller"]["gradient_flow"].update(over)
+        sim = scenario.build(scenario.resolve(raw))
+        sim.controller.reset()
+        obs = np.array([o.position(0.0) for o in sim.obstacles])
+        radii = np.array([o.radius for o in sim.obstacles])
+        fns[f"panda_step_us_16_{form}"] = (_avoiding_step(
+            sim.robot, sim.controller.slave, sim.avoidance, np.array(PANDA_Q0), obs, radii,
+            sim.dt), 300)
+    print({k: round(v, 1) for k, v in _side_by_side_us(fns, rounds=5).items()})
+
+
 if __name__ == "__main__":
+    if sys.argv[1:] == ["--step"]:
+        step_costs()
+        sys.exit(0)
     main(sys.argv[1:] or [str(ROOT / "panda-board.toml"), str(ROOT / "ur5-table.toml")])

@@ -167,3 +167,34 @@ def test_ur5_table_runs_inside_its_limits():
     # the forearm is not avoided yet (README "Spatial arms"): the shipped number, kept
     # honest so that an improvement shows
     assert m["collided"]
+
+
+@pytest.mark.parametrize("arm", ["erd:panda", "erd:ur5"])
+def test_broad_phase_is_exact_up_to_the_influence_distance(arm):
+    robot = load_robot(arm, gravity=(0.0, 0.0, -9.81))
+    full = WholeArmDistance(robot)
+    d0 = 0.12
+    broad = WholeArmDistance(robot, influence=d0)
+    rng = np.random.default_rng(3)
+    lo, hi = robot.lower, robot.upper
+    skipped = near = 0
+    for _ in range(8):
+        q = np.clip(rng.uniform(-1.5, 1.5, robot.n), lo + 0.05, hi - 0.05)
+        obs = rng.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 0.9], (6, 3))
+        radii = rng.uniform(0.02, 0.06, 6)
+        a = full.query(obs, radii, q=q)
+        b = broad.query(obs, radii, q=q)
+        inside = a.clearance <= d0
+        near += int(inside.sum())
+        assert np.array_equal(a.clearance[inside], b.clearance[inside])
+        assert np.array_equal(a.gradient[inside], b.gradient[inside])
+        # beyond: a lower bound above d0, no gradient
+        assert np.all(b.clearance[~inside] <= a.clearance[~inside] + 1e-12)
+        lower = b.clearance != a.clearance  # the pairs coal did not compute
+        assert np.all(b.clearance[lower] > d0) and np.all(b.gradient[lower] == 0.0)
+        assert np.array_equal(a.gradient[~lower], b.gradient[~lower])
+        skipped += int(lower.sum())
+    assert near > 0 and skipped > 0  # both kinds of pair were met
+    with pytest.raises(ParameterError) as err:
+        WholeArmDistance(robot, influence=-1.0)
+    assert err.value.parameter == "influence"

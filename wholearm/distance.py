@@ -72,11 +72,21 @@ class WholeArmDistance:
     again only when the radii change. Its ``gmodel``, ``gdata`` and ``obstacle_objects``
     are public, for a caller that times the bare Pinocchio calls (``wholearm bench``).
 
+    ``influence`` [m] (None: off) adds a broad phase: a pair whose bounding spheres (each
+    link object's, from its local AABB, and the obstacle's) are farther apart than it is not
+    computed by coal; it reports the bounding spheres' distance, a lower bound of its
+    clearance above ``influence``, with a zero gradient. Pairs nearer than that are
+    computed in full, so every clearance up to ``influence`` is exact.
+
     Raises:
-        ParameterError: a link carries no collision geometry.
+        ParameterError: a link carries no collision geometry, or a bad ``influence``.
     """
 
-    def __init__(self, robot: Robot):
+    def __init__(self, robot: Robot, influence: float | None = None):
+        if influence is not None and not (math.isfinite(influence) and influence > 0):
+            raise ParameterError(f"influence must be positive and finite, got {influence}",
+                                 parameter="influence")
+        self.influence = influence
         self.robot = robot
         self.link_geoms = robot.link_geometry_ids()
         for j, ids in zip(robot.link_joint, self.link_geoms, strict=True):
@@ -130,7 +140,10 @@ class WholeArmDistance:
         for o in range(K):
             self.obstacle_objects[o].placement.translation = obstacles[o]
         pin.updateGeometryPlacements(model, data, self.gmodel, gd)
-        pin.computeDistances(self.gmodel, gd)  # every link-obstacle pair, in C++ (coal)
+        far = lb = centre = None
+        if self.influence is not None and K:
+            far, lb, centre = self._broad_phase(obstacles, radii)
+        pin.computeDistances(self.gmodel, gd)  # the (active) link-obstacle pairs, coal
         results = gd.distanceResults
         L = self.L
         rows = []  # per obstacle and link: c, the link's witness point w, the normal n
@@ -143,10 +156,23 @@ class WholeArmDistance:
             for i, pairs in enumerate(self.pairs[o]):
                 if len(pairs) == 1:
                     pk = pairs[0]
-                else:
+                elif far is None:
                     pk = min(pairs, key=lambda p: results[p].min_distance)
+                else:
+                    pk = min(pairs, key=lambda p: lb[p] if far[p] else results[p].min_distance)
+                if len(pairs) > 1:
                     mask_idx[o, i] = self._pair_mask[pk]
                     geom.append((o * L + i, self.pair_geom[pk]))
+                if far is not None and far[pk]:  # not computed: the bounding spheres
+                    c = float(lb[pk])
+                    cmin = min(cmin, c)
+                    w = centre[pk]
+                    nv = obstacles[o] - w
+                    nv = nv / max(float(np.linalg.norm(nv)), 1e-12)
+                    w = w + self._bs_r[self._pair_gi[pk]] * nv
+                    rows.append((c, *w.tolist(), *nv.tolist()))
+                    g6.append((0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+                    continue
                 res = results[pk]
                 c = res.min_distance
                 if c < cmin:
@@ -175,6 +201,24 @@ class WholeArmDistance:
         else:  # shared between results: read-only
             nearest = self._geom_first
         return Clearances(A[:, :, 0], A[:, :, 1:4], A[:, :, 4:7], de, nearest, float(cmin))
+
+    def _broad_phase(self, obstacles: np.ndarray, radii: np.ndarray):
+        """Which pairs are beyond ``influence`` (then deactivated for coal), the bounding
+        spheres' distance of each pair, and the link object's bounding-sphere centre."""
+        oMg = self.gdata.oMg
+        C = np.array([oMg[g].act(c) for g, c in zip(self._bs_geom, self._bs_c, strict=True)])
+        po, pg = self._pair_obst, self._pair_gi
+        centre = C[pg]
+        lb = (np.linalg.norm(obstacles[po] - centre, axis=1) - self._bs_r[pg] - radii[po])
+        far = lb > self.influence
+        gd = self.gdata
+        for k in np.nonzero(far != self._far)[0]:
+            if far[k]:
+                gd.deactivateCollisionPair(int(k))
+            else:
+                gd.activateCollisionPair(int(k))
+        self._far = far
+        return far, lb, centre
 
     def _ensure(self, radii: np.ndarray) -> None:
         """A geometry model with one sphere per obstacle and a pair per link geometry."""
@@ -232,3 +276,18 @@ class WholeArmDistance:
                                     dtype=np.intp).reshape(K, self.L)
         self._geom_first.flags.writeable = False
         self._multi = any(len(pl) > 1 for po in self.pairs for pl in po)
+        # The broad phase's bounding spheres: each link object's, from its local AABB.
+        self._bs_geom = sorted(set(self.pair_geom))
+        cs, rs = [], []
+        for g in self._bs_geom:
+            geo = gm.geometryObjects[g].geometry
+            geo.computeLocalAABB()
+            cs.append(np.array(geo.aabb_center, float))
+            rs.append(float(geo.aabb_radius))
+        self._bs_c, self._bs_r = cs, np.array(rs)
+        self._pair_gi = np.array([self._bs_geom.index(g) for g in self.pair_geom], dtype=int)
+        self._pair_obst = np.empty(len(self.pair_geom), dtype=int)
+        for o, po in enumerate(self.pairs):
+            for pl in po:
+                self._pair_obst[pl] = o
+        self._far = np.zeros(len(self.pair_geom), dtype=bool)  # all pairs active

@@ -343,6 +343,7 @@ class InfluenceClearanceTerm(ClearanceTerm):
             raise ParameterError(f"influence must be positive and finite, got {influence}",
                                  parameter="influence")
         self.d0 = float(influence)
+        self.query.influence = self.d0  # the broad phase: pairs beyond d0 are not computed
 
     def kernel(self, ctx: ObjectiveContext):
         """None: evaluated with numpy on the compiled path too."""
