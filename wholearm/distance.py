@@ -64,6 +64,9 @@ class Clearances:
         return out
 
 
+_NONE = np.zeros(0)
+
+
 class WholeArmDistance:
     """The whole-arm distance query of one robot, for obstacle spheres of given radii.
 
@@ -87,6 +90,7 @@ class WholeArmDistance:
             raise ParameterError(f"influence must be positive and finite, got {influence}",
                                  parameter="influence")
         self.influence = influence
+        self._far: np.ndarray = np.zeros(0, dtype=bool)  # the broad phase's skipped pairs
         self.robot = robot
         self.link_geoms = robot.link_geometry_ids()
         for j, ids in zip(robot.link_joint, self.link_geoms, strict=True):
@@ -140,7 +144,8 @@ class WholeArmDistance:
         for o in range(K):
             self.obstacle_objects[o].placement.translation = obstacles[o]
         pin.updateGeometryPlacements(model, data, self.gmodel, gd)
-        far = lb = centre = None
+        far: np.ndarray | None = None
+        lb = centre = _NONE  # read only where far is set
         if self.influence is not None and K:
             far, lb, centre = self._broad_phase(obstacles, radii)
         pin.computeDistances(self.gmodel, gd)  # the (active) link-obstacle pairs, coal
@@ -202,7 +207,8 @@ class WholeArmDistance:
             nearest = self._geom_first
         return Clearances(A[:, :, 0], A[:, :, 1:4], A[:, :, 4:7], de, nearest, float(cmin))
 
-    def _broad_phase(self, obstacles: np.ndarray, radii: np.ndarray):
+    def _broad_phase(self, obstacles: np.ndarray,
+                     radii: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Which pairs are beyond ``influence`` (then deactivated for coal), the bounding
         spheres' distance of each pair, and the link object's bounding-sphere centre."""
         oMg = self.gdata.oMg
