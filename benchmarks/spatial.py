@@ -1,6 +1,7 @@
 """The spatial scenarios (scenarios/spatial/) and the variants of their settings.
 
-    python benchmarks/spatial.py            # about 4 min on 2 shared cores
+    python benchmarks/spatial.py            # about 7 min on 2 shared cores
+    python benchmarks/spatial.py FILE ...   # those scenarios only
     python benchmarks/spatial.py --step     # the 16-sphere Panda step, with and without
                                             # the broad phase (about 30 s)
 
@@ -88,4 +89,5 @@ if __name__ == "__main__":
     if sys.argv[1:] == ["--step"]:
         step_costs()
         sys.exit(0)
-    main(sys.argv[1:] or [str(ROOT / "panda-board.toml"), str(ROOT / "ur5-table.toml")])
+    main(sys.argv[1:] or [str(ROOT / n) for n in ("panda-board.toml", "ur5-table.toml",
+                                                   "panda-eight.toml")])

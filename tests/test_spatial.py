@@ -198,3 +198,14 @@ def test_broad_phase_is_exact_up_to_the_influence_distance(arm):
     with pytest.raises(ParameterError) as err:
         WholeArmDistance(robot, influence=-1.0)
     assert err.value.parameter == "influence"
+
+
+def test_panda_among_eight_spheres():
+    # without avoidance the wrist drifts into the sphere beside it (at about 6.5 s)
+    m_none, _, _ = _run(SPATIAL / "panda-eight.toml", avoidance="none")
+    assert m_none["collided"] and 5.0 < m_none["collision_time_s"] < 8.0
+    m, vfrac, arrays = _run(SPATIAL / "panda-eight.toml")
+    assert len(arrays["obstacle_radius"]) == 8
+    assert not m["collided"] and m["min_clearance_m"] >= 0.010
+    assert m["tracking_rms_m"] <= 0.005 and m["tracking_max_m"] <= 0.020
+    assert m["joints_inside_limits"] and m["torques_inside_limits"] and vfrac < 1.0
