@@ -201,10 +201,11 @@ def test_broad_phase_is_exact_up_to_the_influence_distance(arm):
 
 
 def test_panda_among_eight_spheres():
-    # without avoidance the wrist drifts into the sphere beside it (at about 6.5 s)
-    m_none, _, _ = _run(SPATIAL / "panda-eight.toml", avoidance="none")
+    # without avoidance the wrist drifts into the sphere beside it (at about 6.5 s); the
+    # first 8 s of the 20 s scenario (the whole run: python benchmarks/spatial.py)
+    m_none, _, _ = _run(SPATIAL / "panda-eight.toml", 8.0, avoidance="none")
     assert m_none["collided"] and 5.0 < m_none["collision_time_s"] < 8.0
-    m, vfrac, arrays = _run(SPATIAL / "panda-eight.toml")
+    m, vfrac, arrays = _run(SPATIAL / "panda-eight.toml", 8.0)
     assert len(arrays["obstacle_radius"]) == 8
     assert not m["collided"] and m["min_clearance_m"] >= 0.010
     assert m["tracking_rms_m"] <= 0.005 and m["tracking_max_m"] <= 0.020
