@@ -158,7 +158,8 @@ def test_panda_board_with_the_spatial_settings():
 
 
 def test_ur5_table_runs_inside_its_limits():
-    # the first 11 s: the first obstacle passes the forearm at about 9 s
+    # the first 11 s (the writing path compressed to 11 s, a shorter task than the
+    # file's): the first obstacle passes the forearm at about 9 s
     m_none, _, _ = _run(SPATIAL / "ur5-table.toml", 11.0, avoidance="none")
     assert m_none["collided"]
     m, vfrac, _ = _run(SPATIAL / "ur5-table.toml", 11.0)
@@ -200,12 +201,14 @@ def test_broad_phase_is_exact_up_to_the_influence_distance(arm):
     assert err.value.parameter == "influence"
 
 
+@pytest.mark.slow
 def test_panda_among_eight_spheres():
-    # without avoidance the wrist drifts into the sphere beside it (at about 6.5 s); the
-    # first 8 s of the 20 s scenario (the whole run: python benchmarks/spatial.py)
-    m_none, _, _ = _run(SPATIAL / "panda-eight.toml", 8.0, avoidance="none")
+    # The whole 20 s scenario (about 55 s on 2 shared cores: eight spheres against the
+    # Panda's 17 meshes each step; a shorter duration would compress the writing path).
+    # Without avoidance the wrist drifts into the sphere beside it, at about 6.5 s.
+    m_none, _, _ = _run(SPATIAL / "panda-eight.toml", avoidance="none")
     assert m_none["collided"] and 5.0 < m_none["collision_time_s"] < 8.0
-    m, vfrac, arrays = _run(SPATIAL / "panda-eight.toml", 8.0)
+    m, vfrac, arrays = _run(SPATIAL / "panda-eight.toml")
     assert len(arrays["obstacle_radius"]) == 8
     assert not m["collided"] and m["min_clearance_m"] >= 0.010
     assert m["tracking_rms_m"] <= 0.005 and m["tracking_max_m"] <= 0.020
