@@ -40,6 +40,7 @@ from ..exceptions import ParameterError
 from ..objective import (
     JointLimitBarrier,
     ObjectiveContext,
+    PostureTerm,
     SelfMotionTerm,
     Term,
     TrackingTerm,
@@ -107,8 +108,11 @@ class GradientFlowOptions(Options):
     start_s: float = option_key(1.0, "[s] the flow starts after the saturated start (note 6)")
     sensitivity: str = choice_key(("implicit-euler", "explicit-euler"), "implicit-euler",
                                   "A-stable for the stiff loop (note 7)")
-    whole_arm_form: str = choice_key(("linear", "squared"), "linear",
-                                     "e_o = c (README: the square's slope vanishes at contact)")
+    whole_arm_form: str = choice_key(("linear", "squared", "influence"), "linear",
+                                     "e_o = c (README: the square's slope vanishes at contact)"
+                                     "; 'influence': a potential that ends at influence")
+    influence: float = option_key(0.1, "[m] d0: with 'influence', no push beyond this "
+                                  "clearance", pos=True, when=("whole_arm_form", "influence"))
     joint_limits: str = choice_key(("q_star", "model"), "q_star",
                                    "barrier on +-q* (20), or each joint's URDF limits")
     flow: str = choice_key(("gradient", "levenberg-marquardt"), "gradient",
@@ -121,6 +125,9 @@ class GradientFlowOptions(Options):
                               when=("flow", "levenberg-marquardt"))
     lm_step_max: float = option_key(0.3, "[rad] trust region: largest self-motion a step may "
                                     "predict", when=("flow", "levenberg-marquardt"))
+    posture: float = option_key(0.0, "weight w of 1/2 w |q - q0|^2: pulls what the task "
+                                "leaves free back to the initial posture (spatial arms)",
+                                when=("flow", "levenberg-marquardt"))
     self_motion: float = option_key(0.0, "weight of the self-motion scan's pull (0: off; "
                                     "planar 3R)")
     self_motion_period: float = option_key(0.1, "[s] how often the self-motion curve is "
@@ -251,7 +258,7 @@ class GradientFlow(Avoidance):
             self.track = TrackingTerm(o["tracking_weight"])
         with _option_error({}):
             self.obst = obstacle_term(robot, o["alpha"], o["rho"], o["distance"],
-                                      o["whole_arm_form"])
+                                      o["whole_arm_form"], o["influence"])
         if o["joint_limits"] == "model":  # asymmetric limits: centre +- half range
             lo, hi = robot.lower, robot.upper
             with _option_error({"center": "joint_limits", "q_star": "joint_limits"}):
@@ -311,6 +318,8 @@ class GradientFlow(Avoidance):
                 raise ParameterError("'damping' needs null_space_damping > 0",
                                      parameter="self_motion_drive")
             self.drive = self.extra[-1]
+        if o["posture"] > 0:  # after the drive's term: the drive follows the scan alone
+            self.extra.append(PostureTerm(robot.n, float(o["posture"])))
         self.kalman = o["obstacles"] == "kalman"
         # the planner predicts with the estimator's velocities, whatever the objective sees
         self.estimate = self.kalman or (o["self_motion"] > 0 and (
