@@ -165,9 +165,13 @@ def test_ur5_table_runs_inside_its_limits():
     m, vfrac, _ = _run(SPATIAL / "ur5-table.toml", 11.0)
     assert m["tracking_rms_m"] <= 0.005 and m["tracking_max_m"] <= 0.020
     assert m["joints_inside_limits"] and m["torques_inside_limits"] and vfrac < 1.0
-    # the forearm is not avoided yet (README "Spatial arms"): the shipped number, kept
-    # honest so that an improvement shows
-    assert m["collided"]
+
+
+@pytest.mark.xfail(strict=True, reason="the UR5's forearm is not avoided yet (README "
+                   "'Spatial arms'): -10.8 mm with the spatial settings")
+def test_ur5_table_is_avoided():
+    m, _, _ = _run(SPATIAL / "ur5-table.toml", 11.0)
+    assert not m["collided"] and m["min_clearance_m"] >= 0.010
 
 
 @pytest.mark.parametrize("arm", ["erd:panda", "erd:ur5"])
