@@ -330,21 +330,27 @@ SLOW = SHORT + ('[controller]\navoidance = "gradient-flow"\n'
                 "[simulation]\nplant_substeps = 16\n")
 
 
-def test_ctrl_c_half_way_keeps_the_partial_run(cli, tmp_path):
+def _stop_half_way(cli, tmp_path, sig: int):
+    """Start the 60 s run, send ``sig`` after 5 s; its exit code, stderr and folder."""
     sc = tmp_path / "slow.toml"
     sc.write_text(SLOW)
     out = tmp_path / "run"
     proc = cli.popen("simulate", sc, "--out", out, "--no-progress")
     try:
         time.sleep(5.0)
-        assert proc.poll() is None, "the 60 s run ended before Ctrl-C"
-        proc.send_signal(signal.SIGINT)
+        assert proc.poll() is None, f"the 60 s run ended before signal {sig}"
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode == 130, err
+    return proc.returncode, err, out
+
+
+def test_ctrl_c_half_way_keeps_the_partial_run(cli, tmp_path):
+    code, err, out = _stop_half_way(cli, tmp_path, signal.SIGINT)
+    assert code == 130, err
     assert "Traceback" not in err, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "interrupted" in lines[0] and str(out) in lines[0], err
@@ -365,20 +371,8 @@ def test_sigterm_half_way_keeps_the_partial_run(cli, tmp_path):
     code is 143 (128 + SIGTERM)."""
     from wholearm.io import read_run
 
-    sc = tmp_path / "slow.toml"
-    sc.write_text(SLOW)
-    out = tmp_path / "run"
-    proc = cli.popen("simulate", sc, "--out", out, "--no-progress")
-    try:
-        time.sleep(5.0)
-        assert proc.poll() is None, "the 60 s run ended before SIGTERM"
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 143, err
+    code, err, out = _stop_half_way(cli, tmp_path, signal.SIGTERM)
+    assert code == 143, err
     assert "Traceback" not in err, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "terminated (SIGTERM)" in lines[0] and str(out) in lines[0]

@@ -9,7 +9,6 @@ import pytest
 
 from wholearm.exceptions import ParameterError, ScenarioError
 from wholearm.planar import PlanarArm
-from wholearm.robot import load_robot
 from wholearm.scenario import build, resolve
 from wholearm.self_motion import SelfMotionScan
 
@@ -18,8 +17,8 @@ R = np.array([0.02])
 
 
 @pytest.fixture(scope="module")
-def arm():
-    return PlanarArm.from_robot(load_robot("planar3r"))
+def arm(planar):
+    return PlanarArm.from_robot(planar)
 
 
 @pytest.fixture(scope="module")

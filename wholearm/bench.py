@@ -176,7 +176,6 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     if not isinstance(av, GradientFlow):
         raise WholearmError(f"the paper's recommended run avoids with {type(av).__name__}, "
                             "not the gradient flow this benchmark measures")
-    model = robot.model
     sim.controller.reset()
     # A representative state: mid-run of a short PID simulation.
     pre = build(resolve({**raw, "duration": 12.0}))
@@ -254,40 +253,8 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
         return run
 
     # The floor: the bare Pinocchio and coal calls one avoiding controller step makes (the
-    # same calls, in the same order, with the same data accessors), and nothing else. Its
-    # data and geometry are its own, built like the controller's.
-    data, d2 = robot.data, loop.data
-    dgc = model.createData()  # the gravity feed-forward's
-    tip = robot.tip_id
-    gm, gd, spheres = distance_model(robot, radii)
-    npairs = len(gd.distanceResults)
-    LWA = pin.LOCAL_WORLD_ALIGNED
-
-    mdata = model.createData() if av.nsd > 0 else None
-
-    def floor() -> None:
-        pin.computeJointJacobians(model, data, q)  # kinematics
-        pin.updateFramePlacements(model, data)
-        pin.getFrameJacobian(model, data, tip, LWA)
-        data.oMf[tip].translation
-        pin.computeGeneralizedGravity(model, dgc, q)  # gravity feed-forward
-        pin.computeJointKinematicHessians(model, data, q)  # A, B
-        pin.getFrameKinematicHessian(model, data, tip, LWA)
-        pin.computeGeneralizedGravityDerivatives(model, d2, q)
-        pin.computeABADerivatives(model, d2, q, v, tau)
-        if mdata is not None:
-            pin.crba(model, mdata, q)  # the null-space damping's mass matrix
-        for o in spheres:  # whole-arm distances
-            o.placement.translation = obs[0]
-        pin.updateGeometryPlacements(model, data, gm, gd)
-        pin.computeDistances(gm, gd)
-        results = gd.distanceResults
-        for k in range(npairs):
-            pair = results[k]
-            pair.min_distance
-            pair.getNearestPoint1()
-            pair.normal
-        data.J
+    # same calls, in the same order, with the same data accessors), and nothing else.
+    floor = _floor(robot, av, q, v, obs, radii)
 
     # Everything whose ratios are reported is timed side by side, in interleaved blocks.
     fns = {
@@ -429,10 +396,11 @@ def _floor(robot: Robot, av: GradientFlow, q: np.ndarray, v: np.ndarray, obs: np
     tau = np.zeros(robot.n)
 
     def floor() -> None:
-        pin.computeJointJacobians(model, data, q)
+        pin.computeJointJacobians(model, data, q)  # kinematics
         pin.updateFramePlacements(model, data)
         pin.getFrameJacobian(model, data, tip, LWA)
-        pin.computeGeneralizedGravity(model, dgc, q)
+        data.oMf[tip].translation
+        pin.computeGeneralizedGravity(model, dgc, q)  # gravity feed-forward
         pin.computeJointKinematicHessians(model, data, q)
         pin.getFrameKinematicHessian(model, data, tip, LWA)
         pin.computeGeneralizedGravityDerivatives(model, d2, q)
