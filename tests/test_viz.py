@@ -252,10 +252,12 @@ def _read_line(proc: subprocess.Popen, timeout: float) -> str:
 
 
 async def _scene_messages(port: int, limit: int = 5000) -> list[str]:
-    """Connect as the viewer page does; the commands received up to the animation.
+    """Connect as the viewer page does; the commands received until both the animation
+    and an object of the slave arm have come.
 
     The command prints the address before it loads the scene, so a viewer that connects
-    early gets part of the scene at once and the rest as it is sent.
+    early gets part of the scene at once (in the server's order, which may put the
+    animation first) and the rest as it is sent.
     """
     import tornado.websocket
     import umsgpack
@@ -270,7 +272,8 @@ async def _scene_messages(port: int, limit: int = 5000) -> list[str]:
                 break
             cmd = umsgpack.unpackb(msg)
             types.append(f"{cmd['type']} {cmd.get('path', '')}")
-            if cmd["type"] == "set_animation":
+            if any(t.startswith("set_animation") for t in types) and any(
+                    "/meshcat/wholearm/slave/" in t for t in types):
                 break
     finally:
         ws.close()
