@@ -10,8 +10,9 @@
   metrics recomputed from its run.npz give.
 
 The example budgets are fixed and the examples derandomized, so CI runs the same cases
-every time (about 30 s in all); hypothesis prints the failing example, and the runs'
-scenario with ``note``.
+every time (about 30 s in all); on a failure hypothesis prints the failing example, the
+``@reproduce_failure`` blob that replays it (``print_blob``), and the runs' scenario with
+``note``.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ def controller(planar):
                       obstacle_radii=[0.02])
 
 
-@settings(max_examples=60, derandomize=True, deadline=None,
+@settings(max_examples=60, derandomize=True, deadline=None, print_blob=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture,
                                  HealthCheck.too_slow])
 @given(steps=st.lists(STEP, min_size=1, max_size=8))
@@ -136,7 +137,7 @@ def _recomputed(sim, arrays, m):
     return out
 
 
-@settings(max_examples=12, derandomize=True, deadline=None,
+@settings(max_examples=12, derandomize=True, deadline=None, print_blob=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(scene=scenes())
 def test_short_runs_are_safe_complete_and_their_metrics_agree(tmp_path_factory, scene):
