@@ -26,6 +26,23 @@ class Avoidance(ABC):
     #: the scenario's ``[controller.<name>]`` table is validated with it. None: no options.
     option_table: ClassVar[type[Options] | None] = None
 
+    def __init__(self, n: int, **options):
+        """For an arm of n joints: the options resolved by :attr:`option_table` (its
+        defaults and checks), and tau_o starting at zero.
+
+        Raises:
+            ParameterError: an unknown or invalid option.
+        """
+        if self.option_table is None:
+            if options:
+                raise ParameterError(f"avoidance '{self.name}' takes no options, got "
+                                     f"{', '.join(sorted(options))}")
+            self.options: dict = {}
+        else:
+            self.options = self.option_table.resolve(options)
+        self.n = n
+        self.tau_o = np.zeros(n)
+
     def reset(self, robot: Robot, controller: SlaveController,  # noqa: B027 - optional hook
               dt: float) -> None:
         """Called before the first control period (and on every restart at k = 0).

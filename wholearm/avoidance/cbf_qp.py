@@ -115,11 +115,6 @@ class CbfQp(Avoidance):
     name = "cbf-qp"
     option_table = CbfQpOptions
 
-    def __init__(self, n: int, **options):
-        self.options = CbfQpOptions.resolve(options)
-        self.n = n
-        self.tau_o = np.zeros(n)
-
     def reset(self, robot: Robot, controller: SlaveController, dt: float) -> None:
         """Distances, a data for the dynamics and the bookkeeping of the last samples."""
         o = self.options

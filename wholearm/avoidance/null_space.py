@@ -82,11 +82,6 @@ class NullSpace(Avoidance):
     name = "null-space"
     option_table = NullSpaceOptions
 
-    def __init__(self, n: int, **options):
-        self.options = NullSpaceOptions.resolve(options)
-        self.n = n
-        self.tau_o = np.zeros(n)
-
     def reset(self, robot: Robot, controller: SlaveController, dt: float) -> None:
         """The cost's terms, a data for the mass matrix and the torque bound."""
         o = self.options

@@ -50,11 +50,6 @@ class PotentialField(Avoidance):
     name = "potential-field"
     option_table = PotentialFieldOptions
 
-    def __init__(self, n: int, **options):
-        self.options = PotentialFieldOptions.resolve(options)
-        self.n = n
-        self.tau_o = np.zeros(n)
-
     def reset(self, robot: Robot, controller: SlaveController, dt: float) -> None:
         """Distances, barrier and a data for the mass matrix."""
         o = self.options
