@@ -33,18 +33,26 @@ def defaults() -> dict:
     return ScenarioConfig.from_table({}, "").to_dict()
 
 
-def load(path: str | Path) -> dict:
-    """Read and resolve a scenario TOML file."""
+def read_toml(path: str | Path, key: str = "", what: str = "scenario file") -> dict:
+    """A TOML file's table, unresolved.
+
+    Raises:
+        ScenarioError: under ``key``: the file (``what``) is missing, unreadable or not TOML.
+    """
     p = Path(path)
     if not p.is_file():
-        raise ScenarioError("", f"scenario file not found: {p}")
+        raise ScenarioError(key, f"{what} not found: {p}")
     try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+        return tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError("", f"{p}: not valid TOML: {exc}") from None
+        raise ScenarioError(key, f"{p}: not valid TOML: {exc}") from None
     except OSError as exc:
-        raise ScenarioError("", f"cannot read {p}: {exc.strerror or exc}") from None
-    return resolve(raw)
+        raise ScenarioError(key, f"cannot read {p}: {exc.strerror or exc}") from None
+
+
+def load(path: str | Path) -> dict:
+    """Read and resolve a scenario TOML file."""
+    return resolve(read_toml(path))
 
 
 def resolve(raw: dict) -> dict:

@@ -35,7 +35,6 @@ import itertools
 import json
 import math
 import os
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -55,26 +54,17 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
     Raises:
         ScenarioError: a malformed spec (the message names the key).
     """
+    from ..scenario import read_toml
+
     path = Path(path)
-    try:
-        spec = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError("SPEC", f"sweep file not found: {path}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError("SPEC", f"{path}: not valid TOML: {exc}") from None
+    spec = read_toml(path, "SPEC", "sweep file")
     for k in spec:
         if k not in _SPEC_KEYS:
             raise ScenarioError(k, f"unknown key in the sweep file; valid keys: "
                                 f"{', '.join(_SPEC_KEYS)}")
     if "scenario" not in spec or not isinstance(spec["scenario"], str):
         raise ScenarioError("scenario", "missing: the base scenario file (a path)")
-    base_path = (path.parent / spec["scenario"]).resolve()
-    try:
-        base = tomllib.loads(base_path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError("scenario", f"file not found: {base_path}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError("scenario", f"{base_path}: not valid TOML: {exc}") from None
+    base = read_toml((path.parent / spec["scenario"]).resolve(), "scenario", "file")
     methods = spec.get("method", base.get("controller", {}).get("avoidance", "none"))
     methods = methods if isinstance(methods, list) else [methods]
     if not methods or not all(isinstance(m, str) for m in methods):
