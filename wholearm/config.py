@@ -233,34 +233,32 @@ class CameraConfig(Section):
     gate_sigma: float = key("num", 3.0, "Mahalanobis gate", pos=True)
 
 
-def _discs(k: str, v: Any) -> tuple[tuple[float, ...], ...]:
+def _number_rows(k: str, v: Any, size: int, shape: str, unit: str) -> list[tuple[float, ...]]:
+    """``v`` as rows of ``size`` finite numbers, or an error naming the list or the row."""
     if not isinstance(v, list | tuple):
-        raise ScenarioError(k, f"expected a list of [x, y, radius], got {v!r}")
-    out = []
+        raise ScenarioError(k, f"expected a list of {shape}, got {v!r}")
     for i, w in enumerate(v):
-        if not isinstance(w, list | tuple) or len(w) != 3 or any(
+        if not isinstance(w, list | tuple) or len(w) != size or any(
                 isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x)
                 for x in w):
-            raise ScenarioError(f"{k}[{i}]", f"expected [x, y, radius] in metres, got {w!r}")
-        if not w[2] > 0:
-            raise ScenarioError(f"{k}[{i}]", f"the radius must be positive, got {w[2]!r}")
-        out.append(tuple(float(x) for x in w))
+            raise ScenarioError(f"{k}[{i}]", f"expected {shape} in {unit}, got {w!r}")
+    return [tuple(float(x) for x in w) for w in v]
+
+
+def _discs(k: str, v: Any) -> tuple[tuple[float, ...], ...]:
+    out = _number_rows(k, v, 3, "[x, y, radius]", "metres")
+    for i, (_, _, r) in enumerate(out):
+        if not r > 0:
+            raise ScenarioError(f"{k}[{i}]", f"the radius must be positive, got {v[i][2]!r}")
     return tuple(out)
 
 
 def _windows(k: str, v: Any) -> tuple[tuple[float, float], ...]:
-    if not isinstance(v, list | tuple):
-        raise ScenarioError(k, f"expected a list of [t0, t1] windows, got {v!r}")
-    out = []
-    for i, w in enumerate(v):
-        if not isinstance(w, list | tuple) or len(w) != 2 or any(
-                isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x)
-                for x in w):
-            raise ScenarioError(f"{k}[{i}]", f"expected [t0, t1] in seconds, got {w!r}")
-        if not 0 <= w[0] < w[1]:
-            raise ScenarioError(f"{k}[{i}]", f"expected 0 <= t0 < t1, got {list(w)!r}")
-        out.append((float(w[0]), float(w[1])))
-    return tuple(out)
+    out = _number_rows(k, v, 2, "[t0, t1]", "seconds")
+    for i, (t0, t1) in enumerate(out):
+        if not 0 <= t0 < t1:
+            raise ScenarioError(f"{k}[{i}]", f"expected 0 <= t0 < t1, got {list(v[i])!r}")
+    return tuple((t0, t1) for t0, t1 in out)
 
 
 def option_table_name(method: str) -> str:
