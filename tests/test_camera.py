@@ -132,3 +132,40 @@ def test_frames_exposed_in_a_lost_window_never_arrive():
     window = (t >= 0.9) & (t < 2.0)
     assert np.all(held[window] == held[np.searchsorted(t, 0.9)])  # the frame of 0.9 s held
     assert held[np.searchsorted(t, 2.0)] != held[np.searchsorted(t, 1.99)]
+
+
+def test_in_view_is_a_sphere_wholly_inside_the_image_and_below_the_camera():
+    cam = Camera(CameraConfig())  # the image spans x in [-0.48, 0.48] m on z = 0
+    r = np.full(5, 0.02)
+    c = np.array([[0.0, -0.25, 0.0],    # under the optical axis
+                  [0.47, -0.25, 0.0],   # cut by the image's right edge
+                  [0.45, -0.25, 0.0],   # whole, near the edge
+                  [0.0, -0.25, 1.6],    # above the optical centre (1.5 m up)
+                  [2.0, -0.25, 0.0]])   # far outside
+    assert cam.in_view(c, r).tolist() == [True, False, True, False, False]
+    # a rendered sphere that in_view accepts is a blob clear of the image's border
+    img = cam.render(c[2:3], r[:1])
+    assert img.any() and not img[:, -1].any()
+
+
+def test_a_scenario_whose_obstacle_the_camera_never_sees_is_refused():
+    """The default camera looks at the paper's plane: a spatial obstacle out of its image
+    for the whole run would be held at its first position, and is refused by name."""
+    import tomllib
+
+    from wholearm.exceptions import ScenarioError
+    from wholearm.scenario import build, resolve
+
+    raw = tomllib.loads("""
+duration = 1.0
+settle_s = 0.5
+[master]
+waypoints = [[0.0, 0.1, -0.3], [1.0, 0.12, -0.3]]
+[[obstacle]]
+radius = 0.03
+waypoints = [[0.0, 0.9, 0.4, 0.0], [1.0, 0.9, 0.3, 0.0]]
+""")
+    with pytest.raises(ScenarioError, match=r"camera: obstacle 1 .* never wholly inside"):
+        build(resolve(raw))
+    raw["camera"] = {"center": [0.9, 0.35, 0.0]}  # looked at, it builds
+    build(resolve(raw))

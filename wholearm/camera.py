@@ -35,10 +35,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .exceptions import ParameterError
+
+if TYPE_CHECKING:
+    from .stereo import StereoCamera
 
 
 @dataclass
@@ -59,6 +63,9 @@ class CameraConfig:
             of lost frames).
         nan_s: windows [s] in which the vision process fails: each frame exposed inside
             gives NaN centres, which the stream passes on (the controller's guards take them).
+        baseline: [m] 0: this overhead camera; positive: a stereo pair that far apart along
+            x, both ``distance`` above ``center`` and aimed at it, which triangulates the
+            obstacles' 3-D centres (:class:`wholearm.stereo.StereoCamera`).
     """
 
     rate_hz: float = 10.0
@@ -76,6 +83,7 @@ class CameraConfig:
     reflections: tuple[tuple[float, float, float], ...] = ()  # (x, y, radius) [m]
     association: str = "nearest"
     gate_sigma: float = 3.0
+    baseline: float = 0.0  # [m] > 0: a stereo pair (wholearm.stereo)
 
     def __post_init__(self) -> None:
         checks = {
@@ -87,6 +95,7 @@ class CameraConfig:
             "height_px": self.height_px >= 8,
             "distance": self.distance > 0,
             "focal_px": self.focal_px > 0,
+            "baseline": self.baseline >= 0,
         }
         for key, ok in checks.items():
             val = getattr(self, key)
@@ -164,6 +173,20 @@ class Camera:
         ray = np.column_stack([(uv[:, 0] - self.cx) / f, -(uv[:, 1] - self.cy) / f, -np.ones(len(uv))])
         s = (plane_z - self.eye[2]) / ray[:, 2]
         return self.eye + s[:, None] * ray
+
+    def in_view(self, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Whether each sphere ``(K,)`` lies wholly inside the image, below the camera:
+        the blobs the camera can measure (a sphere cut by the image's edge or above the
+        optical centre gives no centroid, or a biased one)."""
+        centers = np.atleast_2d(np.asarray(centers, float))
+        radii = np.asarray(radii, float)
+        depth = self.eye[2] - centers[:, 2]
+        ok = np.all(np.isfinite(centers), axis=1) & (depth > radii)
+        uv = self.project(np.where(ok[:, None], centers, self.eye - [0.0, 0.0, 1.0]))
+        rpx = self.config.focal_px * radii / np.maximum(depth - radii, 1e-9)
+        c = self.config
+        return ok & (uv[:, 0] - rpx >= 0) & (uv[:, 0] + rpx <= c.width_px - 1) \
+            & (uv[:, 1] - rpx >= 0) & (uv[:, 1] + rpx <= c.height_px - 1)
 
     # -- imaging --------------------------------------------------------------------------
     def render(self, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -316,7 +339,7 @@ class Camera:
 class CameraStream:
     """Schedules frames at ``rate_hz`` and holds the last measurement that has arrived."""
 
-    def __init__(self, camera: Camera, initial: np.ndarray):
+    def __init__(self, camera: Camera | StereoCamera, initial: np.ndarray):
         self.camera = camera
         self.period = 1.0 / camera.config.rate_hz
         self.next_exposure = 0.0

@@ -209,7 +209,7 @@ class ObstacleConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class CameraConfig(Section):
-    """``[camera]``: the overhead camera that measures the obstacles."""
+    """``[camera]``: the overhead camera (or the stereo pair) that measures the obstacles."""
 
     rate_hz: float = key("num", 10.0, "[Hz]", pos=True)
     latency_s: float = key("num", 0.0, "[s]", nonneg=True)
@@ -231,6 +231,8 @@ class CameraConfig(Section):
         check=lambda k, v: _discs(k, v))
     association: str = key("str", "nearest", choices=("nearest", "gated"))
     gate_sigma: float = key("num", 3.0, "Mahalanobis gate", pos=True)
+    baseline: float = key("num", 0.0, "[m] > 0: a stereo pair this far apart, which "
+                          "triangulates z", nonneg=True)
 
 
 def _number_rows(k: str, v: Any, size: int, shape: str, unit: str) -> list[tuple[float, ...]]:

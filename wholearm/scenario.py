@@ -71,7 +71,8 @@ def configure(raw: dict) -> ScenarioConfig:
 
 def build(s: dict) -> Simulation:
     """Assemble a :class:`~wholearm.sim.Simulation` from a resolved scenario."""
-    from .camera import Camera, CameraConfig
+    from .camera import CameraConfig
+    from .stereo import make_camera
     from .mapping import WorkspaceMap
     from .master import ParallelMaster3
     from .runtime import Controller, ControllerConfig
@@ -115,9 +116,10 @@ def build(s: dict) -> Simulation:
         raise ScenarioError("mapping.axes", f"must have {robot.m} entries (the task dimension)")
     obstacles = build_obstacles(s)
     try:
-        cam = Camera(CameraConfig(**s["camera"], seed=s["seed"]))
+        cam = make_camera(CameraConfig(**s["camera"], seed=s["seed"]))
     except ParameterError as exc:
         raise _relabel(exc, {}, "camera", "camera.") from None
+    _check_view(cam, obstacles, s["duration"])
     c = s["controller"]
     sub = option_table_name(c["avoidance"])
     try:
@@ -221,6 +223,23 @@ def build_obstacles(s: dict) -> list[Obstacle]:
             mo = CircularMotion(o["center"], o["circle_radius"], o["omega"], o["phase"])
         obstacles.append(Obstacle(o["radius"], mo))
     return obstacles
+
+
+def _check_view(cam, obstacles: list[Obstacle], duration: float) -> None:
+    """Refuse an obstacle the camera never sees whole in any frame of the run: the stream
+    would hold its first position for the whole run, and the avoidance act on that."""
+    if not obstacles:
+        return
+    t = np.arange(0.0, duration + 1e-9, 1.0 / cam.config.rate_hz)
+    radii = np.array([ob.radius for ob in obstacles])
+    for k, ob in enumerate(obstacles):
+        c = np.array([ob.position(float(ti)) for ti in t])
+        if not cam.in_view(c, np.full(len(t), radii[k])).any():
+            p = ", ".join(f"{v:g}" for v in c[0])
+            raise ScenarioError("camera", f"obstacle {k + 1} (at [{p}] m at the start) is never "
+                                "wholly inside the camera's image; move camera.center over "
+                                "it or raise camera.distance (the default camera looks at "
+                                "the paper's plane)")
 
 
 def _check_sizes(s: dict, robot: Robot) -> None:

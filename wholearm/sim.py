@@ -30,6 +30,7 @@ from .obstacle import Obstacle
 from .plant import Plant
 from .robot import Robot
 from .runtime import Controller
+from .stereo import StereoCamera
 from .task import PenPath
 
 
@@ -91,7 +92,7 @@ class Simulation:
         path: PenPath,
         mapping: WorkspaceMap,
         obstacles: list[Obstacle] | None = None,
-        camera: Camera | None = None,
+        camera: Camera | StereoCamera | None = None,
         duration: float = 60.0,
         plant_substeps: int = 4,
         settle_s: float = 2.0,

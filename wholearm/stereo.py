@@ -1,0 +1,222 @@
+"""A stereo pair of the paper's cameras, for obstacles out of one plane.
+
+The overhead camera of :mod:`wholearm.camera` measures x and y and back-projects on the
+obstacle's own height: it cannot see z. Here two calibrated pinhole cameras, a baseline
+apart and both aimed at the workspace point ``center`` from ``distance`` above it, each
+render the binarized image (one ray per pixel against each obstacle sphere), find each
+obstacle's blob centroid from its image moments, and the two centroids' rays are
+triangulated: the midpoint of their common perpendicular. Frames come at ``rate_hz`` with
+the latency, noise (on each image's centroid), dropout and lost or NaN windows of
+:class:`~wholearm.camera.CameraConfig`; :class:`~wholearm.camera.CameraStream` schedules
+and holds them as for one camera.
+
+With several obstacles each white pixel of an image goes to the nearest projected previous
+measurement (the paper's rule, :meth:`wholearm.camera.Camera.measure`). When two blobs
+merge in one image, each keeps the pixels nearest its own prediction: both centroids are
+biased toward each other while they overlap, and an obstacle whose pixels touch an image's
+border is not seen in that frame (its clipped centroid would be biased), so the stream
+holds its last measurement. Reflections and the gated association are one-camera features
+and are refused here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .camera import CameraConfig, Frame
+from .exceptions import ParameterError
+
+
+class PinholeView:
+    """A pinhole camera at ``eye`` looking at ``target``; image v runs along ``down``.
+
+    Pixel (u, v) of a point p: with camera axes right r, down d and forward f (unit,
+    right-handed), ``u = cx + F (p - eye).r / (p - eye).f`` and likewise v with d.
+    """
+
+    def __init__(self, eye, target, up, focal_px: float, width_px: int, height_px: int):
+        self.eye = np.asarray(eye, float)
+        f = np.asarray(target, float) - self.eye
+        if not np.linalg.norm(f) > 1e-9:
+            raise ParameterError("a stereo camera's eye coincides with its target")
+        f /= np.linalg.norm(f)
+        r = np.cross(f, np.asarray(up, float))
+        if not np.linalg.norm(r) > 1e-9:
+            raise ParameterError("a stereo camera looks along its up direction")
+        r /= np.linalg.norm(r)
+        self.R = np.stack([r, np.cross(f, r), f])  # rows: right, down, forward
+        self.focal = float(focal_px)
+        self.W, self.H = int(width_px), int(height_px)
+        self.cx, self.cy = (self.W - 1) / 2, (self.H - 1) / 2
+
+    def project(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels ``(N, 2)`` of points ``(N, 3)`` and their depths along the axis ``(N,)``."""
+        c = (np.atleast_2d(p) - self.eye) @ self.R.T
+        z = c[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = np.column_stack([self.cx + self.focal * c[:, 0] / z,
+                                  self.cy + self.focal * c[:, 1] / z])
+        return uv, z
+
+    def rays(self, uv: np.ndarray) -> np.ndarray:
+        """Unit world directions ``(N, 3)`` of the rays through pixels uv ``(N, 2)``."""
+        uv = np.atleast_2d(uv)
+        c = np.column_stack([(uv[:, 0] - self.cx) / self.focal, (uv[:, 1] - self.cy) / self.focal,
+                             np.ones(len(uv))])
+        d = c @ self.R
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def _box(self, center: np.ndarray, radius: float) -> tuple[int, int, int, int] | None:
+        """Pixel bounds (u0, u1, v0, v1) that hold the sphere's image, or None if none."""
+        uv, z = self.project(center[None])
+        if not (z[0] > radius and np.all(np.isfinite(uv))):
+            return None
+        off = float(np.hypot(*(uv[0] - (self.cx, self.cy)))) / self.focal
+        rpx = self.focal * radius / math.sqrt(z[0] ** 2 - radius ** 2) * (1 + off * off) + 2
+        u0, u1 = max(0, math.floor(uv[0, 0] - rpx)), min(self.W - 1, math.ceil(uv[0, 0] + rpx))
+        v0, v1 = max(0, math.floor(uv[0, 1] - rpx)), min(self.H - 1, math.ceil(uv[0, 1] + rpx))
+        return (u0, u1, v0, v1) if u0 <= u1 and v0 <= v1 else None
+
+    def render(self, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Binarized image ``(H, W)``: True where a pixel's ray hits an obstacle sphere."""
+        img = np.zeros((self.H, self.W), bool)
+        for c, r in zip(np.atleast_2d(centers), radii, strict=True):
+            if not (np.all(np.isfinite(c)) and math.isfinite(r)):
+                continue
+            box = self._box(c, float(r))
+            if box is None:
+                continue
+            u0, u1, v0, v1 = box
+            uu, vv = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
+            d = self.rays(np.column_stack([uu.ravel(), vv.ravel()]))
+            oc = self.eye - c
+            b = d @ oc
+            hit = b * b - (oc @ oc - r * r) >= 0
+            img[v0:v1 + 1, u0:u1 + 1] |= (hit & (b < 0)).reshape(uu.shape)
+        return img
+
+    def in_view(self, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Whether each sphere ``(K,)`` lies wholly inside the image, in front of the camera."""
+        centers = np.atleast_2d(np.asarray(centers, float))
+        radii = np.asarray(radii, float)
+        uv, z = self.project(centers)
+        ok = np.all(np.isfinite(centers), axis=1) & (z > radii)
+        off2 = ((uv - (self.cx, self.cy)) ** 2).sum(axis=1) / self.focal ** 2
+        with np.errstate(invalid="ignore"):
+            rpx = self.focal * radii / np.sqrt(np.maximum(z * z - radii * radii, 1e-18)) \
+                * (1 + np.where(ok, off2, 0.0))
+            return ok & (uv[:, 0] - rpx >= 0) & (uv[:, 0] + rpx <= self.W - 1) \
+                & (uv[:, 1] - rpx >= 0) & (uv[:, 1] + rpx <= self.H - 1)
+
+    def centroids(self, image: np.ndarray, guesses: np.ndarray) -> np.ndarray:
+        """Blob centroid ``(K, 2)`` [px] of each obstacle (each white pixel to the nearest
+        projected guess), NaN where an obstacle has no pixel or its pixels touch the
+        border."""
+        K = len(guesses)
+        out = np.full((K, 2), np.nan)
+        vs, us = np.nonzero(image)
+        if len(us) == 0:
+            return out
+        pix = np.column_stack([us, vs]).astype(float)
+        if K == 1:
+            labels = np.zeros(len(us), int)
+        else:
+            g, _ = self.project(guesses)
+            labels = np.argmin(((pix[:, None, :] - g[None]) ** 2).sum(-1), axis=1)
+        edge = (us == 0) | (us == self.W - 1) | (vs == 0) | (vs == self.H - 1)
+        for k in range(K):
+            sel = labels == k
+            if np.any(sel) and not np.any(edge[sel]):
+                out[k] = pix[sel].mean(axis=0)
+        return out
+
+
+def triangulate(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """Midpoints ``(N, 3)`` of the common perpendiculars of rays ``o1 + s d1`` and
+    ``o2 + t d2`` (``d`` ``(N, 3)`` unit); NaN where the rays are near parallel."""
+    w = o1 - o2
+    b = (d1 * d2).sum(axis=1)
+    d, e = (d1 * w).sum(axis=1), (d2 * w).sum(axis=1)
+    den = 1.0 - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(den > 1e-9, (b * e - d) / den, np.nan)
+        t = np.where(den > 1e-9, (e - b * d) / den, np.nan)
+    return 0.5 * (o1 + s[:, None] * d1 + o2 + t[:, None] * d2)
+
+
+class StereoCamera:
+    """Two :class:`PinholeView` cameras ``baseline`` apart along x, both ``distance``
+    above ``center`` and aimed at it (image "up" is +y, as the overhead camera's), that
+    measure each obstacle's 3-D centre by triangulation (the module's text).
+
+    It has the one camera's interface for :class:`~wholearm.camera.CameraStream`:
+    :attr:`config`, :meth:`frame` and :meth:`in_view`.
+    """
+
+    def __init__(self, config: CameraConfig):
+        c = config
+        if not (math.isfinite(c.baseline) and c.baseline > 0):
+            raise ParameterError(f"a stereo camera needs a positive baseline, got "
+                                 f"{c.baseline!r}", parameter="baseline")
+        if c.association != "nearest" or c.reflections:
+            raise ParameterError("the stereo camera uses the nearest rule: reflections and "
+                                 "the gated association are for one camera",
+                                 parameter="association" if c.association != "nearest"
+                                 else "reflections")
+        self.config = c
+        target = np.asarray(c.center, float)
+        top = target + [0.0, 0.0, c.distance]
+        self.views = tuple(PinholeView(top + [s * c.baseline / 2, 0.0, 0.0], target,
+                                       [0.0, 1.0, 0.0], c.focal_px, c.width_px, c.height_px)
+                           for s in (-1.0, 1.0))
+        self.rng = np.random.default_rng(c.seed)
+
+    def in_view(self, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Whether each sphere ``(K,)`` is wholly inside both images."""
+        return self.views[0].in_view(centers, radii) & self.views[1].in_view(centers, radii)
+
+    def render(self, centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The two binarized images."""
+        return self.views[0].render(centers, radii), self.views[1].render(centers, radii)
+
+    def measure(self, images, guesses: np.ndarray) -> np.ndarray:
+        """Triangulated centres ``(K, 3)`` [m], NaN for an obstacle not seen in both."""
+        K = len(guesses)
+        uv = [v.centroids(img, guesses) for v, img in zip(self.views, images, strict=True)]
+        if self.config.noise_px > 0:
+            uv = [u + self.rng.normal(0.0, self.config.noise_px, u.shape) for u in uv]
+        out = np.full((K, 3), np.nan)
+        seen = np.all(np.isfinite(uv[0]), axis=1) & np.all(np.isfinite(uv[1]), axis=1)
+        if seen.any():
+            a, b = self.views
+            out[seen] = triangulate(np.broadcast_to(a.eye, (int(seen.sum()), 3)),
+                                    a.rays(uv[0][seen]),
+                                    np.broadcast_to(b.eye, (int(seen.sum()), 3)),
+                                    b.rays(uv[1][seen]))
+        return out
+
+    def frame(self, t: float, centers: np.ndarray, radii: np.ndarray, guesses: np.ndarray,
+              keep_image: bool = False, spread: np.ndarray | None = None) -> Frame | None:
+        """Expose both cameras at time t; ``None`` if the frame is dropped."""
+        c = self.config
+        if c.dropout > 0 and self.rng.random() < c.dropout:
+            return None
+        if c.lost_s and any(a - 1e-9 <= t < b - 1e-9 for a, b in c.lost_s):
+            return None
+        images = self.render(centers, radii)
+        fr = Frame(t, t + c.latency_s, self.measure(images, guesses),
+                   np.stack(images) if keep_image else None)
+        if c.nan_s and any(a - 1e-9 <= t < b - 1e-9 for a, b in c.nan_s):
+            fr.centroids = np.full_like(fr.centroids, np.nan)
+            fr.corrupt = True
+        return fr
+
+
+def make_camera(config: CameraConfig):
+    """The camera a configuration describes: a :class:`StereoCamera` when its ``baseline``
+    is positive, else the overhead :class:`~wholearm.camera.Camera`."""
+    from .camera import Camera
+
+    return StereoCamera(config) if config.baseline > 0 else Camera(config)
