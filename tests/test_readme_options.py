@@ -19,12 +19,12 @@ from wholearm.avoidance.potential_field import PotentialFieldOptions
 from wholearm.schema import Spec
 
 README = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
-PRESETS = ("recommended", "gradient", "paper")  # the table's columns
+PRESETS = ("recommended", "spatial", "gradient", "paper")  # the table's columns
 
 
 def options_table() -> dict[str, dict[str, str]]:
     """``{option: {preset: cell}}`` of the table under the gradient-flow parameters."""
-    head = "| key | recommended | gradient | paper | meaning and reason |"
+    head = "| key | recommended | spatial | gradient | paper | meaning and reason |"
     assert head in README
     lines = README[README.index(head):].splitlines()[2:]
     rows: dict[str, dict[str, str]] = {}

@@ -339,9 +339,7 @@ def panda_scenario(k: int) -> dict:
         "mapping": {"board": "vertical", "rotation_rpy_deg": [0.0, 0.0, -90.0],
                     "offset": [0.45, 0.06, 0.77]},
         "obstacle": obstacles,
-        "controller": {"avoidance": "gradient-flow", "gradient_flow": {
-            "self_motion": 0.0, "joint_limits": "model", "relative_leak": 2.0,
-            "posture": 0.1}},
+        "controller": {"avoidance": "gradient-flow", "gradient_flow": {"preset": "spatial"}},
     }
 
 

@@ -528,7 +528,8 @@ class SelfMotionTerm(Term):
     def __init__(self, robot: Robot, weight: float, period: float = 0.1, d0: float = 0.3,
                  q_limit=None, mode: str = "scan", planner: dict | None = None,
                  drive_speed: float = 1.5, drive_lead: float = 0.5, chunks: int = 0,
-                 foresight_s: float = 0.0, foresight_slack: float = 0.02):
+                 foresight_s: float = 0.0, foresight_slack: float = 0.02,
+                 joint_floor: float = 0.0, urgency: float = 0.0):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -550,7 +551,8 @@ class SelfMotionTerm(Term):
             raise ParameterError("self-motion drive_speed and drive_lead must be positive")
         self.drive_speed, self.drive_lead = float(drive_speed), float(drive_lead)
         self.scanner = SelfMotionScan(arm, q_limit=q_limit, foresight_s=foresight_s,
-                                      foresight_slack=foresight_slack)
+                                      foresight_slack=foresight_slack,
+                                      joint_floor=joint_floor, urgency=urgency)
         if isinstance(chunks, bool) or not isinstance(chunks, int) \
                 or not 0 <= chunks <= self.scanner.P:
             raise ParameterError(f"self-motion chunks must be an integer in [0, "

@@ -58,15 +58,16 @@ class ScanResult:
     current: float
     tangent: np.ndarray
     options: tuple = ()
+    bias: float = 1.0  # the scale of margin and per_rad in this scan (``urgency``)
 
     def choose(self, previous: int, margin: float) -> tuple[int, float]:
         """Direction and distance with hysteresis: keep ``previous`` while it still leads
         to a posture at least as good as this one, unless the other way is better by
-        ``margin``."""
+        ``margin`` (times :attr:`bias`)."""
         best = {s: (v, d) for s, v, d in self.options}
         if previous in best and best[previous][0] >= self.current - 1e-9:
             other = best.get(-previous)
-            if other is None or other[0] <= best[previous][0] + margin:
+            if other is None or other[0] <= best[previous][0] + margin * self.bias:
                 return previous, best[previous][1]
         return self.direction, self.distance
 
@@ -89,12 +90,20 @@ class SelfMotionScan:
             obstacles predicted at constant velocity (0: the present only).
         foresight_slack: [m/s] a prediction tau ahead counts with this times tau added.
         foresight_samples: predicted instants in (0, foresight_s].
+        urgency: [-] u in [0, 1]: ``margin`` and ``per_rad`` are scaled by
+            ``max(1 - u, min(1, s / cap))``, s the current posture's score: the nearer the
+            arm is to an obstacle, the less a better posture must gain to be worth going to
+            (0: fixed).
+        joint_floor: [rad] a path may pass no nearer a joint limit than
+            min(current joint margin, joint_floor) (0: only the score's floor, which lets
+            a path pass ``floor / rad_to_m`` from a limit).
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 360, q_limit=None, floor: float = 0.02,
                  cap: float = 0.12, margin: float = 0.01, rad_to_m: float = 0.25,
                  per_rad: float = 0.005, foresight_s: float = 0.0,
-                 foresight_slack: float = 0.02, foresight_samples: int = 4):
+                 foresight_slack: float = 0.02, foresight_samples: int = 4,
+                 joint_floor: float = 0.0, urgency: float = 0.0):
         if int(samples) < 8:
             raise ParameterError(f"scan samples must be at least 8, got {samples!r}")
         for name, val in (("floor", floor), ("cap", cap), ("rad_to_m", rad_to_m)):
@@ -117,6 +126,12 @@ class SelfMotionScan:
                                  f"{foresight_samples!r}")
         self.foresight_s, self.foresight_slack = float(foresight_s), float(foresight_slack)
         self.foresight_samples = int(foresight_samples)
+        if not (math.isfinite(joint_floor) and joint_floor >= 0):
+            raise ParameterError(f"scan joint_floor must be non-negative, got {joint_floor!r}")
+        self.joint_floor = float(joint_floor)
+        if not (math.isfinite(urgency) and 0 <= urgency <= 1):
+            raise ParameterError(f"scan urgency must lie in [0, 1], got {urgency!r}")
+        self.urgency = float(urgency)
 
     def scores(self, x_ref: np.ndarray, obstacles: np.ndarray, radii: np.ndarray):
         """Postures ``(2, P, 3)``, reached ``(2, P)`` and scores ``(2, P)`` [m] at x_ref."""
@@ -237,6 +252,15 @@ class SelfMotionScan:
         if not np.isfinite(dist[b0, i0]) or now_goal >= self.cap:
             return ScanResult(0, 0.0, now_goal, now_goal, tangent)
         floor = min(now, self.floor)
+        bias = 1.0
+        if self.urgency > 0:
+            bias = max(1.0 - self.urgency, min(1.0, now_goal / self.cap))
+        per_rad, margin = self.per_rad * bias, self.margin * bias
+        J = None  # the grid's joint margins [rad], with the floor a path keeps
+        if self.joint_floor > 0:
+            J = np.minimum(Q - self.lower, self.upper - Q).min(axis=-1)
+            jfloor = min(float(np.minimum(q - self.lower, self.upper - q).min()),
+                         self.joint_floor)
         best = (0, 0.0, now_goal)
         options = []
         for sign in (1, -1):
@@ -247,18 +271,20 @@ class SelfMotionScan:
             bb, ii = nodes.T
             v = G[bb, ii]
             ok = np.minimum.accumulate(V[bb, ii]) >= floor  # the path so far keeps the floor
+            if J is not None:
+                ok &= np.minimum.accumulate(J[bb, ii]) >= jfloor
             if not ok[0]:
                 continue
             steps = np.diff(Q[np.r_[b0, bb], np.r_[i0, ii]], axis=0)
             steps -= (2 * math.pi) * np.rint(steps / (2 * math.pi))
             arc = np.cumsum(np.linalg.norm(steps, axis=1))  # path length to each node
-            k = int(np.argmax(np.where(ok, v - self.per_rad * arc, -np.inf)))
+            k = int(np.argmax(np.where(ok, v - per_rad * arc, -np.inf)))
             d = float(arc[k])
             options.append((sign, float(v[k]), d))
-            u = v[k] - self.per_rad * d
-            if u > best[2] - self.per_rad * best[1] + (0.0 if best[0] else self.margin):
+            u = v[k] - per_rad * d
+            if u > best[2] - per_rad * best[1] + (0.0 if best[0] else margin):
                 best = (sign, d, float(v[k]))
-        return ScanResult(best[0], best[1], best[2], now_goal, tangent, tuple(options))
+        return ScanResult(best[0], best[1], best[2], now_goal, tangent, tuple(options), bias)
 
 
 #: The parts of a scan's decision after its scores: the current posture's score, the

@@ -70,9 +70,20 @@ RECOMMENDED = {
     **GRADIENT, "flow": "levenberg-marquardt", "gamma": 40.0, "tau_o_leak": 0.0,
     "null_space_damping": 20.0, "relative_leak": 0.5, "lm_mu": 0.05, "lm_step_max": 0.3,
     "self_motion": 0.5, "self_motion_drive": "damping", "scan_foresight_s": 1.0,
+    "scan_urgency": 0.75,
 }
 
-PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED}
+#: The recommended flow for arms other than the planar 3R (the Panda, the UR5): no self-motion
+#: scan (it is the planar 3R's closed form), the barrier on each joint's own URDF range, a
+#: faster leak and a posture term that keeps what the task leaves free from drifting
+#: (README, "Spatial arms").
+SPATIAL = {
+    **RECOMMENDED, "self_motion": 0.0, "scan_foresight_s": 0.0, "joint_limits": "model",
+    "relative_leak": 2.0, "posture": 0.1,
+}
+
+PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED,
+           "spatial": SPATIAL}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -155,6 +166,13 @@ class GradientFlowOptions(Options):
     scan_foresight_slack: float = option_key(0.02, "[m/s] a prediction tau ahead counts with "
                                              "this times tau added to its clearance",
                                              when=("scan_foresight_s", ">0"))
+    scan_joint_floor: float = option_key(0.0, "[rad] a path the scan chooses passes no "
+                                         "nearer a joint limit than this (or than now)",
+                                         when=("self_motion", ">0"))
+    scan_urgency: float = option_key(0.0, "[-] u: the scan's stay bias (margin, travel "
+                                     "cost) is scaled by max(1 - u, score / cap): the nearer "
+                                     "an obstacle, the readier the arm is to move",
+                                     hi=1.0, when=("self_motion", ">0"))
     self_motion_drive: str = choice_key(
         ("flow", "damping"), "flow", "the flow's pull moves the arm along the self-motion, or "
         "the null-space damping tracks a velocity toward the chosen posture")
@@ -306,12 +324,14 @@ class GradientFlow(Avoidance):
                                                  chunks=int(o["self_motion_chunks"]),
                                                  foresight_s=float(o["scan_foresight_s"]),
                                                  foresight_slack=float(
-                                                     o["scan_foresight_slack"])))
+                                                     o["scan_foresight_slack"]),
+                                                 joint_floor=float(o["scan_joint_floor"]),
+                                                 urgency=float(o["scan_urgency"])))
             except ParameterError as exc:
                 if exc.parameter == "chunks":
                     raise ParameterError(str(exc), parameter="self_motion_chunks") from None
-                raise ParameterError(f"{exc}; set self_motion = 0 for this robot",
-                                     parameter="self_motion") from None
+                raise ParameterError(f"{exc}; use preset = 'spatial' (or set self_motion = 0)"
+                                     " for this robot", parameter="self_motion") from None
         self.drive = None  # the self-motion term whose velocity the damping tracks
         if self.extra and o["self_motion_drive"] == "damping":
             if self.nsd <= 0:
