@@ -91,3 +91,57 @@ def test_a_board_on_the_planar_arm_is_refused_with_its_key():
     with pytest.raises(ScenarioError) as err:
         scenario.build(scenario.resolve({"mapping": {"board": "vertical"}, "duration": 5.0}))
     assert err.value.key == "mapping.board"
+
+
+def test_board_coordinates_invert_the_map():
+    """plots.board_coordinates takes a slave point to the board's frame: the master's own
+    x, y (times the scale) in the board's plane, and the pen's lift as the third."""
+    from wholearm.plots import board_coordinates
+
+    mp = WorkspaceMap((0, 1, 2), 1.5, 0.0, (0.45, 0.06, 0.77), "vertical",
+                      (0.2, -0.1, -math.pi / 2))
+    X = np.random.default_rng(2).normal(0.0, 0.05, (30, 3))
+    assert np.allclose(board_coordinates(mp(X), mp), 1.5 * X, atol=1e-14)
+
+
+@pytest.fixture(scope="module")
+def board_run(tmp_path_factory):
+    """A 1.2 s run folder of the Panda writing on its vertical board."""
+    from wholearm.io import write_run
+
+    raw = scenario.load(SPATIAL / "panda-board.toml")
+    raw["duration"], raw["settle_s"] = 1.2, 0.6
+    s = scenario.resolve(raw)
+    return write_run(tmp_path_factory.mktemp("spatial") / "run", s, scenario.build(s).run())
+
+
+def test_a_spatial_run_is_plotted_in_the_boards_plane_in_3d_and_in_clearance(board_run):
+    pytest.importorskip("matplotlib")
+    import matplotlib.image as mpimg
+
+    from wholearm.plots import plot_run
+
+    paths = plot_run(board_run)
+    assert [p.name for p in paths] == ["fig2_trajectories.png", "fig3_errors.png",
+                                       "fig4_configurations.png", "clearance.png"]
+    for p in paths:
+        img = mpimg.imread(p)
+        assert img.shape[0] > 200 and len(np.unique(img[..., :3].reshape(-1, 3), axis=0)) > 20
+
+
+def test_a_spatial_run_is_replayed_with_its_meshes_and_a_3d_view(board_run):
+    """The Panda's visual meshes, the sphere, and a camera off the axes (not the planar
+    arm's face-on view)."""
+    pytest.importorskip("meshcat")
+    from wholearm import viz
+
+    rep = viz.load_replay(board_run)
+    cmds = rep.commands(play=False)
+    meshes = [c for c in cmds if type(c).__name__.endswith("MeshGeometry")]  # the links
+    spheres = [c for c in cmds if type(c).__name__ == "SetObject"
+               and type(getattr(c.object, "geometry", None)).__name__ == "Sphere"]
+    assert len(meshes) >= 8  # the Panda's links with visuals
+    assert any("obstacles/0/true" in c.path.lower() for c in spheres)
+    assert not rep.planar
+    cam = np.array(rep._camera_position())
+    assert np.all(np.abs(cam) > 0.1)  # a view from above and aside, on every axis

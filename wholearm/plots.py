@@ -12,6 +12,7 @@ from .exceptions import WholearmError
 from .io import RunFolderError, is_run_folder, prepare_out, read_run, run_folders, run_robot
 
 if TYPE_CHECKING:
+    from .mapping import WorkspaceMap
     from .robot import Robot
 
 #: Runs to draw: run name -> its arrays (as :func:`wholearm.io.read_run` gives them).
@@ -150,11 +151,11 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None,
     dirs = run_folders(d) if many else [d]
     runs: Runs = {}
     robot: Robot | None = None
-    first: tuple[Path, object] = (d, None)
+    first: tuple[Path, object, dict] = (d, None, {})
     for r in dirs:
         sc, arrays, _ = read_run(r)
         if robot is None:
-            robot, first = run_robot(r, sc), (r, sc.get("robot"))
+            robot, first = run_robot(r, sc), (r, sc.get("robot"), sc)
         elif sc.get("robot") != first[1]:
             raise RunFolderError(f"{r} and {first[0]} simulate different robots; plot "
                                  "them one at a time")
@@ -163,11 +164,109 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None,
     assert robot is not None  # dirs is never empty
     out = prepare_out(out if out else d)
     names = ("fig2_trajectories.png", "fig3_errors.png", "fig4_configurations.png")
+    if robot.m == 3:  # a spatial task: the board's plane, 3-D postures, clearance in time
+        from .scenario import build_mapping, resolve
+
+        board = build_mapping(resolve(first[2]), robot)
+        fig2_board(runs, board, out / names[0])
+        fig3_errors(runs, out / names[1])
+        fig4_spatial(robot, runs, out / names[2])
+        fig_clearance(robot, runs, out / "clearance.png")
+        return [out / n for n in (*names, "clearance.png")]
     if not (many and figures is not None and figures(robot, runs, out)):
         fig2_trajectories(runs, out / names[0])
         fig3_errors(runs, out / names[1])
         fig4_configurations(robot, runs, out / names[2])
     return [out / n for n in names]
+
+
+# -- spatial runs --------------------------------------------------------------------------
+def board_coordinates(x: np.ndarray, board: WorkspaceMap) -> np.ndarray:
+    """Points ``(N, 3)`` of the slave's workspace in the board's frame ``(N, 3)`` [m]: along
+    the master's x and y axes as the map lays them in the slave's workspace, and the pen's
+    lift off the board (the map's offset is the board's origin)."""
+    R = board.matrix / board.scale  # orthonormal: the board's axes in the slave's frame
+    return (np.asarray(x, float) - np.asarray(board.offset)) @ R
+
+
+def fig2_board(runs: Runs, board: WorkspaceMap, path: Path) -> Path:
+    """Fig. 2 of a spatial run: the master's and the slave's paths in the board's plane."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(runs), figsize=(5.5 * len(runs), 4.2), squeeze=False)
+    for ax, (label, a) in zip(axes[0], runs.items(), strict=True):
+        m, s = board_coordinates(a["x_master"], board), board_coordinates(a["x_slave"], board)
+        ax.plot(m[:, 0], m[:, 1], "k-", lw=1.0, label="master X_m")
+        ax.plot(s[:, 0], s[:, 1], "r--", lw=0.8, label="slave X_s")
+        ax.set_title(f"{label} ({board.board} board)", fontsize=9)
+        ax.set_xlabel("board u [m]")
+        ax.set_ylabel("board v [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    fig.suptitle("Fig. 2: master-slave paths in the board's plane")
+    return _save(plt, fig, path)
+
+
+def fig4_spatial(robot: Robot, runs: Runs, path: Path, n_snap: int = 8) -> Path:
+    """Fig. 4 of a spatial run: the arm's link frames at ``n_snap`` instants in 3-D
+    (darker = later), the tip's path, and the obstacles' paths and last positions."""
+    plt = _plt()
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    colors = ["0.2", "tab:red", "tab:blue", "tab:green"]
+    pts_all = []
+    for j, (label, a) in enumerate(runs.items()):
+        snaps = np.linspace(0, len(a["q"]) - 1, n_snap).astype(int)
+        for s, k in enumerate(snaps):
+            p = robot.link_points(a["q"][k])
+            pts_all.append(p)
+            ax.plot(p[:, 0], p[:, 1], p[:, 2], "-o", color=colors[j % 4], ms=2, lw=1.2,
+                    alpha=0.35 + 0.65 * s / max(n_snap - 1, 1),
+                    label=label if s == n_snap - 1 else None)
+        x = a["x_slave"]
+        ax.plot(x[:, 0], x[:, 1], x[:, 2], color="tab:orange", lw=0.6)
+        ob, rad = a["obstacle_true"], a["obstacle_radius"]
+        for o in range(ob.shape[1]):
+            ax.plot(ob[:, o, 0], ob[:, o, 1], ob[:, o, 2], "k:", lw=0.8)
+            size = (72 * 6 * float(rad[o])) ** 2  # a marker about the sphere's size
+            ax.scatter(*ob[-1, o], s=size, color="0.5", alpha=0.4)
+            pts_all.append(ob[:, o])
+    P = np.concatenate(pts_all)
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    c, h = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 0.05)
+    ax.set_xlim(c[0] - h, c[0] + h)
+    ax.set_ylim(c[1] - h, c[1] + h)
+    ax.set_zlim(c[2] - h, c[2] + h)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.legend(fontsize=8, loc="upper left")
+    ax.set_title("Fig. 4: the arm (darker = later), tip path (orange), obstacles (grey)")
+    return _save(plt, fig, path)
+
+
+def fig_clearance(robot: Robot, runs: Runs, path: Path, samples: int = 400) -> Path:
+    """Each run's smallest clearance over time (coal's, the metrics' query), on up to
+    ``samples`` instants, with zero (contact) marked."""
+    from .metrics import clearances
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    for label, a in runs.items():
+        rad = a["obstacle_radius"]
+        if not rad.size:
+            continue
+        every = max(1, len(a["t"]) // samples)
+        c = clearances(robot, a["q"], a["obstacle_true"], rad, every=every)
+        k = np.arange(0, len(a["t"]), every)
+        ax.plot(a["t"][k], 1000 * c[k].min(axis=(1, 2)), lw=0.9, label=label)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("min clearance [mm]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    ax.set_title("Clearance: the nearest link to the nearest obstacle")
+    return _save(plt, fig, path)
 
 
 def _check_arrays(run: Path, a: dict[str, np.ndarray], robot: Robot) -> None:

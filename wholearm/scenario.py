@@ -20,6 +20,7 @@ from .config import ControllerSection, RobotConfig, ScenarioConfig, option_table
 from .exceptions import ParameterError, ScenarioError, WholearmError
 
 if TYPE_CHECKING:
+    from .mapping import WorkspaceMap
     from .obstacle import Motion, Obstacle
     from .robot import Robot
     from .sim import Simulation
@@ -72,12 +73,11 @@ def configure(raw: dict) -> ScenarioConfig:
 def build(s: dict) -> Simulation:
     """Assemble a :class:`~wholearm.sim.Simulation` from a resolved scenario."""
     from .camera import CameraConfig
-    from .stereo import make_camera
-    from .mapping import WorkspaceMap
     from .master import ParallelMaster3
     from .runtime import Controller, ControllerConfig
     from .supervisor import SUPERVISOR_KEYS, SupervisorConfig
     from .sim import Simulation
+    from .stereo import make_camera
     from .task import waypoint_path, writing_path
 
     s = copy.deepcopy(s)
@@ -101,19 +101,7 @@ def build(s: dict) -> Simulation:
             )
     except ParameterError as exc:
         raise _relabel(exc, {}, "master", "master.") from None
-    mp = s["mapping"]
-    axes = tuple(mp.get("axes", robot.task_axes))
-    offset = list(mp["offset"])
-    if len(offset) != robot.m:
-        offset = (offset + [0.0] * robot.m)[: robot.m]
-    try:
-        mapping = WorkspaceMap(axes, mp["scale"], math.radians(mp["rotation_deg"]), tuple(offset),
-                               mp["board"], tuple(math.radians(a) for a in mp["rotation_rpy_deg"]))
-    except ParameterError as exc:
-        raise _relabel(exc, {"rotation": "mapping.rotation_deg",
-                             "rpy": "mapping.rotation_rpy_deg"}, "mapping", "mapping.") from None
-    if len(axes) != robot.m:
-        raise ScenarioError("mapping.axes", f"must have {robot.m} entries (the task dimension)")
+    mapping = build_mapping(s, robot)
     obstacles = build_obstacles(s)
     try:
         cam = make_camera(CameraConfig(**s["camera"], seed=s["seed"]))
@@ -206,6 +194,26 @@ def robot_from_config(table: Mapping[str, Any]) -> Robot:
         key = next((f"robot.{k}" for k in ("armature", "gravity", "task_axes")
                     if msg.startswith(k)), "robot")
         raise ScenarioError(key, msg) from None
+
+
+def build_mapping(s: dict, robot: Robot) -> WorkspaceMap:
+    """The :class:`~wholearm.mapping.WorkspaceMap` of a resolved scenario's ``[mapping]``."""
+    from .mapping import WorkspaceMap
+
+    mp = s["mapping"]
+    axes = tuple(mp.get("axes", robot.task_axes))
+    offset = list(mp["offset"])
+    if len(offset) != robot.m:
+        offset = (offset + [0.0] * robot.m)[: robot.m]
+    try:
+        mapping = WorkspaceMap(axes, mp["scale"], math.radians(mp["rotation_deg"]), tuple(offset),
+                               mp["board"], tuple(math.radians(a) for a in mp["rotation_rpy_deg"]))
+    except ParameterError as exc:
+        raise _relabel(exc, {"rotation": "mapping.rotation_deg",
+                             "rpy": "mapping.rotation_rpy_deg"}, "mapping", "mapping.") from None
+    if len(axes) != robot.m:
+        raise ScenarioError("mapping.axes", f"must have {robot.m} entries (the task dimension)")
+    return mapping
 
 
 def build_obstacles(s: dict) -> list[Obstacle]:
