@@ -73,3 +73,15 @@ def one_line_error(r: subprocess.CompletedProcess, *needles) -> str:
 def cli(tmp_path_factory) -> Cli:
     """The installed command line, run from an empty folder outside the checkout."""
     return Cli(tmp_path_factory.mktemp("cwd"))
+
+
+def one_obstacle_scenario(waypoints, camera: dict | None = None) -> dict:
+    """A 1 s planar scenario (the master moving 2 cm) with one obstacle of radius 30 mm on
+    ``waypoints`` ``[[t, x, y, z], ...]`` and the given ``[camera]`` table."""
+    raw = {"duration": 1.0, "settle_s": 0.5,
+           "master": {"waypoints": [[0.0, 0.1, -0.3], [1.0, 0.12, -0.3]]},
+           "obstacle": [{"radius": 0.03, "waypoints": [list(w) for w in waypoints]}]}
+    if camera is not None:
+        raw["camera"] = dict(camera)
+    return raw
+

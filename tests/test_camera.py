@@ -151,20 +151,12 @@ def test_in_view_is_a_sphere_wholly_inside_the_image_and_below_the_camera():
 def test_a_scenario_whose_obstacle_the_camera_never_sees_is_refused():
     """The default camera looks at the paper's plane: a spatial obstacle out of its image
     for the whole run would be held at its first position, and is refused by name."""
-    import tomllib
+    from conftest import one_obstacle_scenario
 
     from wholearm.exceptions import ScenarioError
     from wholearm.scenario import build, resolve
 
-    raw = tomllib.loads("""
-duration = 1.0
-settle_s = 0.5
-[master]
-waypoints = [[0.0, 0.1, -0.3], [1.0, 0.12, -0.3]]
-[[obstacle]]
-radius = 0.03
-waypoints = [[0.0, 0.9, 0.4, 0.0], [1.0, 0.9, 0.3, 0.0]]
-""")
+    raw = one_obstacle_scenario([[0.0, 0.9, 0.4, 0.0], [1.0, 0.9, 0.3, 0.0]])
     with pytest.raises(ScenarioError, match=r"camera: obstacle 1 .* never wholly inside"):
         build(resolve(raw))
     raw["camera"] = {"center": [0.9, 0.35, 0.0]}  # looked at, it builds

@@ -4,10 +4,9 @@ schedule of the one camera, and the configuration's errors."""
 
 from __future__ import annotations
 
-import tomllib
-
 import numpy as np
 import pytest
+from conftest import one_obstacle_scenario
 
 from wholearm.camera import CameraConfig, CameraStream
 from wholearm.exceptions import ParameterError, ScenarioError
@@ -109,19 +108,9 @@ def test_the_stream_schedules_the_pair_as_one_camera():
 def test_a_scenario_picks_the_pair_by_its_baseline_and_refuses_what_it_cannot_do():
     from wholearm.scenario import build, resolve
 
-    raw = tomllib.loads("""
-duration = 1.0
-settle_s = 0.5
-[master]
-waypoints = [[0.0, 0.1, -0.3], [1.0, 0.12, -0.3]]
-[[obstacle]]
-radius = 0.03
-waypoints = [[0.0, 0.2, -0.25, 0.1], [1.0, 0.25, -0.25, 0.2]]
-[camera]
-center = [0.2, -0.25, 0.0]
-distance = 2.0
-baseline = 0.8
-""")
+    raw = one_obstacle_scenario([[0.0, 0.2, -0.25, 0.1], [1.0, 0.25, -0.25, 0.2]],
+                                {"center": [0.2, -0.25, 0.0], "distance": 2.0,
+                                 "baseline": 0.8})
     sim = build(resolve(raw))
     assert isinstance(sim.camera, StereoCamera)
     raw["camera"]["association"] = "gated"

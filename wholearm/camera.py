@@ -125,6 +125,17 @@ class CameraConfig:
             raise ParameterError(f"gate_sigma must be positive, got {self.gate_sigma!r}",
                                  parameter="gate_sigma")
 
+    def frame_lost(self, t: float, rng: np.random.Generator) -> bool:
+        """Whether the frame exposed at t is lost: a ``dropout`` draw (one draw from rng
+        when dropout > 0), or t in a ``lost_s`` window."""
+        if self.dropout > 0 and rng.random() < self.dropout:
+            return True
+        return any(a - 1e-9 <= t < b - 1e-9 for a, b in self.lost_s)
+
+    def vision_fails(self, t: float) -> bool:
+        """Whether the frame exposed at t falls in a ``nan_s`` window (NaN centres)."""
+        return any(a - 1e-9 <= t < b - 1e-9 for a, b in self.nan_s)
+
     @property
     def metres_per_px(self) -> float:
         """Ground sampling distance on the workspace plane [m/px]."""
@@ -143,6 +154,17 @@ class Frame:
     corrupt: bool = False
     #: With gated association: counts of ``rejected``, ``clipped`` and ``merged`` blobs.
     info: dict = field(default_factory=dict)
+
+
+def nearest_groups(image: np.ndarray, guess_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The white pixels ``(N, 2)`` (u, v) of a binarized image, and for each the index of
+    the nearest guess ``guess_uv`` ``(K, 2)`` [px] (the paper's rule: each white pixel goes
+    to the nearest previous measurement; all 0 with one guess)."""
+    vs, us = np.nonzero(image)
+    pix = np.column_stack([us, vs]).astype(float)
+    if len(guess_uv) <= 1 or len(pix) == 0:
+        return pix, np.zeros(len(pix), int)
+    return pix, np.argmin(((pix[:, None, :] - guess_uv[None]) ** 2).sum(-1), axis=1)
 
 
 class Camera:
@@ -229,15 +251,7 @@ class Camera:
         """
         K = len(guesses)
         out = np.full((K, 3), np.nan)
-        vs, us = np.nonzero(image)
-        if len(us) == 0:
-            return out
-        pix = np.column_stack([us, vs]).astype(float)
-        if K == 1:
-            labels = np.zeros(len(us), int)
-        else:
-            g = self.project(guesses)
-            labels = np.argmin(((pix[:, None, :] - g[None]) ** 2).sum(-1), axis=1)
+        pix, labels = nearest_groups(image, self.project(guesses) if K > 1 else np.zeros((K, 2)))
         for k in range(K):
             sel = labels == k
             m00 = np.count_nonzero(sel)
@@ -315,9 +329,7 @@ class Camera:
               keep_image: bool = False, spread: np.ndarray | None = None) -> Frame | None:
         """Expose at time t; ``None`` if the frame is dropped."""
         c = self.config
-        if c.dropout > 0 and self.rng.random() < c.dropout:
-            return None
-        if c.lost_s and any(a - 1e-9 <= t < b - 1e-9 for a, b in c.lost_s):
+        if c.frame_lost(t, self.rng):
             return None
         img = self.render(centers, radii)
         if c.reflections:
@@ -330,7 +342,7 @@ class Camera:
             cen, info = self.measure(img, guesses, centers[:, 2]), {}
         fr = Frame(t, t + c.latency_s, cen, img if keep_image else None)
         fr.info = info
-        if c.nan_s and any(a - 1e-9 <= t < b - 1e-9 for a, b in c.nan_s):
+        if c.vision_fails(t):
             fr.centroids = np.full_like(cen, np.nan)
             fr.corrupt = True
         return fr

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from .camera import CameraConfig, Frame
+from .camera import CameraConfig, Frame, nearest_groups
 from .exceptions import ParameterError
 
 
@@ -116,15 +116,9 @@ class PinholeView:
         border."""
         K = len(guesses)
         out = np.full((K, 2), np.nan)
-        vs, us = np.nonzero(image)
-        if len(us) == 0:
-            return out
-        pix = np.column_stack([us, vs]).astype(float)
-        if K == 1:
-            labels = np.zeros(len(us), int)
-        else:
-            g, _ = self.project(guesses)
-            labels = np.argmin(((pix[:, None, :] - g[None]) ** 2).sum(-1), axis=1)
+        pix, labels = nearest_groups(image, self.project(guesses)[0] if K > 1
+                                     else np.zeros((K, 2)))
+        us, vs = pix[:, 0], pix[:, 1]
         edge = (us == 0) | (us == self.W - 1) | (vs == 0) | (vs == self.H - 1)
         for k in range(K):
             sel = labels == k
@@ -201,14 +195,12 @@ class StereoCamera:
               keep_image: bool = False, spread: np.ndarray | None = None) -> Frame | None:
         """Expose both cameras at time t; ``None`` if the frame is dropped."""
         c = self.config
-        if c.dropout > 0 and self.rng.random() < c.dropout:
-            return None
-        if c.lost_s and any(a - 1e-9 <= t < b - 1e-9 for a, b in c.lost_s):
+        if c.frame_lost(t, self.rng):
             return None
         images = self.render(centers, radii)
         fr = Frame(t, t + c.latency_s, self.measure(images, guesses),
                    np.stack(images) if keep_image else None)
-        if c.nan_s and any(a - 1e-9 <= t < b - 1e-9 for a, b in c.nan_s):
+        if c.vision_fails(t):
             fr.centroids = np.full_like(fr.centroids, np.nan)
             fr.corrupt = True
         return fr
