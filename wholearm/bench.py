@@ -339,6 +339,7 @@ def panda_scenario(k: int) -> dict:
         "mapping": {"board": "vertical", "rotation_rpy_deg": [0.0, 0.0, -90.0],
                     "offset": [0.45, 0.06, 0.77]},
         "obstacle": obstacles,
+        "camera": {"center": [0.0, 0.0, 0.3], "distance": 3.5, "baseline": 1.4},
         "controller": {"avoidance": "gradient-flow", "gradient_flow": {"preset": "spatial"}},
     }
 

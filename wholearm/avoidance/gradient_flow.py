@@ -70,7 +70,6 @@ RECOMMENDED = {
     **GRADIENT, "flow": "levenberg-marquardt", "gamma": 40.0, "tau_o_leak": 0.0,
     "null_space_damping": 20.0, "relative_leak": 0.5, "lm_mu": 0.05, "lm_step_max": 0.3,
     "self_motion": 0.5, "self_motion_drive": "damping", "scan_foresight_s": 1.0,
-    "scan_urgency": 0.75,
 }
 
 #: The recommended flow for arms other than the planar 3R (the Panda, the UR5): no self-motion
