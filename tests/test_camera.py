@@ -104,7 +104,7 @@ def test_two_obstacles_whose_blobs_merge_are_split_by_the_prediction():
     _, e_near = _run({}, two, 4.0)
     res, e_gate = _run({"association": "gated"}, two, 4.0)
     assert e_near.max() > 0.09  # the nearest rule swaps them after they cross
-    assert e_gate.max() < 0.03  # biased toward each other while they overlap, no swap
+    assert e_gate.max() < 0.03  # biased while they overlap, but no swap
     assert res.metrics["camera_blobs"]["merged"] == 6  # the frames in which they overlap
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import one_obstacle_scenario
 
-from wholearm.camera import CameraConfig, CameraStream
+from wholearm.camera import Camera, CameraConfig, CameraStream
 from wholearm.exceptions import ParameterError, ScenarioError
 from wholearm.obstacle import Obstacle, WaypointMotion
 from wholearm.stereo import PinholeView, StereoCamera, make_camera, triangulate
@@ -122,3 +122,24 @@ def test_a_scenario_picks_the_pair_by_its_baseline_and_refuses_what_it_cannot_do
         build(resolve(raw))
     with pytest.raises(ParameterError, match="baseline"):
         StereoCamera(CameraConfig(center=(0, 0, 0)))
+
+
+def test_merged_blobs_are_split_by_the_guesses_and_biased_away_from_each_other():
+    """Two spheres 5 cm apart along x (radius 40 mm): their blobs overlap in both images.
+    Each pixel goes to the nearer guess, so each part loses its disc beyond the bisector:
+    both centres stay within a centimetre, each pushed away from the other."""
+    cam = StereoCamera(CameraConfig(**PAIR))
+    p = np.array([[0.30, 0.0, 0.4], [0.35, 0.0, 0.4]])
+    r = np.array([0.04, 0.04])
+    imgs = cam.render(p, r)
+    ndimage = pytest.importorskip("scipy.ndimage")
+
+    assert all(ndimage.label(img)[1] == 1 for img in imgs)  # one merged blob in each
+    # the overhead camera splits the same way (the paper's rule): 20 mm spheres 30 mm apart
+    one = Camera(CameraConfig())
+    q = np.array([[-0.10, -0.25, 0.0], [-0.07, -0.25, 0.0]])
+    e = one.measure(one.render(q, np.array([0.02, 0.02])), q, q[:, 2])[:, 0] - q[:, 0]
+    assert -2e-3 < e[0] < -1e-3 and 1e-3 < e[1] < 2e-3
+    m = cam.measure(imgs, p)
+    assert np.abs(m - p).max() < 0.01
+    assert m[0, 0] < p[0, 0] and m[1, 0] > p[1, 0]  # away from each other

@@ -25,7 +25,8 @@ A harder camera (opt-in, ``association = "gated"``, needs scipy: the ``camera`` 
   the gates of two or more obstacles and larger than 1.3 times the largest of their
   expected areas is split: each of its pixels goes to the nearest predicted obstacle, each
   part gives that obstacle's centroid. While the obstacles overlap these centroids are
-  biased toward each other (by up to the overlap); the frame is counted as merged.
+  biased away from each other (each part loses its disc beyond the bisector of the
+  predictions); the frame is counted as merged.
 
 With the default ``association = "nearest"`` the camera is the paper's: each white pixel
 goes to the nearest previous measurement and a reflection biases the centroid.

@@ -12,8 +12,9 @@ and holds them as for one camera.
 
 With several obstacles each white pixel of an image goes to the nearest projected previous
 measurement (the paper's rule, :meth:`wholearm.camera.Camera.measure`). When two blobs
-merge in one image, each keeps the pixels nearest its own prediction: both centroids are
-biased toward each other while they overlap, and an obstacle whose pixels touch an image's
+merge in one image, each keeps the pixels nearest its own prediction: while they overlap
+both centroids are biased away from each other (each loses its disc beyond the bisector),
+and an obstacle whose pixels touch an image's
 border is not seen in that frame (its clipped centroid would be biased), so the stream
 holds its last measurement. Reflections and the gated association are one-camera features
 and are refused here.
