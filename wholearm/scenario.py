@@ -241,7 +241,7 @@ def _check_view(cam, obstacles: list[Obstacle], duration: float) -> None:
     t = np.arange(0.0, duration + 1e-9, 1.0 / cam.config.rate_hz)
     radii = np.array([ob.radius for ob in obstacles])
     for k, ob in enumerate(obstacles):
-        c = np.array([ob.position(float(ti)) for ti in t])
+        c = ob.motion.positions(t)
         if not cam.in_view(c, np.full(len(t), radii[k])).any():
             p = ", ".join(f"{v:g}" for v in c[0])
             raise ScenarioError("camera", f"obstacle {k + 1} (at [{p}] m at the start) is never "

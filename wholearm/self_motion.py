@@ -28,6 +28,12 @@ from .exceptions import ParameterError
 from .planar import PlanarArm
 
 
+def joint_margin(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Each posture's smallest distance to a joint limit ``(...)`` [rad] of postures
+    ``(..., 3)`` (negative outside the limits)."""
+    return np.minimum(q - lower, upper - q).min(axis=-1)
+
+
 def _grid(arm: PlanarArm, samples: int, q_limit) -> tuple[int, np.ndarray, np.ndarray,
                                                          np.ndarray]:
     """Samples, their last-link angles ``(P,)`` over a full turn, and the joint limits
@@ -140,7 +146,7 @@ class SelfMotionScan:
         return q, reached, self._score(q, obstacles, radii)
 
     def _score(self, q: np.ndarray, obstacles: np.ndarray, radii: np.ndarray) -> np.ndarray:
-        jm = np.minimum(q - self.lower, self.upper - q).min(axis=-1) * self.rad_to_m
+        jm = joint_margin(q, self.lower, self.upper) * self.rad_to_m
         if len(radii):
             c = self.arm.clearance(q, np.asarray(obstacles, float), radii).min(axis=(-1, -2))
             jm = np.minimum(jm, c)
@@ -258,9 +264,8 @@ class SelfMotionScan:
         per_rad, margin = self.per_rad * bias, self.margin * bias
         J = None  # the grid's joint margins [rad], with the floor a path keeps
         if self.joint_floor > 0:
-            J = np.minimum(Q - self.lower, self.upper - Q).min(axis=-1)
-            jfloor = min(float(np.minimum(q - self.lower, self.upper - q).min()),
-                         self.joint_floor)
+            J = joint_margin(Q, self.lower, self.upper)
+            jfloor = min(float(joint_margin(q, self.lower, self.upper)), self.joint_floor)
         best = (0, 0.0, now_goal)
         options = []
         for sign in (1, -1):
@@ -584,7 +589,7 @@ class SelfMotionPlanner:
         as the obstacle may be slower than its estimate by that fraction (``spread = 1``:
         a posture must keep clear of the whole stretch the obstacle may cover by then,
         wherever it stops)."""
-        s = np.minimum(q - self.lower, self.upper - q).min(axis=-1) * self.rad_to_m  # (2, P)
+        s = joint_margin(q, self.lower, self.upper) * self.rad_to_m  # (2, P)
         s = np.broadcast_to(s, (self.L,) + s.shape)
         if len(radii):
             c = self.arm.clearance(q.reshape(1, -1, 3), centers[:, None], radii)  # (L, 2P, K, 3)

@@ -478,7 +478,7 @@ def draw_obstacles(seed: int, number: int, arm: PlanarArm, nominal: Nominal,
             if not ok:
                 continue
             ob = build_obstacles(resolve({"obstacle": [table]}))[0]
-            centres = np.array([ob.position(float(t)) for t in t_early])
+            centres = ob.motion.positions(t_early)
             c = arm.clearance(q_early, centres[:, None, :], np.array([ob.radius]))
             if float(c.min()) >= START_CLEARANCE_M:
                 break
