@@ -2,6 +2,7 @@
 
     python benchmarks/spatial.py            # about 7 min on 2 shared cores
     python benchmarks/spatial.py FILE ...   # those scenarios only
+    python benchmarks/spatial.py --stereo   # the stereo pair's error at zero noise (10 s)
     python benchmarks/spatial.py --step     # the 16-sphere Panda step, with and without
                                             # the broad phase (about 30 s)
 
@@ -85,7 +86,32 @@ def step_costs() -> None:
     print({k: round(v, 1) for k, v in _side_by_side_us(fns, rounds=5).items()})
 
 
+def stereo_accuracy() -> None:
+    """The triangulation error at zero noise [mm], worst and median, over a grid of the
+    workspace (x -0.1..0.9, y -0.5..0.5, z 0..0.9 m; radii 20-50 mm; the spheres both
+    cameras see whole): the spatial scenarios' pair, and a pair 3 m up and 0.5 m apart."""
+    from wholearm.camera import CameraConfig
+    from wholearm.stereo import StereoCamera
+
+    xs, ys, zs = np.linspace(-0.1, 0.9, 6), np.linspace(-0.5, 0.5, 6), np.linspace(0.0, 0.9, 5)
+    pts = np.array(np.meshgrid(xs, ys, zs)).reshape(3, -1).T
+    radii = np.resize([0.02, 0.035, 0.05], len(pts))
+    for label, cfg in (("the scenarios' pair: 3.5 m up, 1.4 m apart",
+                        dict(center=(0.3, 0.0, 0.3), distance=3.5, baseline=1.4)),
+                       ("3 m up, 0.5 m apart", dict(center=(0.3, 0.0, 0.3), distance=3.0,
+                                                    baseline=0.5))):
+        cam = StereoCamera(CameraConfig(**cfg))
+        seen = cam.in_view(pts, radii)
+        err = [np.linalg.norm(cam.measure(cam.render(p[None], np.array([r])), p[None])[0] - p)
+               for p, r in zip(pts[seen], radii[seen], strict=True)]
+        print(f"{label}: {int(seen.sum())} of {len(pts)} grid points seen; error "
+              f"{1e3 * max(err):.2f} mm at worst, {1e3 * float(np.median(err)):.2f} mm median")
+
+
 if __name__ == "__main__":
+    if sys.argv[1:] == ["--stereo"]:
+        stereo_accuracy()
+        sys.exit(0)
     if sys.argv[1:] == ["--step"]:
         step_costs()
         sys.exit(0)
