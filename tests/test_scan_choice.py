@@ -151,3 +151,119 @@ def test_a_bad_urgency_is_refused(planar):
     for bad in (-0.1, 1.5, math.nan):
         with pytest.raises(ParameterError, match="urgency"):
             SelfMotionScan(PlanarArm.from_robot(planar), q_limit=2.618, urgency=bad)
+
+
+# -- foresight reach: a slow obstacle is predicted further ahead ---------------------------
+def test_reach_predicts_each_obstacle_over_its_travel_time(planar):
+    """With ``foresight_reach`` an obstacle is predicted over reach / speed (clipped to
+    [foresight_s, foresight_max_s]) with the slack of the base horizon: the scores equal
+    those of a base-horizon scan of an obstacle that many times faster."""
+    arm = PlanarArm.from_robot(planar)
+    base = SelfMotionScan(arm, q_limit=2.618, foresight_s=1.0)
+    reach = SelfMotionScan(arm, q_limit=2.618, foresight_s=1.0, foresight_reach=0.12,
+                           foresight_max_s=4.0)
+    for q, x, o, r in near_states(planar, 20, seed=10):
+        Q, _, V = base.scores(x, o, r)
+        for speed, horizon in ((0.03, 4.0), (0.06, 2.0), (0.2, 1.0), (0.01, 4.0)):
+            v = np.array([[speed, 0.0, 0.0]])
+            got = reach.foresight_scores(Q, V, o, v, r)
+            want = base.foresight_scores(Q, V, o, v * horizon, r)
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_reach_off_is_the_plain_foresight_bit_for_bit(planar):
+    arm = PlanarArm.from_robot(planar)
+    base = SelfMotionScan(arm, q_limit=2.618, foresight_s=1.0)
+    off = SelfMotionScan(arm, q_limit=2.618, foresight_s=1.0, foresight_reach=0.0)
+    for q, x, o, r in near_states(planar, 30, seed=11):
+        v = np.array([[0.02, -0.01, 0.0]])
+        a, b = base.scan(q, x, o, r, v), off.scan(q, x, o, r, v)
+        assert (a.direction, a.distance, a.score, a.options) == \
+            (b.direction, b.distance, b.score, b.options)
+
+
+def test_a_slow_obstacle_seen_further_ahead_changes_some_choices(planar):
+    """An obstacle creeping at 3 cm/s toward the arm: within 1 s it moves 3 cm, within
+    4 s 12 cm; the longer look changes the scan's choice in some states."""
+    arm = PlanarArm.from_robot(planar)
+    base = SelfMotionScan(arm, q_limit=2.618, foresight_s=1.0)
+    reach = SelfMotionScan(arm, q_limit=2.618, foresight_s=1.0, foresight_reach=0.12)
+    changed = 0
+    for q, x, o, r in near_states(planar, 200, seed=12):
+        pts = planar.link_points(q)
+        toward = pts[2] - o[0]
+        toward[2] = 0.0
+        v = 0.03 * toward[None] / max(float(np.linalg.norm(toward)), 1e-9)
+        a, b = base.scan(q, x, o, r, v), reach.scan(q, x, o, r, v)
+        changed += (a.direction, a.distance) != (b.direction, b.distance)
+    assert changed > 5
+
+
+@pytest.mark.parametrize("reach,longest", [(-0.1, 4.0), (math.nan, 4.0), (0.1, 0.5),
+                                           (0.1, math.inf)])
+def test_a_bad_reach_is_refused(planar, reach, longest):
+    with pytest.raises(ParameterError, match="foresight_reach"):
+        SelfMotionScan(PlanarArm.from_robot(planar), q_limit=2.618, foresight_s=1.0,
+                       foresight_reach=reach, foresight_max_s=longest)
+
+
+# -- the timed scan: a posture counts from the instant the drive gets there ----------------
+def test_the_timeline_starts_now_and_predicts_each_obstacle_up_to_its_horizon(planar):
+    arm = PlanarArm.from_robot(planar)
+    sc = SelfMotionScan(arm, q_limit=2.618, foresight_s=1.0, foresight_reach=0.12,
+                        foresight_samples=8, arrival_speed=1.5)
+    for q, x, o, r in near_states(planar, 10, seed=13):
+        Q, _, V = sc.scores(x, o, r)
+        o2 = np.vstack([o, o + [[0.3, 0.0, 0.0]]])
+        r2 = np.r_[r, r]
+        V2 = sc.scores(x, o2, r2)[2]
+        vel = np.array([[0.03, 0.0, 0.0], [0.24, 0.0, 0.0]])  # horizons 4 s and 1 s
+        np.testing.assert_allclose(sc.horizons(vel), [4.0, 1.0])
+        times = sc.times(vel)
+        np.testing.assert_allclose(times, np.arange(9) * 0.5)
+        tl = sc.timeline(Q, V2, o2, vel, r2)
+        assert tl.shape == (2, sc.P, 9)
+        np.testing.assert_array_equal(tl[..., 0], V2)
+        jm = np.minimum(Q - sc.lower, sc.upper - Q).min(axis=-1) * sc.rad_to_m
+        for j, tau in enumerate(times[1:], start=1):
+            c0 = arm.clearance(Q, o2[:1] + tau * vel[:1], r2[:1]).min(axis=(-1, -2))
+            want = c0 + sc.foresight_slack * 1.0 * tau / 4.0
+            if tau <= 1.0:  # the fast obstacle counts up to its own horizon only
+                c1 = arm.clearance(Q, o2[1:] + tau * vel[1:], r2[1:]).min(axis=(-1, -2))
+                want = np.minimum(want, c1 + sc.foresight_slack * tau)
+            np.testing.assert_allclose(tl[..., j], np.minimum(np.minimum(want, jm), sc.cap),
+                                       atol=1e-12)
+
+
+def test_a_timed_scan_in_parts_is_the_whole_scan(planar):
+    sc = SelfMotionScan(PlanarArm.from_robot(planar), q_limit=2.618, foresight_s=1.0,
+                        foresight_reach=0.25, foresight_samples=8, arrival_speed=1.5)
+    for q, x, o, r in near_states(planar, 30, seed=14):
+        v = np.array([[0.05, -0.1, 0.0]])
+        whole = sc.scan(q, x, o, r, v)
+        job = sc.start(q, x, o, r, 8, v)
+        while not job.step():
+            pass
+        assert (job.result.direction, job.result.distance, job.result.options) == \
+            (whole.direction, whole.distance, whole.options)
+
+
+def test_the_timed_scan_ignores_an_obstacle_gone_before_the_arm_arrives(planar):
+    """An obstacle crossing the arm fast (0.6 m/s) lowers the plain foresight's score of
+    every posture it sweeps within the horizon (the minimum over the horizon). In the
+    timed scan a posture the drive reaches at the horizon's end is scored by the last
+    instant alone, where the obstacle has gone on: never lower, and higher for many."""
+    arm = PlanarArm.from_robot(planar)
+    kw = dict(q_limit=2.618, foresight_s=1.0, foresight_samples=8)
+    plain = SelfMotionScan(arm, **kw)
+    timed = SelfMotionScan(arm, arrival_speed=1.5, **kw)
+    higher = 0
+    v = np.array([[0.6, 0.0, 0.0]])
+    for q, x, o, r in near_states(planar, 100, seed=15):
+        start = o - [[0.3, 0.0, 0.0]]  # 0.3 m before the link: it crosses it at 0.5 s
+        Q, _, V = plain.scores(x, start, r)
+        G = plain.foresight_scores(Q, V, start, v, r)
+        T = timed.timeline(Q, V, start, v, r)
+        assert np.all(T[..., -1] >= G - 1e-12)
+        higher += int(np.count_nonzero(T[..., -1] > G + 1e-3) > 10)
+    assert higher > 20

@@ -529,7 +529,9 @@ class SelfMotionTerm(Term):
                  q_limit=None, mode: str = "scan", planner: dict | None = None,
                  drive_speed: float = 1.5, drive_lead: float = 0.5, chunks: int = 0,
                  foresight_s: float = 0.0, foresight_slack: float = 0.02,
-                 joint_floor: float = 0.0, urgency: float = 0.0):
+                 joint_floor: float = 0.0, urgency: float = 0.0,
+                 foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
+                 timed: bool = False, foresight_samples: int = 4):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -552,7 +554,11 @@ class SelfMotionTerm(Term):
         self.drive_speed, self.drive_lead = float(drive_speed), float(drive_lead)
         self.scanner = SelfMotionScan(arm, q_limit=q_limit, foresight_s=foresight_s,
                                       foresight_slack=foresight_slack,
-                                      joint_floor=joint_floor, urgency=urgency)
+                                      joint_floor=joint_floor, urgency=urgency,
+                                      foresight_reach=foresight_reach,
+                                      foresight_max_s=foresight_max_s,
+                                      foresight_samples=foresight_samples,
+                                      arrival_speed=drive_speed if timed else 0.0)
         if isinstance(chunks, bool) or not isinstance(chunks, int) \
                 or not 0 <= chunks <= self.scanner.P:
             raise ParameterError(f"self-motion chunks must be an integer in [0, "
@@ -664,6 +670,72 @@ class SelfMotionTerm(Term):
         """Value and pull."""
         v, g, _ = self.value_grad_hess_q(ctx)
         return v, g
+
+
+class SpatialSelfMotionTerm(Term):
+    """The self-motion scan and drive of a spatial arm (:mod:`wholearm.spatial_motion`).
+
+    Every ``period`` [s] a :class:`~wholearm.spatial_motion.SpatialScan` samples the
+    self-motion manifold around q at the reference and chooses the best posture; until the
+    next scan the drive (:meth:`velocity_reference`) asks for a null-space velocity toward
+    it, which the flow's null-space damping tracks (``self_motion_drive = "damping"``),
+    slowed to zero as a joint it moves comes within ``LIMIT_ZONE`` of its limit. It adds
+    nothing to the flow's gradient (value 0): the drive alone moves the arm there.
+    """
+
+    name = "self_motion"
+    LIMIT_ZONE = SelfMotionTerm.LIMIT_ZONE
+
+    def __init__(self, robot: Robot, period: float = 0.1, drive_speed: float = 1.5,
+                 drive_lead: float = 0.5, **scan):
+        from .spatial_motion import SpatialScan
+
+        if not (math.isfinite(period) and period > 0):
+            raise ParameterError("self-motion period must be positive")
+        if not (math.isfinite(drive_speed) and drive_speed > 0 and math.isfinite(drive_lead)
+                and drive_lead > 0):
+            raise ParameterError("self-motion drive_speed and drive_lead must be positive")
+        self.period, self.drive_speed, self.drive_lead = float(period), float(drive_speed), \
+            float(drive_lead)
+        self.scanner = SpatialScan(robot, **scan)
+        self.target: np.ndarray | None = None
+        self.next_t = -math.inf
+        self.scans = 0
+        self.last = None  # the last SpatialScanResult
+
+    def update(self, ctx: ObjectiveContext, t: float) -> None:
+        """Scan again once ``period`` has passed since the last scan."""
+        if t < self.next_t:
+            return
+        self.next_t = t + self.period
+        self.scans += 1
+        obstacles, vel = ctx.obstacles, None
+        if len(self.scanner.taus) and ctx.estimate is not None:
+            obstacles, vel = ctx.estimate  # the estimate now, and its velocities
+        self.last = r = self.scanner.scan(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii, vel)
+        self.target = r.target
+
+    def velocity_reference(self, kin: Kinematics) -> np.ndarray:
+        """The null-space velocity toward the chosen posture ``(n,)`` [rad/s] (zero when
+        the scan chose to stay)."""
+        if self.target is None:
+            return np.zeros(len(kin.q))
+        sc = self.scanner
+        v = sc.velocity(kin.q, kin.J, self.target, self.drive_speed, self.drive_lead)
+        moving = np.abs(v) > 1e-9
+        room = np.where(v > 0, sc.upper - kin.q, kin.q - sc.lower)[moving]
+        if len(room):
+            v *= float(np.clip(room.min() / self.LIMIT_ZONE, 0.0, 1.0))
+        return v
+
+    def value_grad_hess_q(self, ctx: ObjectiveContext):
+        """Nothing: the drive acts through the null-space damping."""
+        n = ctx.n
+        return 0.0, np.zeros(n), np.zeros((n, n))
+
+    def value_grad_q(self, ctx: ObjectiveContext) -> tuple[float, np.ndarray]:
+        """Nothing."""
+        return 0.0, np.zeros(ctx.n)
 
 
 class PostureTerm(Term):

@@ -96,6 +96,16 @@ class SelfMotionScan:
             obstacles predicted at constant velocity (0: the present only).
         foresight_slack: [m/s] a prediction tau ahead counts with this times tau added.
         foresight_samples: predicted instants in (0, foresight_s].
+        foresight_reach: [m] 0, or each obstacle is predicted over the time it takes to
+            travel this far at its estimated speed, within [foresight_s,
+            foresight_max_s]; the slack grows with the fraction of that horizon, as it
+            does with tau over foresight_s (a slow obstacle is looked at further ahead).
+        foresight_max_s: [s] the longest such horizon.
+        arrival_speed: [rad/s] 0, or the scan is timed: a posture a path length d away is
+            reached at ``d / arrival_speed`` and scored from then on, over the predicted
+            instants (the obstacles' clearance before the arm gets there does not count),
+            and a path must keep the floor at the instants it passes each posture
+            (:meth:`timeline`).
         urgency: [-] u in [0, 1]: ``margin`` and ``per_rad`` are scaled by
             ``max(1 - u, min(1, s / cap))``, s the current posture's score: the nearer the
             arm is to an obstacle, the less a better posture must gain to be worth going to
@@ -109,7 +119,9 @@ class SelfMotionScan:
                  cap: float = 0.12, margin: float = 0.01, rad_to_m: float = 0.25,
                  per_rad: float = 0.005, foresight_s: float = 0.0,
                  foresight_slack: float = 0.02, foresight_samples: int = 4,
-                 joint_floor: float = 0.0, urgency: float = 0.0):
+                 joint_floor: float = 0.0, urgency: float = 0.0,
+                 foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
+                 arrival_speed: float = 0.0):
         if int(samples) < 8:
             raise ParameterError(f"scan samples must be at least 8, got {samples!r}")
         for name, val in (("floor", floor), ("cap", cap), ("rad_to_m", rad_to_m)):
@@ -132,6 +144,17 @@ class SelfMotionScan:
                                  f"{foresight_samples!r}")
         self.foresight_s, self.foresight_slack = float(foresight_s), float(foresight_slack)
         self.foresight_samples = int(foresight_samples)
+        if not (math.isfinite(foresight_reach) and foresight_reach >= 0
+                and math.isfinite(foresight_max_s) and foresight_max_s >= self.foresight_s):
+            raise ParameterError("scan foresight_reach must be non-negative and "
+                                 "foresight_max_s at least foresight_s, got "
+                                 f"{foresight_reach!r}, {foresight_max_s!r}")
+        self.foresight_reach, self.foresight_max_s = float(foresight_reach), float(
+            foresight_max_s)
+        if not (math.isfinite(arrival_speed) and arrival_speed >= 0):
+            raise ParameterError(f"scan arrival_speed must be non-negative, got "
+                                 f"{arrival_speed!r}")
+        self.arrival_speed = float(arrival_speed)
         if not (math.isfinite(joint_floor) and joint_floor >= 0):
             raise ParameterError(f"scan joint_floor must be non-negative, got {joint_floor!r}")
         self.joint_floor = float(joint_floor)
@@ -206,14 +229,61 @@ class SelfMotionScan:
         (``centers + tau velocities``) plus ``foresight_slack * tau`` (a prediction
         further ahead is trusted less), capped like V. One clearance call for every
         instant: the predictions are stacked as further obstacles."""
-        taus = self.foresight_s * np.arange(1, self.foresight_samples + 1) \
+        base = self.foresight_s * np.arange(1, self.foresight_samples + 1) \
             / self.foresight_samples
         K = len(radii)
-        pred = (np.asarray(centers, float)[None] + taus[:, None, None]
-                * np.asarray(velocities, float)[None]).reshape(-1, 3)  # (T K, 3)
-        c = self.arm.clearance(Q, pred, np.tile(radii, len(taus))).min(axis=-1)  # (..., T K)
-        c += np.repeat(self.foresight_slack * taus, K)
+        vel = np.asarray(velocities, float)
+        taus = np.repeat(base[:, None], K, axis=1)  # (T, K)
+        if self.foresight_reach > 0:  # each obstacle over the time to travel the reach
+            speed = np.sqrt((vel * vel).sum(axis=-1))
+            horizon = np.clip(self.foresight_reach / np.maximum(speed, 1e-9),
+                              self.foresight_s, self.foresight_max_s)
+            taus = taus * (horizon / self.foresight_s)[None]
+        pred = (np.asarray(centers, float)[None] + taus[:, :, None]
+                * vel[None]).reshape(-1, 3)  # (T K, 3)
+        c = self.arm.clearance(Q, pred, np.tile(radii, len(base))).min(axis=-1)  # (..., T K)
+        c += np.repeat(self.foresight_slack * base, K)
         return np.minimum(np.minimum(V, c.min(axis=-1)), self.cap)
+
+    def horizons(self, velocities: np.ndarray) -> np.ndarray:
+        """Each obstacle's prediction horizon ``(K,)`` [s]: ``foresight_s``, or with
+        ``foresight_reach`` the time to travel it, within [foresight_s, foresight_max_s]."""
+        vel = np.asarray(velocities, float)
+        if self.foresight_reach <= 0:
+            return np.full(len(vel), self.foresight_s)
+        speed = np.sqrt((vel * vel).sum(axis=-1))
+        return np.clip(self.foresight_reach / np.maximum(speed, 1e-9), self.foresight_s,
+                       self.foresight_max_s)
+
+    def times(self, velocities: np.ndarray) -> np.ndarray:
+        """The instants of :meth:`timeline` ``(T + 1,)`` [s]: now, then
+        ``foresight_samples`` evenly up to the longest horizon."""
+        H = float(self.horizons(velocities).max())
+        return H * np.arange(self.foresight_samples + 1) / self.foresight_samples
+
+    def timeline(self, Q: np.ndarray, V: np.ndarray, centers: np.ndarray,
+                 velocities: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Scores over time ``(..., T + 1)`` [m] for the timed scan: the present score V,
+        then at each later instant of :meth:`times` the smaller of the joint margin's
+        score and the clearance from the obstacles predicted at constant velocity, plus
+        the slack ``foresight_slack * foresight_s * tau / H_k`` (an obstacle k counts
+        only up to its own horizon H_k, :meth:`horizons`, and with the slack the plain
+        foresight gives at its horizon), capped like V."""
+        vel = np.asarray(velocities, float)
+        H = self.horizons(vel)
+        taus = self.times(vel)[1:]
+        K = len(radii)
+        pred = (np.asarray(centers, float)[None] + taus[:, None, None]
+                * vel[None]).reshape(-1, 3)  # (T K, 3)
+        c = self.arm.clearance(Q, pred, np.tile(radii, len(taus)))  # (..., T K, 3)
+        c = c.min(axis=-1).reshape(c.shape[:-2] + (len(taus), K))
+        slack = self.foresight_slack * self.foresight_s * taus[:, None] / H[None]
+        c = np.where(taus[:, None] <= H[None] * (1 + 1e-12), c + slack, np.inf).min(axis=-1)
+        jm = joint_margin(Q, self.lower, self.upper)[..., None] * self.rad_to_m
+        out = np.empty(c.shape[:-1] + (len(taus) + 1,))
+        out[..., 0] = V
+        out[..., 1:] = np.minimum(np.minimum(c, jm), self.cap)
+        return out
 
     def scan(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
              radii: np.ndarray, velocities: np.ndarray | None = None) -> ScanResult:
@@ -225,7 +295,8 @@ class SelfMotionScan:
         Q, reached, V = self.scores(x_ref, obstacles, radii)
         G = V
         if velocities is not None and self.foresees(velocities, radii):
-            G = self.foresight_scores(Q, V, obstacles, velocities, radii)
+            G = (self.timeline if self.arrival_speed > 0 else self.foresight_scores)(
+                Q, V, obstacles, velocities, radii)
         return _finish(self._decide(Q, reached, V, G, q, obstacles, radii, velocities))
 
     def start(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
@@ -244,7 +315,16 @@ class SelfMotionScan:
         q = np.asarray(q, float)
         now = float(self._score(q[None], obstacles, radii)[0])
         now_goal = now
-        if velocities is not None and self.foresees(velocities, radii):
+        timed = G.ndim == 3  # G: (2, P, T + 1) scores over the instants of times()
+        if timed:
+            assert velocities is not None
+            now_goal = float(self.timeline(q[None], np.array([now]), obstacles, velocities,
+                                           radii)[0].min())
+            dtau = float(self.times(velocities)[1])
+            last = G.shape[-1] - 1
+            # from each instant on: the score of a posture the arm stays at once there
+            S = np.minimum.accumulate(G[..., ::-1], axis=-1)[..., ::-1]
+        elif velocities is not None and self.foresees(velocities, radii):
             now_goal = float(self.foresight_scores(q[None], np.array([now]), obstacles,
                                                    velocities, radii)[0])
         yield
@@ -274,15 +354,21 @@ class SelfMotionScan:
             if not len(nodes):
                 continue
             bb, ii = nodes.T
-            v = G[bb, ii]
-            ok = np.minimum.accumulate(V[bb, ii]) >= floor  # the path so far keeps the floor
+            steps = np.diff(Q[np.r_[b0, bb], np.r_[i0, ii]], axis=0)
+            steps -= (2 * math.pi) * np.rint(steps / (2 * math.pi))
+            arc = np.cumsum(np.linalg.norm(steps, axis=1))  # path length to each node
+            if timed:  # each node from the instant the drive gets there
+                j = np.minimum((arc / (self.arrival_speed * dtau)).astype(np.int64), last)
+                v = S[bb, ii, j]
+                passing = np.minimum(G[bb, ii, j], G[bb, ii, np.minimum(j + 1, last)])
+                ok = np.minimum.accumulate(passing) >= floor
+            else:
+                v = G[bb, ii]
+                ok = np.minimum.accumulate(V[bb, ii]) >= floor  # the path keeps the floor
             if J is not None:
                 ok &= np.minimum.accumulate(J[bb, ii]) >= jfloor
             if not ok[0]:
                 continue
-            steps = np.diff(Q[np.r_[b0, bb], np.r_[i0, ii]], axis=0)
-            steps -= (2 * math.pi) * np.rint(steps / (2 * math.pi))
-            arc = np.cumsum(np.linalg.norm(steps, axis=1))  # path length to each node
             k = int(np.argmax(np.where(ok, v - per_rad * arc, -np.inf)))
             d = float(arc[k])
             options.append((sign, float(v[k]), d))
@@ -373,7 +459,8 @@ class ScanJob:
         reached = np.empty((2, P), bool)
         V = np.empty((2, P))
         vel = self.velocities
-        G = V if vel is None else np.empty((2, P))
+        timed = vel is not None and sc.arrival_speed > 0
+        G = V if vel is None else np.empty((2, P, sc.foresight_samples + 1) if timed else (2, P))
         for a, b in zip(self.bounds[:-1], self.bounds[1:], strict=True):
             q, r = sc.arm.self_motion(x, sc.phi[a:b])
             Q[:, a:b], reached[:, a:b] = q[0], r[0]
@@ -381,8 +468,8 @@ class ScanJob:
             V[:, a:b] = sc._score(q[0], self.obstacles, self.radii)
             yield
             if vel is not None:
-                G[:, a:b] = sc.foresight_scores(q[0], V[:, a:b], self.obstacles, vel,
-                                                self.radii)
+                G[:, a:b] = (sc.timeline if timed else sc.foresight_scores)(
+                    q[0], V[:, a:b], self.obstacles, vel, self.radii)
                 yield
         return (yield from sc._decide(Q, reached, V, G, self.q, self.obstacles, self.radii,
                                       vel))

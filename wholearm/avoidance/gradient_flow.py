@@ -42,6 +42,7 @@ from ..objective import (
     ObjectiveContext,
     PostureTerm,
     SelfMotionTerm,
+    SpatialSelfMotionTerm,
     Term,
     TrackingTerm,
     obstacle_term,
@@ -165,6 +166,20 @@ class GradientFlowOptions(Options):
     scan_foresight_slack: float = option_key(0.02, "[m/s] a prediction tau ahead counts with "
                                              "this times tau added to its clearance",
                                              when=("scan_foresight_s", ">0"))
+    scan_foresight_reach: float = option_key(0.0, "[m] 0, or each obstacle is predicted "
+                                             "over the time it takes to travel this far, "
+                                             "within [scan_foresight_s, "
+                                             "scan_foresight_max_s]",
+                                             when=("scan_foresight_s", ">0"))
+    scan_foresight_max_s: float = option_key(4.0, "[s] the longest horizon "
+                                             "scan_foresight_reach gives",
+                                             when=("scan_foresight_reach", ">0"))
+    scan_timed: bool = key("bool", False, "the scan scores a posture from the instant the "
+                                  "drive (drive_speed) gets there, over the predicted "
+                                  "instants, and a path must keep the floor when it "
+                                  "passes each posture", when=("scan_foresight_s", ">0"))
+    scan_foresight_samples: int = key("int", 4, "predicted instants of the foresight",
+                                      lo=1, hi=64, when=("scan_foresight_s", ">0"))
     scan_joint_floor: float = option_key(0.0, "[rad] a path the scan chooses passes no "
                                          "nearer a joint limit than this (or than now)",
                                          when=("self_motion", ">0"))
@@ -172,6 +187,16 @@ class GradientFlowOptions(Options):
                                      "cost) is scaled by max(1 - u, score / cap): the nearer "
                                      "an obstacle, the readier the arm is to move",
                                      hi=1.0, when=("self_motion", ">0"))
+    self_motion_space: str = choice_key(
+        ("curve", "sampled"), "curve", "the planar 3R arm's self-motion curve in closed form, "
+        "or the sampled self-motion manifold of any redundant arm "
+        "(wholearm.spatial_motion)")
+    sampled_directions: int = key("int", 12, "with 'sampled': directions in the null space "
+                                  "besides a basis and its opposite", nonneg=True, hi=256,
+                                  when=("self_motion_space", "sampled"))
+    sampled_steps: float = key("num_or_vec", (0.2, 0.4, 0.7, 1.0), "[rad] with 'sampled': "
+                               "the path lengths tried along each direction",
+                               nonneg=True, when=("self_motion_space", "sampled"))
     self_motion_drive: str = choice_key(
         ("flow", "damping"), "flow", "the flow's pull moves the arm along the self-motion, or "
         "the null-space damping tracks a velocity toward the chosen posture")
@@ -305,7 +330,21 @@ class GradientFlow(Avoidance):
                                  parameter="lm_step_max")
         self.nsd = float(o["null_space_damping"])
         self.extra: list = []  # further terms of (20), summed outside the compiled kernel
-        if o["self_motion"] > 0:
+        spatial_scan = o["self_motion"] > 0 and o["self_motion_space"] == "sampled"
+        if spatial_scan:
+            if o["self_motion_drive"] != "damping":
+                raise ParameterError("the sampled scan moves the arm by the drive: set "
+                                     "self_motion_drive = 'damping'",
+                                     parameter="self_motion_space")
+            self.extra.append(SpatialSelfMotionTerm(
+                robot, float(o["self_motion_period"]), drive_speed=float(o["drive_speed"]),
+                drive_lead=float(o["drive_lead_s"]), steps=tuple(
+                    float(x) for x in np.atleast_1d(o["sampled_steps"])),
+                directions=int(o["sampled_directions"]),
+                foresight_s=float(o["scan_foresight_s"]),
+                foresight_samples=int(o["scan_foresight_samples"]),
+                foresight_slack=float(o["scan_foresight_slack"])))
+        elif o["self_motion"] > 0:
             if not self.lm:
                 raise ParameterError("needs flow = 'levenberg-marquardt'",
                                      parameter="self_motion")
@@ -325,7 +364,14 @@ class GradientFlow(Avoidance):
                                                  foresight_slack=float(
                                                      o["scan_foresight_slack"]),
                                                  joint_floor=float(o["scan_joint_floor"]),
-                                                 urgency=float(o["scan_urgency"])))
+                                                 urgency=float(o["scan_urgency"]),
+                                                 foresight_reach=float(
+                                                     o["scan_foresight_reach"]),
+                                                 foresight_max_s=float(
+                                                     o["scan_foresight_max_s"]),
+                                                 timed=bool(o["scan_timed"]),
+                                                 foresight_samples=int(
+                                                     o["scan_foresight_samples"])))
             except ParameterError as exc:
                 if exc.parameter == "chunks":
                     raise ParameterError(str(exc), parameter="self_motion_chunks") from None
