@@ -3,6 +3,7 @@
     python benchmarks/spatial.py            # about 7 min on 2 shared cores
     python benchmarks/spatial.py FILE ...   # those scenarios only
     python benchmarks/spatial.py --stereo   # the stereo pair's error at zero noise (10 s)
+    python benchmarks/spatial.py --scan     # the sampled self-motion scan's cost (5 s)
     python benchmarks/spatial.py --step     # the 16-sphere Panda step, with and without
                                             # the broad phase (about 30 s)
 
@@ -27,9 +28,11 @@ ROOT = Path(__file__).resolve().parent.parent / "scenarios" / "spatial"
 VARIANTS = [
     ("PID only (avoidance = none)", None),
     ("shipped settings", {}),
+    ("self_motion = 0 (no self-motion scan: the previous release)", {"self_motion": 0.0}),
     ("posture = 0", {"posture": 0.0}),
     ("posture = 0.2", {"posture": 0.2}),
-    ("null_space_damping = 0", {"null_space_damping": 0.0}),
+    ("null_space_damping = 0 (and self_motion = 0: the scan's drive is the damping)",
+     {"null_space_damping": 0.0, "self_motion": 0.0}),
     ("relative_leak = 0.5 (the planar preset's)", {"relative_leak": 0.5}),
     ("whole_arm_form = influence, alpha = 0.01", {"whole_arm_form": "influence",
                                                   "alpha": 0.01}),
@@ -86,6 +89,31 @@ def step_costs() -> None:
     print({k: round(v, 1) for k, v in _side_by_side_us(fns, rounds=5).items()})
 
 
+def scan_costs() -> None:
+    """The sampled self-motion scan (``self_motion_space = "sampled"``) timed at one state
+    per arm: at q0 with a 40 mm sphere 5 cm beside the elbow (the end of the Panda's
+    fourth link, of the UR5's forearm), the reference on the tip; median of 5 scans."""
+    import time
+
+    from wholearm.robot import load_robot
+    from wholearm.spatial_motion import SpatialScan
+
+    for name, q0, link in (("erd:panda", (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785), 4),
+                           ("erd:ur5", (0.0, -1.57, 1.57, -1.57, -1.57, 0.0), 2)):
+        robot = load_robot(name)
+        q = np.array(q0)
+        sc = SpatialScan(robot)
+        x, _ = sc.tip(q)
+        obs, radii = np.array([robot.link_points(q)[link] + [0.0, 0.05, 0.0]]), np.array([0.04])
+        took = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            r = sc.scan(q, x, obs, radii)
+            took.append(time.perf_counter() - t0)
+        print(f"{name}: {r.samples} samples, {1e3 * float(np.median(took)):.1f} ms a scan "
+              f"(clearance {1e3 * r.current:.1f} mm now, {1e3 * r.score:.1f} mm chosen)")
+
+
 def stereo_accuracy() -> None:
     """The triangulation error at zero noise [mm], worst and median, over a grid of the
     workspace (x -0.1..0.9, y -0.5..0.5, z 0..0.9 m; radii 20-50 mm; the spheres both
@@ -111,6 +139,9 @@ def stereo_accuracy() -> None:
 if __name__ == "__main__":
     if sys.argv[1:] == ["--stereo"]:
         stereo_accuracy()
+        sys.exit(0)
+    if sys.argv[1:] == ["--scan"]:
+        scan_costs()
         sys.exit(0)
     if sys.argv[1:] == ["--step"]:
         step_costs()

@@ -65,7 +65,9 @@ def test_the_table_shows_what_each_preset_resolves_to(preset):
             continue
         word = cell.split()[0]
         want = resolved[k]
-        if isinstance(want, bool):
+        if isinstance(want, list | tuple):  # a list: its numbers, space-separated
+            assert [float(w) for w in cell.split()[: len(want)]] == list(want), (k, preset)
+        elif isinstance(want, bool):
             assert word == str(want).lower(), (k, preset, cell)
         elif isinstance(want, str):
             assert word == want, (k, preset, cell)

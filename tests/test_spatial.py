@@ -168,7 +168,7 @@ def test_ur5_table_runs_inside_its_limits():
 
 
 @pytest.mark.xfail(strict=True, reason="the UR5's forearm is not avoided yet (README "
-                   "'Spatial arms'): -10.8 mm with the spatial settings")
+                   "'Spatial arms'): -12.4 mm with the spatial settings")
 def test_ur5_table_is_avoided():
     m, _, _ = _run(SPATIAL / "ur5-table.toml", 11.0)
     assert not m["collided"] and m["min_clearance_m"] >= 0.010

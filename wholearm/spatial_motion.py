@@ -176,8 +176,8 @@ class SpatialScan:
             for s in self.steps:
                 qc, err = self.project(q + s * u, x_ref)
                 count += 1
-                if err > self.tol:
-                    break  # the manifold turns away: this direction ends here
+                if not err <= self.tol:  # (NaN too) the projection did not reach the tip:
+                    break  # the manifold turns away, this direction ends here
                 v = self.score(qc, obstacles, radii)
                 if v < floor:
                     break  # the path would pass nearer than the floor

@@ -73,13 +73,13 @@ RECOMMENDED = {
     "self_motion": 0.5, "self_motion_drive": "damping", "scan_foresight_s": 1.0,
 }
 
-#: The recommended flow for arms other than the planar 3R (the Panda, the UR5): no self-motion
-#: scan (it is the planar 3R's closed form), the barrier on each joint's own URDF range, a
-#: faster leak and a posture term that keeps what the task leaves free from drifting
-#: (README, "Spatial arms").
+#: The recommended flow for arms other than the planar 3R (the Panda, the UR5): the sampled
+#: self-motion scan in place of the planar 3R's closed-form curve, the barrier on each
+#: joint's own URDF range, a faster leak and a posture term that keeps what the task leaves
+#: free from drifting (README, "Spatial arms").
 SPATIAL = {
-    **RECOMMENDED, "self_motion": 0.0, "scan_foresight_s": 0.0, "joint_limits": "model",
-    "relative_leak": 2.0, "posture": 0.1,
+    **RECOMMENDED, "self_motion_space": "sampled", "scan_foresight_s": 0.0,
+    "joint_limits": "model", "relative_leak": 2.0, "posture": 0.1,
 }
 
 PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED,
