@@ -1,7 +1,7 @@
 """Fair tuning of the baselines: one procedure, the same budget for each method.
 
-For every method, ``--budget`` candidate settings (the method's defaults first, then the
-next points of its list below, in order) are run on the same tuning subset: the first
+For every method, ``--budget`` candidate settings (the first points of its list below,
+in order) are run on the same tuning subset: the first
 ``--first`` counted scenarios of the tuning suite. Each candidate is scored by the suite's
 success rule (``wholearm.suite.report.verdict``): the number of successes, ties broken by
 the smaller median tracking maximum. The winner of each method is printed as the
@@ -27,7 +27,8 @@ from pathlib import Path
 from wholearm.suite.runner import read_index, run
 from wholearm.suite.table import write_csv
 
-#: Candidate settings per method, in the order they are tried; the first is the default.
+#: Candidate settings per method, in the order they are tried; the winner of each is its
+#: default (README, "Tuning, the same for every baseline").
 CANDIDATES: dict[str, list[dict[str, float]]] = {
     "potential-field": [
         {"eta": 2e-4, "influence": 0.10},

@@ -122,10 +122,15 @@ def test_potential_field_alternative_runs_and_validates():
     with pytest.raises(ScenarioError, match="must be positive, got 0.0") as err:
         options.from_table({"influence": 0.0}, "controller.potential_field")
     assert err.value.key == "controller.potential_field.influence"
-    raw = paper_runs()["obstacle-no-avoidance"]
+    raw = tomllib.loads((HERE / "link1.toml").read_text())
+    raw["controller"] = {**raw.get("controller", {}), "avoidance": "none"}
+    _, res = run(raw)
+    assert res.metrics["collided"]  # link1 collides without avoidance
     raw["controller"] = {**raw["controller"], "avoidance": "potential-field"}
     _, res = run(raw)
     m = res.metrics
     assert m["finite"] and m["joints_inside_limits"] and m["torques_inside_limits"]
     assert max(m["max_abs_tau_o_nm"]) > 0.01
-    assert not m["collided"]  # it clears the paper's scenario (README: not all the others)
+    # with its tuned defaults it clears link1 (README: not the paper's scenario, nor most
+    # of the others)
+    assert not m["collided"] and m["min_clearance_m"] > 0.02

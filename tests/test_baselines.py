@@ -166,7 +166,9 @@ def test_cbf_qp_solution_keeps_every_barrier_condition(planar):
 
 
 def test_cbf_qp_passes_the_nominal_torque_when_it_is_safe(planar):
-    filt = method(planar, "cbf-qp")
+    # rates of 10 1/s: with the tuned 5 1/s the joint barrier of this state (at rest, the
+    # PID accelerating a joint toward its limit) already binds
+    filt = method(planar, "cbf-qp", a1=10.0, a2=10.0)
     # far, at rest, near the reference: only the joint barriers, none of them active
     u = instant(planar, v=np.zeros(3), offset=(0.0, 0.5, 0.0), error=0.001)
     tau_nom = filt.controller.compute(u, np.zeros(3)).tau_cmd
@@ -181,7 +183,8 @@ def test_cbf_qp_without_a_safe_torque_uses_slack_within_the_limits(planar):
     """Inside the obstacle at speed with a tenth of the torque: no torque keeps the
     condition, the slack takes it and the torque stays inside the limits."""
     v = np.array([0.0, 3.0, 0.0])
-    filt = method(planar, "cbf-qp", tau_max=0.1, obstacle_velocity="zero")
+    # rates of 10 1/s: with the tuned 5 1/s this state's condition is (just) kept
+    filt = method(planar, "cbf-qp", tau_max=0.1, obstacle_velocity="zero", a1=10.0, a2=10.0)
     kin = planar.kinematics(Q.copy(), v.copy())
     obst = kin.link_ends[1][None, :] + np.array([[0.0, 0.01, 0.0]])
     u = ControlInput(0.5, kin, kin.x.copy(), np.zeros(2), np.zeros(2), obst, np.array([0.02]))

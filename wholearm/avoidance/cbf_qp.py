@@ -65,8 +65,8 @@ SOLVERS = ("daqp", "proxqp", "quadprog", "osqp")
 class CbfQpOptions(Options):
     """``[controller.cbf_qp]``: every option has a default (tuned: README)."""
 
-    a1: float = option_key(10.0, "[1/s] first rate of the second-order barrier", pos=True)
-    a2: float = option_key(10.0, "[1/s] second rate of the second-order barrier", pos=True)
+    a1: float = option_key(5.0, "[1/s] first rate of the second-order barrier", pos=True)
+    a2: float = option_key(5.0, "[1/s] second rate of the second-order barrier", pos=True)
     margin: float = option_key(0.01, "[m] clearance the barrier keeps")
     influence: float = option_key(0.15, "[m] a link-obstacle pair enters the QP below this "
                                   "clearance", pos=True)

@@ -45,7 +45,7 @@ from .base import Avoidance
 class NullSpaceOptions(Options):
     """``[controller.null_space]``: every option has a default (tuned: README)."""
 
-    gain: float = option_key(3.0, "[N m] k of (NS): torque per unit of the cost's gradient")
+    gain: float = option_key(10.0, "[N m] k of (NS): torque per unit of the cost's gradient")
     alpha: float = option_key(0.05, "[m] weight of each obstacle potential alpha / (c + rho)")
     rho: float = option_key(0.08, "[m] range of the potential", pos=True)
     mu: float = option_key(0.01, "weight of the joint-limit barrier of (20)")

@@ -35,7 +35,7 @@ class PotentialFieldOptions(Options):
 
     eta: float = option_key(2e-4, "[N m^3] strength of the FIRAS potential (gradient eta / "
                             "c^2 near contact)")
-    influence: float = option_key(0.10, "[m] c0: no push beyond this clearance", pos=True)
+    influence: float = option_key(0.20, "[m] c0: no push beyond this clearance", pos=True)
     mu: float = option_key(0.01, "joint-limit barrier of (20)")
     q_star: float = option_key(2.618, "[rad]", pos=True)
     null_space: bool = key("bool", True, "project into the task's dynamically consistent "

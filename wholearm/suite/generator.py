@@ -582,18 +582,25 @@ def _toml_value(v) -> str:
 
 
 def dumps_toml(sc: dict) -> str:
-    """A scenario dictionary as compact TOML: rows of numbers one a line."""
-    out = [f"{k} = {_toml_value(v)}" for k, v in sc.items() if not isinstance(v, dict | list)
-           or (isinstance(v, list) and not any(isinstance(x, dict) for x in v))]
-    for k, v in sc.items():
-        if isinstance(v, dict):
-            out.append(f"\n[{k}]")
-            out += [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
-        elif isinstance(v, list) and any(isinstance(x, dict) for x in v):
-            for item in v:
-                out.append(f"\n[[{k}]]")
-                out += [f"{kk} = {_toml_value(vv)}" for kk, vv in item.items()]
-    return "\n".join(out) + "\n"
+    """A scenario dictionary as compact TOML: rows of numbers one a line, tables (nested
+    ones as ``[a.b]``) and arrays of tables."""
+    def tables(v) -> bool:
+        return isinstance(v, list) and any(isinstance(x, dict) for x in v)
+
+    def body(d: dict, prefix: str) -> list[str]:
+        out = [f"{k} = {_toml_value(v)}" for k, v in d.items()
+               if not isinstance(v, dict) and not tables(v)]
+        for k, v in d.items():
+            if isinstance(v, dict):
+                out.append(f"\n[{prefix}{k}]")
+                out += body(v, f"{prefix}{k}.")
+            elif tables(v):
+                for item in v:
+                    out.append(f"\n[[{prefix}{k}]]")
+                    out += body(item, f"{prefix}{k}.")
+        return out
+
+    return "\n".join(body(sc, "")) + "\n"
 
 
 def scenario_name(seed: int, number: int) -> str:
@@ -689,14 +696,19 @@ def _check_args(seed, count, speed, jobs) -> None:
 
 
 def _work(args):
-    seed, number, speed, options, span = args
-    g = generate_one(seed, number, speed, options, span)
+    seed, number, speed, options, span, arm = args
+    if arm == "planar":
+        g = generate_one(seed, number, speed, options, span)
+    else:
+        from .spatial import generate_one as spatial_one
+
+        g = spatial_one(seed, number, arm, path_time_s=span)
     return number, g.name, g.toml(), g.row
 
 
 def generate(out: str | Path, *, seed: int, count: int, speed: float = 1.0, jobs: int = 1,
              progress: bool | None = None, options: OracleOptions | None = None,
-             path_time_s: tuple[float, float] = PATH_TIME_S) -> list[dict]:
+             path_time_s: tuple[float, float] = PATH_TIME_S, arm: str = "planar") -> list[dict]:
     """Write a suite: ``count`` scenario files and ``index.csv`` in ``out``; returns its rows.
 
     The index is written as ``index.csv.partial`` while the suite is being made and renamed
@@ -712,9 +724,12 @@ def generate(out: str | Path, *, seed: int, count: int, speed: float = 1.0, jobs
         progress: show the progress bar (default: on a terminal).
         options: the oracle's discretization and bounds.
         path_time_s: range of the path's duration at speed 1 [s] (tests use short ones).
+        arm: ``"planar"`` (this module's suites) or a spatial arm of
+            :data:`wholearm.suite.spatial.ARMS` (``"panda"``: :mod:`wholearm.suite.spatial`;
+            ``speed`` and ``options`` are the planar suite's only).
 
     Raises:
-        ParameterError: a bad seed, count, speed or jobs.
+        ParameterError: a bad seed, count, speed, jobs or arm.
         RunFolderError: ``out`` cannot be written.
         SuiteInterrupted: on Ctrl-C, after the finished scenarios are written.
     """
@@ -723,6 +738,14 @@ def generate(out: str | Path, *, seed: int, count: int, speed: float = 1.0, jobs
     from .table import CsvWriter
 
     _check_args(seed, count, speed, jobs)
+    if arm != "planar":
+        from .spatial import ARMS
+
+        if arm not in ARMS:
+            raise ParameterError(f"arm must be planar or one of {', '.join(ARMS)}, got "
+                                 f"{arm!r}")
+        if speed != 1.0:
+            raise ParameterError("speed: a spatial suite is drawn at speed 1 only")
     span = (float(path_time_s[0]), float(path_time_s[1]))
     if not (0 < span[0] <= span[1] <= 600):
         raise ParameterError(f"the path's duration range (--path-time) must satisfy "
@@ -738,8 +761,8 @@ def generate(out: str | Path, *, seed: int, count: int, speed: float = 1.0, jobs
             rows[number] = row
 
         try:
-            run_pool(_work, [(seed, i, float(speed), options, span) for i in range(count)], jobs,
-                     done, progress=progress, label="generate")
+            run_pool(_work, [(seed, i, float(speed), options, span, arm) for i in range(count)],
+                     jobs, done, progress=progress, label="generate")
         except KeyboardInterrupt:
             from .runner import SuiteInterrupted
 

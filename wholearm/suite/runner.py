@@ -117,11 +117,22 @@ def overrides_text(ov: dict) -> str:
 
 
 def apply_overrides(raw: dict, method: str, ov: dict) -> dict:
-    """A copy of a raw scenario with ``controller.avoidance = method`` and the overrides."""
+    """A copy of a raw scenario with ``controller.avoidance = method`` and the overrides.
+
+    The scenario's option tables of other avoidance methods are dropped first (a spatial
+    suite's files carry ``[controller.gradient_flow] preset = "spatial"``, which does not
+    apply to ``--method none``); an override of such a table is still refused.
+    """
+    from ..avoidance import choices
+    from ..config import option_table_name
+
     s = copy.deepcopy(raw)
     ctl = s.setdefault("controller", {})
     if not isinstance(ctl, dict):
         raise ScenarioError("controller", "expected a table")
+    for other in choices():
+        if other != method:
+            ctl.pop(option_table_name(other), None)
     ctl["avoidance"] = method
     for key, value in ov.items():
         parts = key.split(".")
