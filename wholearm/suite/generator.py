@@ -608,6 +608,52 @@ def scenario_name(seed: int, number: int) -> str:
     return f"seed{seed}-{number:04d}"
 
 
+def file_header(what_made: str, task: str, obs: list, fault: str, lab: Labels) -> str:
+    """A scenario file's heading: how it was made, what was drawn, how it is labelled."""
+    what = "; ".join(f"{o.behaviour} at link {o.link} ({o.table['radius'] * 1e3:.0f} mm, "
+                     f"{o.speed:.3g} m/s)" for o in obs)
+    counted = "counted" if lab.counted else ("trivial" if lab.trivial else "not counted")
+    return (
+        f"# Generated: `{what_made}.\n"
+        f"# Task: {task}. Obstacles: {what}. Camera: {fault}.\n"
+        f"# Labels: {'feasible' if lab.feasible else 'infeasible'}, "
+        f"{'trivial' if lab.trivial else 'collides without avoidance'} ({counted}); "
+        f"PID-only min clearance {lab.nominal_min_clearance_m * 1e3:.1f} mm; oracle: "
+        f"{lab.oracle_reason}"
+        + (f", best {lab.oracle_min_clearance_m * 1e3:.1f} mm" if lab.feasible else "")
+        + ".\n\n"
+    )
+
+
+def index_row(name: str, number: int, seed: int, speed_factor: float, lab: Labels,
+              nominal: Nominal, obs: list, fault: str, cam: dict, path_kind: str,
+              path_detail: str, path_speed: float, duration: float,
+              obstacle_set: int) -> dict:
+    """A scenario's ``index.csv`` row (:data:`INDEX_COLUMNS`); ``obs`` are the drawn
+    obstacles (``table``, ``behaviour``, ``link``, ``speed``, ``attempt``)."""
+    return {
+        "scenario": name, "number": number, "seed": seed, "speed_factor": speed_factor,
+        "feasible": lab.feasible, "trivial": lab.trivial, "counted": lab.counted,
+        "path_kind": path_kind, "path_detail": path_detail,
+        "path_speed": round(path_speed, 5), "duration_s": duration,
+        "n_obstacles": len(obs), "max_obstacle_speed_mps": round(max(o.speed for o in obs), 4),
+        "motion_kinds": "+".join(o.behaviour for o in obs),
+        "target_links": "+".join(str(o.link) for o in obs),
+        "radii_m": "+".join(f"{o.table['radius']:g}" for o in obs),
+        "camera_fault": fault, "latency_s": cam.get("latency_s", 0.0),
+        "dropout": cam.get("dropout", 0.0), "noise_px": cam.get("noise_px", 0.0),
+        "nominal_min_clearance_m": _r(lab.nominal_min_clearance_m, 6),
+        "oracle_min_clearance_m": (_r(lab.oracle_min_clearance_m, 6)
+                                   if math.isfinite(lab.oracle_min_clearance_m) else None),
+        "oracle_blocked_at_s": (None if lab.oracle_blocked_at_s is None
+                                else round(lab.oracle_blocked_at_s, 3)),
+        "nominal_tracking_rms_m": _r(nominal.tracking_rms_m, 7),
+        "nominal_tracking_max_m": _r(nominal.tracking_max_m, 7),
+        "obstacle_set": obstacle_set,
+        "obstacle_attempts": "+".join(str(o.attempt) for o in obs),
+    }
+
+
 def generate_one(seed: int, number: int, speed: float = 1.0,
                  options: OracleOptions | None = None,
                  path_time_s: tuple[float, float] = PATH_TIME_S) -> Generated:
@@ -645,42 +691,12 @@ def generate_one(seed: int, number: int, speed: float = 1.0,
         lab = label(sc, nominal, options)
         if lab.feasible:
             break
-    row = {
-        "scenario": name, "number": number, "seed": seed, "speed_factor": speed,
-        "feasible": lab.feasible, "trivial": lab.trivial, "counted": lab.counted,
-        "path_kind": task.kind, "path_detail": task.detail,
-        "path_speed": round(task.speed * speed, 5), "duration_s": sc["duration"],
-        "n_obstacles": len(obs), "max_obstacle_speed_mps": round(max(o.speed for o in obs), 4),
-        "motion_kinds": "+".join(o.behaviour for o in obs),
-        "target_links": "+".join(str(o.link) for o in obs),
-        "radii_m": "+".join(f"{o.table['radius']:g}" for o in obs),
-        "camera_fault": fault, "latency_s": cam.get("latency_s", 0.0),
-        "dropout": cam.get("dropout", 0.0), "noise_px": cam.get("noise_px", 0.0),
-        "nominal_min_clearance_m": _r(lab.nominal_min_clearance_m, 6),
-        "oracle_min_clearance_m": (_r(lab.oracle_min_clearance_m, 6)
-                                   if math.isfinite(lab.oracle_min_clearance_m) else None),
-        "oracle_blocked_at_s": (None if lab.oracle_blocked_at_s is None
-                                else round(lab.oracle_blocked_at_s, 3)),
-        "nominal_tracking_rms_m": _r(nominal.tracking_rms_m, 7),
-        "nominal_tracking_max_m": _r(nominal.tracking_max_m, 7),
-        "obstacle_set": obstacle_set,
-        "obstacle_attempts": "+".join(str(o.attempt) for o in obs),
-    }
-    what = "; ".join(f"{o.behaviour} at link {o.link} ({o.table['radius'] * 1e3:.0f} mm, "
-                     f"{o.speed:.3g} m/s)" for o in obs)
-    counted = "counted" if lab.counted else ("trivial" if lab.trivial else "not counted")
-    header = (
-        f"# Generated: `wholearm suite generate --seed {seed}`, scenario {number}, "
-        f"master's path x{speed:g}.\n"
-        f"# Task: {task.kind} ({task.detail}), {task.speed * speed * 1e3:.0f} mm/s. "
-        f"Obstacles: {what}. Camera: {fault}.\n"
-        f"# Labels: {'feasible' if lab.feasible else 'infeasible'}, "
-        f"{'trivial' if lab.trivial else 'collides without avoidance'} ({counted}); "
-        f"PID-only min clearance {lab.nominal_min_clearance_m * 1e3:.1f} mm; oracle: "
-        f"{lab.oracle_reason}"
-        + (f", best {lab.oracle_min_clearance_m * 1e3:.1f} mm" if lab.feasible else "")
-        + ".\n\n"
-    )
+    row = index_row(name, number, seed, speed, lab, nominal, obs, fault, cam,
+                    task.kind, task.detail, task.speed * speed, sc["duration"], obstacle_set)
+    header = file_header(f"wholearm suite generate --seed {seed}`, scenario {number}, "
+                         f"master's path x{speed:g}",
+                         f"{task.kind} ({task.detail}), {task.speed * speed * 1e3:.0f} mm/s",
+                         obs, fault, lab)
     return Generated(name, sc, row, header)
 
 

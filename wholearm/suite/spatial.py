@@ -55,7 +55,8 @@ import numpy as np
 from ..exceptions import ParameterError
 from .generator import (
     HOLD_END_S, HOLD_START_S, OBSTACLE_SETS, PATH_TIME_S, PEN_SPEEDS, SETTLE_S, WORDS,
-    Generated, Labels, _r, _rng, _text_duration, draw_camera,
+    Generated, Labels, _r, _rng, _text_duration, draw_camera, file_header,
+    index_row,
 )
 from .oracle import Feasibility, Nominal, nominal_run
 
@@ -503,42 +504,11 @@ def generate_one(seed: int, number: int, arm: str = "panda",
         lab = label(sc, nominal, options)
         if lab.feasible:
             break
-    row = {
-        "scenario": name, "number": number, "seed": seed, "speed_factor": 1.0,
-        "feasible": lab.feasible, "trivial": lab.trivial, "counted": lab.counted,
-        "path_kind": "word", "path_detail": task.detail, "path_speed": round(task.speed, 5),
-        "duration_s": sc["duration"], "n_obstacles": len(obs),
-        "max_obstacle_speed_mps": round(max(o.speed for o in obs), 4),
-        "motion_kinds": "+".join(o.behaviour for o in obs),
-        "target_links": "+".join(str(o.link) for o in obs),
-        "radii_m": "+".join(f"{o.table['radius']:g}" for o in obs),
-        "camera_fault": fault, "latency_s": cam.get("latency_s", 0.0),
-        "dropout": cam.get("dropout", 0.0), "noise_px": cam.get("noise_px", 0.0),
-        "nominal_min_clearance_m": _r(lab.nominal_min_clearance_m, 6),
-        "oracle_min_clearance_m": (_r(lab.oracle_min_clearance_m, 6)
-                                   if math.isfinite(lab.oracle_min_clearance_m) else None),
-        "oracle_blocked_at_s": (None if lab.oracle_blocked_at_s is None
-                                else round(lab.oracle_blocked_at_s, 3)),
-        "nominal_tracking_rms_m": _r(nominal.tracking_rms_m, 7),
-        "nominal_tracking_max_m": _r(nominal.tracking_max_m, 7),
-        "obstacle_set": obstacle_set,
-        "obstacle_attempts": "+".join(str(o.attempt) for o in obs),
-    }
-    what = "; ".join(f"{o.behaviour} at link {o.link} ({o.table['radius'] * 1e3:.0f} mm, "
-                     f"{o.speed:.3g} m/s)" for o in obs)
-    counted = "counted" if lab.counted else ("trivial" if lab.trivial else "not counted")
-    header = (
-        f"# Generated: `wholearm suite generate --arm {arm} --seed {seed}`, scenario "
-        f"{number}.\n"
-        f"# Task: {task.detail}, {task.speed * 1e3:.0f} mm/s. Obstacles: {what}. "
-        f"Camera: {fault}.\n"
-        f"# Labels: {'feasible' if lab.feasible else 'infeasible'}, "
-        f"{'trivial' if lab.trivial else 'collides without avoidance'} ({counted}); "
-        f"PID-only min clearance {lab.nominal_min_clearance_m * 1e3:.1f} mm; oracle: "
-        f"{lab.oracle_reason}"
-        + (f", best {lab.oracle_min_clearance_m * 1e3:.1f} mm" if lab.feasible else "")
-        + ".\n\n"
-    )
+    row = index_row(name, number, seed, 1.0, lab, nominal, obs, fault, cam, "word",
+                    task.detail, task.speed, sc["duration"], obstacle_set)
+    header = file_header(f"wholearm suite generate --arm {arm} --seed {seed}`, scenario "
+                         f"{number}", f"{task.detail}, {task.speed * 1e3:.0f} mm/s", obs,
+                         fault, lab)
     return Generated(name, sc, row, header)
 
 
