@@ -11,7 +11,7 @@ import pytest
 
 from conftest import one_line_error
 from wholearm.exceptions import ParameterError
-from wholearm.suite.generator import dumps_toml, generate
+from wholearm.suite.generator import dumps_toml
 from wholearm.suite.oracle import nominal_run
 from wholearm.suite.runner import apply_overrides
 from wholearm.suite.spatial import SpatialOracleOptions, check, generate_one
@@ -120,10 +120,14 @@ def test_nested_tables_are_written_as_toml():
 
 
 def test_bad_spatial_arguments_are_refused(tmp_path, cli):
-    with pytest.raises(ParameterError, match="arm must be planar or one of panda"):
-        generate(tmp_path / "a", seed=1, count=1, arm="ur10")
-    with pytest.raises(ParameterError, match="speed 1 only"):
-        generate(tmp_path / "b", seed=1, count=1, speed=2.0, arm="panda")
+    import wholearm.suite as ws
+
+    with pytest.raises(ParameterError, match="unknown spatial arm 'ur10'; choices: panda"):
+        ws.generate_spatial(tmp_path / "a", seed=1, count=1, arm="ur10")
+    with pytest.raises(ParameterError, match="count must be"):
+        ws.generate_spatial(tmp_path / "b", seed=1, count=0)
+    with pytest.raises(ParameterError, match="duration range"):
+        ws.generate_spatial(tmp_path / "b", seed=1, count=1, path_time_s=(8.0, 6.0))
     with pytest.raises(ParameterError, match="unknown spatial arm"):
         generate_one(1, 0, "ur10")
     with pytest.raises(ParameterError, match="beam"):

@@ -169,9 +169,18 @@ def _suite_generate(args) -> int:
 
     t0 = time.perf_counter()
     try:
-        rows = generate(args.out, seed=args.seed, count=args.count, speed=args.speed,
-                        jobs=args.jobs, progress=args.progress,
-                        path_time_s=tuple(args.path_time), arm=args.arm)
+        if args.arm == "planar":
+            rows = generate(args.out, seed=args.seed, count=args.count, speed=args.speed,
+                            jobs=args.jobs, progress=args.progress,
+                            path_time_s=tuple(args.path_time))
+        else:
+            if args.speed != 1.0:
+                raise ScenarioError("--speed", "a spatial suite is drawn at speed 1 only")
+            from .suite.spatial import generate as spatial
+
+            rows = spatial(args.out, seed=args.seed, count=args.count, arm=args.arm,
+                           jobs=args.jobs, progress=args.progress,
+                           path_time_s=tuple(args.path_time))
     except SuiteInterrupted as exc:
         print(f"wholearm: {exc.message}", file=sys.stderr)
         return 130

@@ -2,7 +2,9 @@
 
 ``wholearm.suite.generate(out, seed=..., count=...)`` writes a suite (scenario files and
 ``index.csv``); ``wholearm.suite.run(suite_dir, out, method=...)`` runs it and returns one
-row per scenario; ``wholearm.suite.check(scenario)`` is the oracle on one scenario. The
+row per scenario; ``wholearm.suite.check(scenario)`` is the oracle on one scenario;
+``wholearm.suite.generate_spatial(out, seed=..., count=..., arm="panda")`` writes a
+spatial suite. The
 submodules load on first use (Pinocchio is not imported with the package).
 """
 
@@ -17,6 +19,7 @@ _LAZY = {
     "SUITE_COLUMNS": "runner",
     "classify": "report", "write_report": "report",
     "PlanarArm": "geometry",
+    "generate_spatial": "spatial",
 }
 
 

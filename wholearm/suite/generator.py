@@ -712,24 +712,28 @@ def _check_args(seed, count, speed, jobs) -> None:
 
 
 def _work(args):
-    seed, number, speed, options, span, arm = args
-    if arm == "planar":
-        g = generate_one(seed, number, speed, options, span)
-    else:
-        from .spatial import generate_one as spatial_one
-
-        g = spatial_one(seed, number, arm, path_time_s=span)
+    seed, number, speed, options, span = args
+    g = generate_one(seed, number, speed, options, span)
     return number, g.name, g.toml(), g.row
+
+
+def _check_span(path_time_s) -> tuple[float, float]:
+    span = (float(path_time_s[0]), float(path_time_s[1]))
+    if not (0 < span[0] <= span[1] <= 600):
+        raise ParameterError(f"the path's duration range (--path-time) must satisfy "
+                             f"0 < MIN <= MAX <= 600 s, got {path_time_s!r}")
+    return span
 
 
 def generate(out: str | Path, *, seed: int, count: int, speed: float = 1.0, jobs: int = 1,
              progress: bool | None = None, options: OracleOptions | None = None,
-             path_time_s: tuple[float, float] = PATH_TIME_S, arm: str = "planar") -> list[dict]:
+             path_time_s: tuple[float, float] = PATH_TIME_S) -> list[dict]:
     """Write a suite: ``count`` scenario files and ``index.csv`` in ``out``; returns its rows.
 
     The index is written as ``index.csv.partial`` while the suite is being made and renamed
     to ``index.csv`` when every scenario is in; an interrupted generation leaves the
-    finished scenario files and the partial index.
+    finished scenario files and the partial index. (A spatial suite:
+    :func:`wholearm.suite.spatial.generate`.)
 
     Args:
         out: the suite folder (created).
@@ -740,32 +744,27 @@ def generate(out: str | Path, *, seed: int, count: int, speed: float = 1.0, jobs
         progress: show the progress bar (default: on a terminal).
         options: the oracle's discretization and bounds.
         path_time_s: range of the path's duration at speed 1 [s] (tests use short ones).
-        arm: ``"planar"`` (this module's suites) or a spatial arm of
-            :data:`wholearm.suite.spatial.ARMS` (``"panda"``: :mod:`wholearm.suite.spatial`;
-            ``speed`` and ``options`` are the planar suite's only).
 
     Raises:
-        ParameterError: a bad seed, count, speed, jobs or arm.
+        ParameterError: a bad seed, count, speed or jobs.
         RunFolderError: ``out`` cannot be written.
         SuiteInterrupted: on Ctrl-C, after the finished scenarios are written.
     """
+    _check_args(seed, count, speed, jobs)
+    span = _check_span(path_time_s)
+    return write_suite(out, _work, [(seed, i, float(speed), options, span)
+                                    for i in range(count)], jobs, progress)
+
+
+def write_suite(out: str | Path, work, items: list, jobs: int,
+                progress: bool | None) -> list[dict]:
+    """Run ``work(item)`` -> ``(number, name, toml text, index row)`` for each item on the
+    process pool, writing each scenario file as it comes and ``index.csv`` at the end (see
+    :func:`generate`)."""
     from ..io import prepare_out
     from .pool import run_pool
     from .table import CsvWriter
 
-    _check_args(seed, count, speed, jobs)
-    if arm != "planar":
-        from .spatial import ARMS
-
-        if arm not in ARMS:
-            raise ParameterError(f"arm must be planar or one of {', '.join(ARMS)}, got "
-                                 f"{arm!r}")
-        if speed != 1.0:
-            raise ParameterError("speed: a spatial suite is drawn at speed 1 only")
-    span = (float(path_time_s[0]), float(path_time_s[1]))
-    if not (0 < span[0] <= span[1] <= 600):
-        raise ParameterError(f"the path's duration range (--path-time) must satisfy "
-                             f"0 < MIN <= MAX <= 600 s, got {path_time_s!r}")
     out = prepare_out(out)
     partial = out / "index.csv.partial"
     rows: dict[int, dict] = {}
@@ -777,13 +776,12 @@ def generate(out: str | Path, *, seed: int, count: int, speed: float = 1.0, jobs
             rows[number] = row
 
         try:
-            run_pool(_work, [(seed, i, float(speed), options, span, arm) for i in range(count)],
-                     jobs, done, progress=progress, label="generate")
+            run_pool(work, items, jobs, done, progress=progress, label="generate")
         except KeyboardInterrupt:
             from .runner import SuiteInterrupted
 
             raise SuiteInterrupted(
-                f"interrupted; {len(rows)} of {count} scenarios written to {out} "
+                f"interrupted; {len(rows)} of {len(items)} scenarios written to {out} "
                 f"(index.csv.partial lists them; generate again for a complete suite)",
                 [rows[i] for i in sorted(rows)]) from None
     ordered = [rows[i] for i in sorted(rows)]

@@ -55,8 +55,8 @@ import numpy as np
 from ..exceptions import ParameterError
 from .generator import (
     HOLD_END_S, HOLD_START_S, OBSTACLE_SETS, PATH_TIME_S, PEN_SPEEDS, SETTLE_S, WORDS,
-    Generated, Labels, _r, _rng, _text_duration, draw_camera, file_header,
-    index_row,
+    Generated, Labels, _check_args, _check_span, _r, _rng, _text_duration, draw_camera,
+    file_header, index_row, write_suite,
 )
 from .oracle import Feasibility, Nominal, nominal_run
 
@@ -517,3 +517,31 @@ def _camera_defaults() -> dict:
 
     return dict(defaults()["camera"])
 
+
+def _work(args):
+    seed, number, arm, span = args
+    g = generate_one(seed, number, arm, path_time_s=span)
+    return number, g.name, g.toml(), g.row
+
+
+def generate(out, *, seed: int, count: int, arm: str = "panda", jobs: int = 1,
+             progress: bool | None = None,
+             path_time_s: tuple[float, float] = PATH_TIME_S) -> list[dict]:
+    """Write a spatial suite (``count`` scenario files and ``index.csv`` in ``out``) as
+    :func:`wholearm.suite.generator.generate` writes a planar one; returns its rows.
+
+    Raises:
+        ParameterError: a bad seed, count, jobs, path duration range or arm.
+        RunFolderError: ``out`` cannot be written.
+        SuiteInterrupted: on Ctrl-C, after the finished scenarios are written.
+    """
+    _check_args(seed, count, 1.0, jobs)
+    if arm not in ARMS:
+        raise ParameterError(f"unknown spatial arm {arm!r}; choices: {', '.join(ARMS)}")
+    span = _check_span(path_time_s)
+    return write_suite(out, _work, [(seed, i, arm, span) for i in range(count)], jobs,
+                       progress)
+
+
+#: ``wholearm.suite.generate_spatial``
+generate_spatial = generate
