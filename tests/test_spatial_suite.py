@@ -153,3 +153,20 @@ def test_the_command_line_writes_a_spatial_suite(tmp_path, cli):
     sc = tomllib.loads((out / "panda-seed3-0000.toml").read_text())
     assert sc["robot"]["model"] == "erd:panda" and sc["mapping"]["board"] in ("flat",
                                                                               "vertical")
+
+
+def test_a_wider_ranking_finds_the_path_the_default_beam_misses():
+    """Scenario 0 of seed 3 (short paths): the default beam ranks clearances capped at
+    0.1 m, stays near the nominal posture while the fast sphere is farther, and is caught
+    at 4.8 s; the spatial settings clear it (36 mm, README "Spatial suites"). Ranked up to
+    0.3 m the search finds a path, and it keeps every condition."""
+    sc = tomllib.loads(generate_one(3, 0, path_time_s=SPAN).toml())
+    nominal = nominal_run(sc)
+    f = check(sc, nominal)
+    assert not f.feasible and f.blocked_at_s == pytest.approx(4.8)
+    g = check(sc, nominal, SpatialOracleOptions(rank_cap_m=0.3))
+    assert g.feasible and g.min_clearance_m >= 0.01
+    assert np.all(np.abs(np.diff(g.q, axis=0)).max(axis=1) <= 2.0 / 5.0 + 1e-9)
+    with pytest.raises(ParameterError, match="lookahead_s"):
+        SpatialOracleOptions(lookahead_s=-1.0)
+

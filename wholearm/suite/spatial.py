@@ -118,6 +118,10 @@ class SpatialOracleOptions:
         branch_within_m: postures branch (try the steps) only while some obstacle is
             nearer than this to the arm; farther, each kept posture only follows the tip.
         tolerance_m: a projected posture's tip within this of the reference [m].
+        rank_cap_m: clearances are capped here when the candidates are ranked [m].
+        lookahead_s: candidates are ranked by their clearance over this much of the
+            future too (the posture held against the obstacles' known motion) [s]; 0: the
+            present only.
     """
 
     rate_hz: float = 5.0
@@ -128,9 +132,12 @@ class SpatialOracleOptions:
     joint_margin_rad: float = 0.05
     branch_within_m: float = 0.25
     tolerance_m: float = 2e-3
+    rank_cap_m: float = 0.1
+    lookahead_s: float = 0.0
 
     def __post_init__(self) -> None:
-        for k in ("rate_hz", "max_joint_speed", "branch_within_m", "tolerance_m"):
+        for k in ("rate_hz", "max_joint_speed", "branch_within_m", "tolerance_m",
+                  "rank_cap_m"):
             v = getattr(self, k)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ParameterError(f"oracle {k} must be a positive number, got {v!r}")
@@ -138,6 +145,8 @@ class SpatialOracleOptions:
             raise ParameterError(f"oracle beam must be a positive integer, got {self.beam!r}")
         if not self.steps or not all(math.isfinite(s) and s > 0 for s in self.steps):
             raise ParameterError(f"oracle steps must be positive, got {self.steps!r}")
+        if not (math.isfinite(self.lookahead_s) and self.lookahead_s >= 0):
+            raise ParameterError(f"oracle lookahead_s must be >= 0, got {self.lookahead_s!r}")
         if not (math.isfinite(self.clearance_m) and math.isfinite(self.joint_margin_rad)):
             raise ParameterError("oracle clearance_m and joint_margin_rad must be finite")
 
@@ -203,8 +212,10 @@ def check(scenario: dict, nominal: Nominal | None = None,
     speed = o.max_joint_speed * dt
     for k in range(1, len(t)):
         c_now, c_mid = centres(t[k]), centres(t[k] - 0.5 * dt)
+        ahead = [centres(t[k] + h) for h in (0.5 * o.lookahead_s, o.lookahead_s)] \
+            if o.lookahead_s > 0 else []
         branch = bool(len(radii)) and float(now_c[-1].min()) < o.branch_within_m
-        cand_q, cand_path, cand_now, cand_parent = [], [], [], []
+        cand_q, cand_path, cand_now, cand_rank, cand_parent = [], [], [], [], []
         for p, (q, cp) in enumerate(zip(qs[-1], path_c[-1], strict=True)):
             moves = [np.zeros_like(q)]
             if branch:
@@ -227,14 +238,16 @@ def check(scenario: dict, nominal: Nominal | None = None,
                 cand_q.append(qc)
                 cand_path.append(min(cp, c, cm))
                 cand_now.append(c)
+                cand_rank.append(min([c] + [clearance(qc, a) for a in ahead]) if branch
+                                 else c)
                 cand_parent.append(p)
         if not cand_q:
             return Feasibility(False, -math.inf, float(t[k]),
                                f"no sampled posture path past t = {t[k]:.1f} s", t[:k],
                                None, None, q0, 0.0)
         Q = np.array(cand_q)
-        cap = 0.1
-        key = np.minimum(cand_now, cap) + np.minimum(cand_path, cap)
+        cap = o.rank_cap_m
+        key = np.minimum(cand_rank, cap) + np.minimum(cand_path, cap)
         near = np.abs(Q - q_nom[k]).max(axis=1)
         order = np.lexsort((near, -key))
         keep: list[int] = []
