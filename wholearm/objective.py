@@ -500,6 +500,17 @@ def _per(value, size: int, what: str, unit: str = "") -> np.ndarray:
     return a
 
 
+def _slowed_near_limits(v: np.ndarray, q: np.ndarray, lower: np.ndarray,
+                        upper: np.ndarray, zone: float) -> np.ndarray:
+    """The drive's velocity v scaled down to zero as a joint it moves comes within
+    ``zone`` [rad] of its limit: the drive never pushes a joint out."""
+    moving = np.abs(v) > 1e-9
+    room = np.where(v > 0, upper - q, q - lower)[moving]
+    if len(room):
+        v *= float(np.clip(room.min() / zone, 0.0, 1.0))
+    return v
+
+
 class SelfMotionTerm(Term):
     """A pull along the self-motion toward the best posture found by a scan.
 
@@ -649,12 +660,8 @@ class SelfMotionTerm(Term):
         # the distance still to go: progress counts with its sign (moving back adds to it)
         left = max(self.dist - self.sign * float(n @ (q - self.q_scan)), 0.0)
         v = (self.sign * min(self.drive_speed, left / self.drive_lead)) * n
-        sc = self.scanner
-        moving = np.abs(v) > 1e-9
-        room = np.where(v > 0, sc.upper - q, q - sc.lower)[moving]
-        if len(room):
-            v *= float(np.clip(room.min() / self.LIMIT_ZONE, 0.0, 1.0))
-        return v
+        return _slowed_near_limits(v, q, self.scanner.lower, self.scanner.upper,
+                                   self.LIMIT_ZONE)
 
     def value_grad_hess_q(self, ctx: ObjectiveContext):
         """Value ``w d``, the pull and its Gauss-Newton model."""
@@ -722,11 +729,7 @@ class SpatialSelfMotionTerm(Term):
             return np.zeros(len(kin.q))
         sc = self.scanner
         v = sc.velocity(kin.q, kin.J, self.target, self.drive_speed, self.drive_lead)
-        moving = np.abs(v) > 1e-9
-        room = np.where(v > 0, sc.upper - kin.q, kin.q - sc.lower)[moving]
-        if len(room):
-            v *= float(np.clip(room.min() / self.LIMIT_ZONE, 0.0, 1.0))
-        return v
+        return _slowed_near_limits(v, kin.q, sc.lower, sc.upper, self.LIMIT_ZONE)
 
     def value_grad_hess_q(self, ctx: ObjectiveContext):
         """Nothing: the drive acts through the null-space damping."""

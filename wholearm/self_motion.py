@@ -235,10 +235,7 @@ class SelfMotionScan:
         vel = np.asarray(velocities, float)
         taus = np.repeat(base[:, None], K, axis=1)  # (T, K)
         if self.foresight_reach > 0:  # each obstacle over the time to travel the reach
-            speed = np.sqrt((vel * vel).sum(axis=-1))
-            horizon = np.clip(self.foresight_reach / np.maximum(speed, 1e-9),
-                              self.foresight_s, self.foresight_max_s)
-            taus = taus * (horizon / self.foresight_s)[None]
+            taus = taus * (self.horizons(vel) / self.foresight_s)[None]
         pred = (np.asarray(centers, float)[None] + taus[:, :, None]
                 * vel[None]).reshape(-1, 3)  # (T K, 3)
         c = self.arm.clearance(Q, pred, np.tile(radii, len(base))).min(axis=-1)  # (..., T K)

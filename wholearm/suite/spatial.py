@@ -152,7 +152,7 @@ class SpatialOracleOptions:
 
 
 def check(scenario: dict, nominal: Nominal | None = None,
-          options: SpatialOracleOptions | None = None) -> Feasibility:
+          options: SpatialOracleOptions | None = None, robot=None) -> Feasibility:
     """The sampled-posture oracle of a spatial scenario (resolved or raw), knowing the
     obstacles' whole future.
 
@@ -165,9 +165,10 @@ def check(scenario: dict, nominal: Nominal | None = None,
     ``max_joint_speed``, its joints keep ``joint_margin_rad`` inside the limits, and it
     and the mid-point posture keep ``clearance_m`` from the obstacles (coal, whole-arm) at
     the layer's and the half-way instant. ``beam`` candidates survive each layer: the
-    clearest (the sum of the present clearance and the path's smallest, each capped at
-    0.1 m; ties to the nearest the nominal posture), each at least 0.1 rad from those
-    before it. Feasible when a posture survives the last layer.
+    clearest (the sum of the present clearance, or the smallest over ``lookahead_s`` to
+    come, and the path's smallest, each capped at ``rank_cap_m``; ties to the nearest the
+    nominal posture), each at least 0.1 rad from those before it. Feasible when a posture
+    survives the last layer. ``robot``: the scenario's robot, if the caller has it.
 
     The search is incomplete: "feasible" is proven (the path is returned, and kept every
     condition at the layers and half-way), "infeasible" only means that the beam found no
@@ -181,7 +182,8 @@ def check(scenario: dict, nominal: Nominal | None = None,
     s = resolve(scenario)
     if nominal is None:
         nominal = nominal_run(s)
-    robot = robot_from_config(s["robot"])
+    if robot is None:
+        robot = robot_from_config(s["robot"])
     obstacles = build_obstacles(s)
     scan = SpatialScan(robot, iterations=5, tolerance=o.tolerance_m)
     dist = scan.distance
@@ -272,9 +274,9 @@ def check(scenario: dict, nominal: Nominal | None = None,
 
 
 def label(scenario: dict, nominal: Nominal | None = None,
-          options: SpatialOracleOptions | None = None) -> Labels:
+          options: SpatialOracleOptions | None = None, robot=None) -> Labels:
     """A spatial scenario's labels: trivial (the PID-only arm does not collide) and
-    feasible (:func:`check`)."""
+    feasible (:func:`check`). ``robot``: the scenario's robot, if the caller has it."""
     from ..distance import WholeArmDistance
     from ..scenario import build_obstacles, resolve, robot_from_config
 
@@ -282,9 +284,10 @@ def label(scenario: dict, nominal: Nominal | None = None,
     if nominal is None:
         nominal = nominal_run(s)
     obstacles = build_obstacles(s)
+    if robot is None:
+        robot = robot_from_config(s["robot"])
     nom_c = math.inf
     if obstacles:
-        robot = robot_from_config(s["robot"])
         dist = WholeArmDistance(robot, influence=0.1)
         radii = np.array([ob.radius for ob in obstacles])
         every = max(1, int(round(0.02 / float(nominal.t[1] - nominal.t[0]))))
@@ -292,7 +295,7 @@ def label(scenario: dict, nominal: Nominal | None = None,
         cs = np.stack([ob.motion.positions(tt) for ob in obstacles], axis=1)
         nom_c = min(float(dist.query(c, radii, q=q, gradient=False).min)
                     for q, c in zip(nominal.q[::every], cs, strict=True))
-    f = check(s, nominal, options)
+    f = check(s, nominal, options, robot)
     return Labels(nom_c > 0.0, f.feasible, nom_c, f.min_clearance_m, f.blocked_at_s, f.reason)
 
 
@@ -311,23 +314,18 @@ class SpatialTask:
     detail: str
 
 
-def _ik(robot, q: np.ndarray, x: np.ndarray, iterations: int = 200) -> np.ndarray | None:
-    """A posture from q with the tip at x (damped Gauss-Newton steps of at most 5 cm), or
-    None when the steps do not get the tip within 0.1 mm inside the limits."""
-    import pinocchio as pin
-
-    model, data = robot.model, robot.model.createData()
-    rows = robot.task_rows
+def _ik(scan, q: np.ndarray, x: np.ndarray, iterations: int = 200) -> np.ndarray | None:
+    """A posture from q with the tip at x (damped Gauss-Newton steps of at most 5 cm, on
+    ``scan``'s :meth:`~wholearm.spatial_motion.SpatialScan.tip`), or None when the steps
+    do not get the tip within 0.1 mm inside the limits."""
     for _ in range(iterations):
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
-        e = x - data.oMf[robot.tip_id].translation[rows]
+        tip, J = scan.tip(q)
+        e = x - tip
         if float(np.linalg.norm(e)) < 1e-4:
-            return q if np.all(q > robot.lower) and np.all(q < robot.upper) else None
+            return q if np.all(q > scan.lower) and np.all(q < scan.upper) else None
         e = e * min(1.0, 0.05 / float(np.linalg.norm(e)))
-        J = pin.getFrameJacobian(model, data, robot.tip_id, pin.LOCAL_WORLD_ALIGNED)[:3][rows]
         q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(len(e)), e),
-                    robot.lower, robot.upper)
+                    scan.lower, scan.upper)
     return None
 
 
@@ -375,13 +373,13 @@ def draw_task(seed: int, number: int, arm: SpatialArm, robot,
         centre = np.array([rho * math.cos(phi), rho * math.sin(phi), z])
         offset = np.array(_r(centre - M @ m_c))
         x_s = offset + M @ np.array(_r(m_s))
-        q = _ik(robot, np.array(arm.ready, float), x_s)
+        q = _ik(scan, np.array(arm.ready, float), x_s)
         if q is None:
             continue
         # every corner of the word's box must be reachable from the start posture too
         box = [offset + M @ np.array([a, b, 0.0]) for a in (ink[:, 0].min(), ink[:, 0].max())
                for b in (ink[:, 1].min(), ink[:, 1].max())]
-        if any(_ik(robot, q.copy(), p) is None for p in box):
+        if any(_ik(scan, q.copy(), p) is None for p in box):
             continue
         _, J = scan.tip(q)
         u = scan.null_basis(J) @ (direction / np.linalg.norm(direction))
@@ -431,6 +429,7 @@ def draw_obstacles(seed: int, number: int, robot, nominal: Nominal,
     early = nominal.t <= settle_s + 1.0
     q_early = nominal.q[early][:: 50]
     t_early = nominal.t[early][:: 50]
+    t_view = np.linspace(0.0, float(nominal.t[-1]), 200)
     out = []
     for j, kind in enumerate(kinds):
         for attempt in range(ATTEMPTS):
@@ -462,8 +461,7 @@ def draw_obstacles(seed: int, number: int, robot, nominal: Nominal,
             if min(float(dist.query(c[None], np.array([r]), q=q, gradient=False).min)
                    for q, c in zip(q_early, c_early, strict=True)) < START_CLEARANCE_M:
                 continue
-            tt = np.linspace(0.0, float(nominal.t[-1]), 200)
-            if not camera.in_view(motion.positions(tt), np.full(len(tt), r)).all():
+            if not camera.in_view(motion.positions(t_view), np.full(len(t_view), r)).all():
                 continue
             out.append(SpatialObstacle({"radius": round(r, 4), "waypoints": rows}, kind, link,
                                        speed, attempt))
@@ -488,7 +486,7 @@ def generate_one(seed: int, number: int, arm: str = "panda",
         ParameterError: an unknown arm, or no task or obstacle could be placed.
     """
     from ..camera import CameraConfig
-    from ..scenario import robot_from_config
+    from ..scenario import defaults, robot_from_config
     from ..stereo import make_camera
 
     if arm not in ARMS:
@@ -508,13 +506,13 @@ def generate_one(seed: int, number: int, arm: str = "panda",
         "controller": {"avoidance": "gradient-flow", "gradient_flow": {"preset": "spatial"}},
     }
     nominal = nominal_run(sc)
-    camera = make_camera(CameraConfig(**{**_camera_defaults(), **camera_table},
+    camera = make_camera(CameraConfig(**{**defaults()["camera"], **camera_table},
                                       seed=cam_seed))
     for obstacle_set in range(OBSTACLE_SETS):
         obs = draw_obstacles(seed, number, robot, nominal, task.path_span, camera, SETTLE_S,
                              obstacle_set)
         sc["obstacle"] = [o.table for o in obs]
-        lab = label(sc, nominal, options)
+        lab = label(sc, nominal, options, robot)
         if lab.feasible:
             break
     row = index_row(name, number, seed, 1.0, lab, nominal, obs, fault, cam, "word",
@@ -523,12 +521,6 @@ def generate_one(seed: int, number: int, arm: str = "panda",
                          f"{number}", f"{task.detail}, {task.speed * 1e3:.0f} mm/s", obs,
                          fault, lab)
     return Generated(name, sc, row, header)
-
-
-def _camera_defaults() -> dict:
-    from ..scenario import defaults
-
-    return dict(defaults()["camera"])
 
 
 def _work(args):
