@@ -157,20 +157,36 @@ def test_panda_board_with_the_spatial_settings():
     assert m["torques_inside_limits"] and vfrac < 1.0
 
 
-def test_ur5_table_runs_inside_its_limits():
-    # the first 11 s (the writing path compressed to 11 s, a shorter task than the
-    # file's): the first obstacle passes the forearm at about 9 s
-    m_none, _, _ = _run(SPATIAL / "ur5-table.toml", 11.0, avoidance="none")
-    assert m_none["collided"]
-    m, vfrac, _ = _run(SPATIAL / "ur5-table.toml", 11.0)
+def test_ur5_table_without_avoidance_the_forearm_hits_the_capsule():
+    m, _, arrays = _run(SPATIAL / "ur5-table.toml", avoidance="none")
+    assert m["collided"] and m["min_clearance_m"] < -0.005
+    assert np.allclose(arrays["obstacle_segment"][0], [0.0, 0.0, 0.1])  # the capsule
+    assert m["collision_time_s"] > 3.0  # once the bar has set off toward the forearm
+    assert np.argmin(m["min_clearance_per_link_m"]) == 1  # the forearm
+
+
+def test_ur5_table_with_the_spatial_settings():
+    m, vfrac, _ = _run(SPATIAL / "ur5-table.toml")
+    assert not m["collided"]
+    assert m["min_clearance_m"] >= 0.010
     assert m["tracking_rms_m"] <= 0.005 and m["tracking_max_m"] <= 0.020
     assert m["joints_inside_limits"] and m["torques_inside_limits"] and vfrac < 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="the UR5's forearm is not avoided yet (README "
-                   "'Spatial arms'): -12.4 mm with the spatial settings")
-def test_ur5_table_is_avoided():
-    m, _, _ = _run(SPATIAL / "ur5-table.toml", 11.0)
+def test_ur5_forearm_sweep_runs_inside_its_limits():
+    # the first 11 s (the writing path compressed to 11 s, a shorter task than the
+    # file's): the first obstacle passes the forearm at about 9 s
+    m_none, _, _ = _run(SPATIAL / "ur5-forearm-sweep.toml", 11.0, avoidance="none")
+    assert m_none["collided"]
+    m, vfrac, _ = _run(SPATIAL / "ur5-forearm-sweep.toml", 11.0)
+    assert m["tracking_rms_m"] <= 0.005 and m["tracking_max_m"] <= 0.020
+    assert m["joints_inside_limits"] and m["torques_inside_limits"] and vfrac < 1.0
+
+
+@pytest.mark.xfail(strict=True, reason="a known failure (README 'Spatial arms'): the sphere "
+                   "that sweeps the UR5's whole forearm is not avoided, -12.4 mm")
+def test_ur5_forearm_sweep_is_avoided():
+    m, _, _ = _run(SPATIAL / "ur5-forearm-sweep.toml", 11.0)
     assert not m["collided"] and m["min_clearance_m"] >= 0.010
 
 

@@ -352,8 +352,12 @@ class Camera:
 class CameraStream:
     """Schedules frames at ``rate_hz`` and holds the last measurement that has arrived."""
 
-    def __init__(self, camera: Camera | StereoCamera, initial: np.ndarray):
+    def __init__(self, camera: Camera | StereoCamera, initial: np.ndarray,
+                 segments: np.ndarray | None = None):
         self.camera = camera
+        #: capsules' half-axes ``(K, 3)`` for the stereo camera's rendering (None: spheres)
+        self.segments = segments
+        self._seg_kw = {} if segments is None else {"segments": segments}
         self.period = 1.0 / camera.config.rate_hz
         self.next_exposure = 0.0
         self.pending: list[Frame] = []
@@ -375,10 +379,10 @@ class CameraStream:
         while self.next_exposure <= t + eps:
             te = self.next_exposure
             if self.tracker is None:
-                fr = self.camera.frame(te, centers, radii, self.held)
+                fr = self.camera.frame(te, centers, radii, self.held, **self._seg_kw)
             else:  # gate against the track's prediction at the exposure
                 fr = self.camera.frame(te, centers, radii, self.tracker.predict(te),
-                                       spread=self.tracker.position_std(te))
+                                       spread=self.tracker.position_std(te), **self._seg_kw)
             if fr is not None:
                 self.pending.append(fr)
                 for key, n in fr.info.items():

@@ -124,7 +124,8 @@ class MappingConfig(Section):
 # An obstacle's motion: one of three kinds, told apart by the keys the table gives.
 @dataclass(frozen=True, kw_only=True)
 class WaypointMotion(Section):
-    """Piecewise-linear through ``waypoints``, held after the last."""
+    """Through time-stamped ``waypoints``, quintic (rest to rest) between them, held after
+    the last."""
 
     kind: ClassVar[str] = "waypoints"
     waypoints: Rows = key("rows")
@@ -165,13 +166,19 @@ Motion = WaypointMotion | ConstantMotion | CircleMotion
 
 @dataclass(frozen=True, kw_only=True)
 class ObstacleConfig:
-    """One ``[[obstacle]]``: a sphere of ``radius`` [m] and its motion."""
+    """One ``[[obstacle]]``: a sphere of ``radius`` [m] and its motion, or with
+    ``shape = "capsule"`` a capsule of that radius whose segment is ``length`` [m] long
+    along ``axis`` (world frame, normalized; default +z), centred on the motion's point."""
 
     radius: float
     motion: Motion
+    shape: str = "sphere"
+    length: float = 0.0
+    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
     KEYS: ClassVar[tuple[str, ...]] = ("radius", "motion", "waypoints", "start", "velocity",
-                                       "t0", "t1", "center", "circle_radius", "omega", "phase")
+                                       "t0", "t1", "center", "circle_radius", "omega", "phase",
+                                       "shape", "length", "axis")
 
     @classmethod
     def from_table(cls, table: Any, where: str) -> ObstacleConfig:
@@ -200,11 +207,34 @@ class ObstacleConfig:
                 raise ScenarioError(f"{where}.{k}", _MISSING_MOTION[kind])
         motion = mcls.from_table(sub, where)
         assert isinstance(motion, WaypointMotion | ConstantMotion | CircleMotion)
-        return cls(radius=radius, motion=motion)
+        shape = o.get("shape", "sphere")
+        if shape not in ("sphere", "capsule"):
+            raise ScenarioError(f"{where}.shape", f"must be 'sphere' or 'capsule', got {shape!r}")
+        if shape == "sphere":
+            for k in ("length", "axis"):
+                if k in o:
+                    raise ScenarioError(f"{where}.{k}", "is for a capsule; set shape = 'capsule'")
+            return cls(radius=radius, motion=motion)
+        if "length" not in o:
+            raise ScenarioError(f"{where}.length", "missing; a capsule's segment length [m] "
+                                "is required")
+        length = check_value(f"{where}.length", o["length"], Spec("num", pos=True))
+        axis = check_value(f"{where}.axis", o.get("axis", [0.0, 0.0, 1.0]),
+                           Spec("vec", sizes=(3,)))
+        norm = math.sqrt(sum(float(a) ** 2 for a in axis))
+        if not norm > 1e-9:
+            raise ScenarioError(f"{where}.axis", "must be a non-zero direction [x, y, z]")
+        unit = tuple(float(a) / norm for a in axis)
+        return cls(radius=radius, motion=motion, shape="capsule", length=length,
+                   axis=unit)  # type: ignore[arg-type]
 
     def to_dict(self) -> dict[str, Any]:
-        """The resolved flat table: radius, motion kind and the motion's keys."""
-        return {"radius": self.radius, "motion": self.motion.kind, **self.motion.to_dict()}
+        """The resolved flat table: radius, motion kind and the motion's keys (and a
+        capsule's shape, length and axis)."""
+        out = {"radius": self.radius, "motion": self.motion.kind, **self.motion.to_dict()}
+        if self.shape == "capsule":
+            out.update(shape="capsule", length=self.length, axis=list(self.axis))
+        return out
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -51,6 +51,8 @@ class ControlInput:
     obstacles: np.ndarray  # (K, 3) [m] measured centres
     radii: np.ndarray  # (K,) [m]
     stamps: np.ndarray | None = None  # (K,) [s] exposure time of each measurement
+    #: (K, 3) [m] half-axis of each capsule obstacle (zero rows: spheres); None: all spheres
+    segments: np.ndarray | None = None
 
 
 @dataclass(slots=True)

@@ -1,6 +1,7 @@
-"""Whole-arm distances: obstacle spheres against each link's collision geometry (coal).
+"""Whole-arm distances: obstacle spheres or capsules against each link's collision geometry
+(coal).
 
-One query places the spheres, runs every link-obstacle pair in C++ (Pinocchio's
+One query places the obstacles, runs every link-obstacle pair in C++ (Pinocchio's
 ``computeDistances`` over coal's signed distance) and returns, for every obstacle k and
 link i, a frozen :class:`Clearances`: the signed clearance c_ki [m] (surface to surface,
 negative inside), the witness points on the link and on the obstacle, the unit normal n
@@ -8,6 +9,10 @@ negative inside), the witness points on the link and on the obstacle, the unit n
 point w. This is the whole-arm e_o of the obstacle term (19)-(20) (``distance =
 "whole-arm"``, :class:`wholearm.objective.ClearanceTerm`); ``potential-field`` and the run's
 metrics read the same query.
+
+An obstacle is a sphere, or with a half-axis h (``segments``) a capsule: the points within
+its radius of the segment from centre - h to centre + h (``coal.Capsule``, its axis fixed in
+the world). The gradient is the same expression for both: the obstacle does not move with q.
 
 Link i owns the collision objects attached to the joint that carries it
 (:meth:`Robot.link_geometry_ids`). A link with several objects reports the nearest one: its
@@ -57,7 +62,7 @@ class Clearances:
 
     @property
     def witness_obstacle(self) -> np.ndarray:
-        """Nearest point on the obstacle's sphere ``(K, L, 3)`` [m]: ``w + c n`` (coal's
+        """Nearest point on the obstacle's surface ``(K, L, 3)`` [m]: ``w + c n`` (coal's
         second witness point, to round-off)."""
         out = self.witness_link + self.clearance[..., None] * self.normal
         out.flags.writeable = False
@@ -68,11 +73,12 @@ _NONE = np.zeros(0)
 
 
 class WholeArmDistance:
-    """The whole-arm distance query of one robot, for obstacle spheres of given radii.
+    """The whole-arm distance query of one robot, for obstacle spheres (or capsules) of given
+    radii.
 
-    The geometry model (the arm's collision objects, one sphere per obstacle and one
-    signed-distance pair per link object and obstacle) is built on the first query and
-    again only when the radii change. Its ``gmodel``, ``gdata`` and ``obstacle_objects``
+    The geometry model (the arm's collision objects, one sphere or capsule per obstacle and
+    one signed-distance pair per link object and obstacle) is built on the first query and
+    again only when the radii or the capsules' half-axes change. Its ``gmodel``, ``gdata`` and ``obstacle_objects``
     are public, for a caller that times the bare Pinocchio calls (``wholearm bench``).
 
     ``influence`` [m] (None: off) adds a broad phase: a pair whose bounding spheres (each
@@ -101,16 +107,23 @@ class WholeArmDistance:
         self.data = robot.model.createData()  # for queries at a given q
         self._radii: tuple[float, ...] | None = None
         self._radii_obj: np.ndarray | None = None
+        self._seg: tuple[float, ...] | None = None
+        self._seg_obj: np.ndarray | None = None
+        self._half = np.zeros(0)
 
-    def geometry(self, radii: np.ndarray) -> tuple[pin.GeometryModel, pin.GeometryData,
-                                                   list[pin.GeometryObject]]:
-        """The geometry model, its data and the obstacle spheres for these radii."""
-        self._ensure(np.asarray(radii, float))
+    def geometry(self, radii: np.ndarray, segments: np.ndarray | None = None
+                 ) -> tuple[pin.GeometryModel, pin.GeometryData, list[pin.GeometryObject]]:
+        """The geometry model, its data and the obstacle objects for these radii (and
+        capsule half-axes)."""
+        self._ensure(np.asarray(radii, float), segments)
         return self.gmodel, self.gdata, self.obstacle_objects
 
     def query(self, obstacles: np.ndarray, radii: np.ndarray, q: np.ndarray | None = None,
-              gradient: bool = True) -> Clearances:
+              gradient: bool = True, segments: np.ndarray | None = None) -> Clearances:
         """Clearances, witness points, normals and ``dc/dq`` for obstacles ``(K, 3)``.
+
+        ``segments`` ``(K, 3)`` [m] (None: all spheres) is each obstacle's half-axis: a
+        non-zero row makes that obstacle a capsule about its centre.
 
         With ``q`` the kinematics are computed in the query's own data. Without it the
         robot's ``data`` must hold this instant's kinematics and joint Jacobians
@@ -118,7 +131,7 @@ class WholeArmDistance:
         Jacobians (the result's gradient is then empty).
 
         Raises:
-            ParameterError: obstacles and radii do not match, or are not finite.
+            ParameterError: obstacles, radii and segments do not match, or are not finite.
         """
         obstacles = np.asarray(obstacles, float)
         if not isinstance(radii, np.ndarray):
@@ -139,7 +152,7 @@ class WholeArmDistance:
                 pin.computeJointJacobians(model, data, q)
             else:
                 pin.forwardKinematics(model, data, q)
-        self._ensure(radii)
+        self._ensure(radii, segments)
         gd = self.gdata
         for o in range(K):
             self.obstacle_objects[o].placement.translation = obstacles[o]
@@ -215,7 +228,8 @@ class WholeArmDistance:
         C = np.array([oMg[g].act(c) for g, c in zip(self._bs_geom, self._bs_c, strict=True)])
         po, pg = self._pair_obst, self._pair_gi
         centre = C[pg]
-        lb = (np.linalg.norm(obstacles[po] - centre, axis=1) - self._bs_r[pg] - radii[po])
+        lb = (np.linalg.norm(obstacles[po] - centre, axis=1) - self._bs_r[pg] - radii[po]
+              - self._half[po])
         far = lb > self.influence
         gd = self.gdata
         for k in np.nonzero(far != self._far)[0]:
@@ -226,26 +240,45 @@ class WholeArmDistance:
         self._far = far
         return far, lb, centre
 
-    def _ensure(self, radii: np.ndarray) -> None:
-        """A geometry model with one sphere per obstacle and a pair per link geometry."""
-        if radii is self._radii_obj:
+    def _ensure(self, radii: np.ndarray, segments: np.ndarray | None = None) -> None:
+        """A geometry model with one sphere or capsule per obstacle and a pair per link
+        geometry."""
+        if radii is self._radii_obj and segments is self._seg_obj:
             return
         key = tuple(float(x) for x in radii)
-        if key == self._radii:
-            self._radii_obj = radii
+        if segments is None:
+            seg_key: tuple[float, ...] | None = None
+        else:
+            seg = np.asarray(segments, float)
+            if seg.shape != (len(key), 3) or not np.all(np.isfinite(seg)):
+                raise ParameterError(f"segments must be {len(key)} finite half-axes (K, 3) "
+                                     f"to match the radii, got shape {seg.shape}",
+                                     parameter="segments")
+            seg_key = tuple(seg.ravel().tolist()) if np.any(seg != 0) else None
+        if key == self._radii and seg_key == self._seg:
+            self._radii_obj, self._seg_obj = radii, segments
             return
         if not all(np.isfinite(r) and r >= 0 for r in key):
             raise ParameterError(f"obstacle radii must be finite and non-negative, got {key}")
+        half = np.zeros(len(key)) if seg_key is None else \
+            np.linalg.norm(np.reshape(seg_key, (-1, 3)), axis=1)
         gm = self.robot.collision_model.copy()
         # Only link-obstacle pairs: a model may come with self-collision pairs (an SRDF's),
         # which would shift the pair indices and cost a query each.
         gm.removeAllCollisionPairs()
         obs_ids: list[int] = []
         self.pairs: list[list[list[int]]] = []
-        for r in key:
-            sphere = pin.GeometryObject(f"obstacle_{len(obs_ids)}", 0, pin.SE3.Identity(),
-                                        coal.Sphere(r))
-            obs_ids.append(gm.addGeometryObject(sphere))
+        for k, r in enumerate(key):
+            if half[k] > 0:  # coal's capsule lies along its local z
+                assert seg_key is not None
+                h = np.asarray(seg_key[3 * k:3 * k + 3]) / half[k]
+                rot = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), h).matrix()
+                obj = pin.GeometryObject(f"obstacle_{k}", 0, pin.SE3(rot, np.zeros(3)),
+                                         coal.Capsule(r, 2.0 * half[k]))
+            else:
+                obj = pin.GeometryObject(f"obstacle_{k}", 0, pin.SE3.Identity(),
+                                         coal.Sphere(r))
+            obs_ids.append(gm.addGeometryObject(obj))
         for oid in obs_ids:
             per_link = []
             for ids in self.link_geoms:  # links on the same joint share their pairs
@@ -263,6 +296,7 @@ class WholeArmDistance:
         for req in self.gdata.distanceRequests:
             req.enable_signed_distance = True
         self._radii, self._radii_obj = key, radii
+        self._seg, self._seg_obj, self._half = seg_key, segments, half
         self.obstacle_objects = [gm.geometryObjects[i] for i in obs_ids]
         model = self.robot.model
         # Support mask of each joint: which columns of data.J act on a point of that joint.

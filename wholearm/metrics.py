@@ -11,19 +11,21 @@ from .robot import Robot
 
 
 def clearances(robot: Robot, q: np.ndarray, obstacles: np.ndarray, radii: np.ndarray,
-               every: int = 1) -> np.ndarray:
+               every: int = 1, segments: np.ndarray | None = None) -> np.ndarray:
     """Clearance ``(N, K, L)`` [m] along a trajectory; rows not sampled (``every``) are NaN.
 
-    Signed surface-to-surface distances from the obstacle spheres to each link's collision
-    geometry (:class:`wholearm.distance.WholeArmDistance`, the query of the whole-arm
-    obstacle term); negative means penetration.
+    Signed surface-to-surface distances from the obstacle spheres (or capsules, with their
+    half-axes ``segments`` ``(K, 3)``) to each link's collision geometry
+    (:class:`wholearm.distance.WholeArmDistance`, the query of the whole-arm obstacle
+    term); negative means penetration.
     """
     query = WholeArmDistance(robot)
     radii = np.asarray(radii, float)
     N, K = len(q), len(radii)
     out = np.full((N, K, query.L), np.nan)
     for k in range(0, N, every):
-        out[k] = query.query(obstacles[k], radii, q=q[k], gradient=False).clearance
+        out[k] = query.query(obstacles[k], radii, q=q[k], gradient=False,
+                             segments=segments).clearance
     return out
 
 
@@ -36,7 +38,8 @@ def compute_metrics(robot: Robot, arrays: dict, radii: np.ndarray, settle_s: flo
     m: dict = {"finite": finite, "control_steps": int(len(t))}
     K = len(radii)
     if K:
-        c = clearances(robot, q, arrays["obstacle_true"], radii)
+        c = clearances(robot, q, arrays["obstacle_true"], radii,
+                       segments=arrays.get("obstacle_segment"))
         per_link = np.nanmin(c, axis=(0, 1)) if len(t) else np.full(c.shape[2], np.nan)
         m["min_clearance_m"] = float(np.nanmin(per_link)) if len(t) else None
         m["min_clearance_per_link_m"] = [float(x) for x in per_link]

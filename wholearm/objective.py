@@ -43,14 +43,17 @@ class ObjectiveContext:
     The robot's ``data`` must hold this instant's kinematics (``Robot.kinematics``).
     """
 
-    __slots__ = ("robot", "kin", "x_ref", "obstacles", "radii", "estimate", "n", "m", "k",
-                 "_link_end_J")
+    __slots__ = ("robot", "kin", "x_ref", "obstacles", "radii", "segments", "estimate", "n",
+                 "m", "k", "_link_end_J")
 
     def __init__(self, robot: Robot, kin: Kinematics, x_ref: np.ndarray,
                  obstacles: np.ndarray, radii: np.ndarray,
-                 estimate: tuple[np.ndarray, np.ndarray] | None = None):
+                 estimate: tuple[np.ndarray, np.ndarray] | None = None,
+                 segments: np.ndarray | None = None):
         self.robot, self.kin, self.x_ref = robot, kin, x_ref
         self.obstacles, self.radii = obstacles, radii
+        #: capsules' half-axes ``(K, 3)`` [m], or None when every obstacle is a sphere
+        self.segments = segments
         #: the obstacle estimate now, when known: positions ``(K, 3)`` [m] and velocities
         #: ``(K, 3)`` [m/s] (the self-motion planner predicts with them)
         self.estimate = estimate
@@ -167,6 +170,8 @@ class ObstacleTerm(Term):
     unit = ""
     #: whether the potential continues linearly below contact (e < 0)
     linear_inside = False
+    #: whether e_o is defined for capsule obstacles (the whole-arm clearance is)
+    capsules = False
 
     def __init__(self, robot: Robot, alpha, rho):
         L = len(robot.link_ids)
@@ -299,6 +304,7 @@ class ClearanceTerm(ObstacleTerm):
 
     unit = "m"
     linear_inside = True
+    capsules = True
 
     def __init__(self, robot: Robot, alpha, rho):
         super().__init__(robot, alpha, rho)
@@ -310,7 +316,7 @@ class ClearanceTerm(ObstacleTerm):
 
     def distances(self, ctx: ObjectiveContext):
         """e_o = c ``(K, L)`` [m], dc/dq ``(K, L, n)`` and the clearances ``(K, L)`` [m]."""
-        r = self.query.query(ctx.obstacles, ctx.radii)
+        r = self.query.query(ctx.obstacles, ctx.radii, segments=ctx.segments)
         self.last_clearance = r.min
         return r.clearance, r.gradient, r.clearance
 
@@ -719,7 +725,8 @@ class SpatialSelfMotionTerm(Term):
         obstacles, vel = ctx.obstacles, None
         if len(self.scanner.taus) and ctx.estimate is not None:
             obstacles, vel = ctx.estimate  # the estimate now, and its velocities
-        self.last = r = self.scanner.scan(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii, vel)
+        self.last = r = self.scanner.scan(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii, vel,
+                                          segments=ctx.segments)
         self.target = r.target
 
     def velocity_reference(self, kin: Kinematics) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Obstacles: a sphere of given radius on a motion unknown to the controller."""
+"""Obstacles: a sphere or a capsule of given radius on a motion unknown to the controller."""
 
 from __future__ import annotations
 
@@ -83,18 +83,51 @@ class CircularMotion(Motion):
 
 @dataclass
 class Obstacle:
-    """A spherical obstacle: radius [m] and motion (paper note 13: it has a size)."""
+    """An obstacle on a motion: a sphere of ``radius`` [m] (paper note 13: it has a size),
+    or, with ``length`` > 0, a capsule: the points within ``radius`` of the segment of that
+    ``length`` [m] along the unit ``axis`` (fixed in the world), centred on the motion's
+    point. The motion moves its centre; it does not turn.
+    """
 
     radius: float
     motion: Motion
+    length: float = 0.0
+    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.radius) and self.radius > 0):
             raise ParameterError(f"obstacle radius must be positive, got {self.radius}")
+        if not (math.isfinite(self.length) and self.length >= 0):
+            raise ParameterError(f"obstacle length must be finite and >= 0, got {self.length}",
+                                 parameter="length")
+        a = np.asarray(self.axis, float)
+        if a.shape != (3,) or not np.all(np.isfinite(a)) or not np.linalg.norm(a) > 1e-9:
+            raise ParameterError(f"obstacle axis must be a non-zero 3-vector, got {self.axis!r}",
+                                 parameter="axis")
+        self.axis = tuple(float(x) for x in a / np.linalg.norm(a))  # type: ignore[assignment]
+
+    @property
+    def shape(self) -> str:
+        """``"sphere"`` or ``"capsule"``."""
+        return "capsule" if self.length > 0 else "sphere"
+
+    @property
+    def segment(self) -> np.ndarray:
+        """The capsule's half-axis ``(3,)`` [m]: its segment runs from centre - segment to
+        centre + segment (zero for a sphere)."""
+        return 0.5 * self.length * np.asarray(self.axis)
 
     def position(self, t: float) -> np.ndarray:
         """Centre ``(3,)`` at time t."""
         return self.motion.position(t)
+
+
+def segments(obstacles) -> np.ndarray | None:
+    """The half-axes ``(K, 3)`` of a list of obstacles, or None when all are spheres (the
+    form :meth:`wholearm.distance.WholeArmDistance.query` and the cameras take)."""
+    if not any(o.length > 0 for o in obstacles):
+        return None
+    return np.array([o.segment for o in obstacles]).reshape(-1, 3)
 
 
 def _vec3(v, what: str) -> np.ndarray:

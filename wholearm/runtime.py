@@ -156,14 +156,18 @@ class Controller:
         config: gains, options and the avoidance method.
         obstacle_radii: radius [m] of each obstacle whose centre the measurements give,
             ``(K,)``; empty with no obstacle.
+        obstacle_segments: half-axis [m] of each capsule obstacle ``(K, 3)`` (a zero row:
+            a sphere); None: every obstacle is a sphere
+            (:class:`wholearm.obstacle.Obstacle`).
 
     Raises:
         ParameterError: an impossible gain, damping or radius, or an avoidance option that
-            does not fit the robot.
+            does not fit the robot; capsules for a method whose distances are for spheres.
     """
 
     def __init__(self, robot: Robot, config: ControllerConfig,
-                 obstacle_radii: Sequence[float] | np.ndarray = ()):
+                 obstacle_radii: Sequence[float] | np.ndarray = (),
+                 obstacle_segments: np.ndarray | None = None):
         self.robot = robot
         self.config = config
         self.slave = config.slave_controller(robot)
@@ -175,6 +179,15 @@ class Controller:
             raise ParameterError(f"obstacle_radii must be positive, finite radii [m], one per "
                                  f"obstacle, got {obstacle_radii!r}", parameter="obstacle_radii")
         self.radii = _frozen(radii.copy())
+        self.segments: np.ndarray | None = None
+        if obstacle_segments is not None:
+            seg = np.asarray(obstacle_segments, dtype=float)
+            if seg.shape != (len(radii), 3) or not np.all(np.isfinite(seg)):
+                raise ParameterError(f"obstacle_segments must be {len(radii)} finite half-axes "
+                                     f"(K, 3) [m], one per obstacle, got shape {seg.shape}",
+                                     parameter="obstacle_segments")
+            if np.any(seg != 0):
+                self.segments = _frozen(seg.copy())
         n, m, K = robot.n, robot.m, len(radii)
         self.n, self.m, self.n_obstacles = n, m, K
         self._qv = np.zeros(2 * n)  # measured (q, v) of the period
@@ -192,6 +205,12 @@ class Controller:
         self.supervisor = Supervisor(config.supervision, self.radii, m, self.dt) \
             if config.supervision.active else None
         self.reset()
+        if self.segments is not None and not self.avoidance.takes_capsules():
+            raise ParameterError(f"avoidance '{config.avoidance}' with these options measures "
+                                 "distances for spheres only; capsule obstacles need the "
+                                 "whole-arm distance (distance = 'whole-arm', and for the "
+                                 "gradient flow the sampled self-motion scan, preset = "
+                                 "'spatial')", parameter="obstacle_segments")
 
     # -- state -----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -295,7 +314,7 @@ class Controller:
         # does not compensate the latency a second time.
         stamps_u = self._stamps if self._have_stamps and (sup is None or not sup.kalman) \
             else None
-        u = ControlInput(t, kin, xr, xdr, self._q_int, obst, radii, stamps_u)
+        u = ControlInput(t, kin, xr, xdr, self._q_int, obst, radii, stamps_u, self.segments)
         self._last_u = u
         g = self.guard
         if fault is None and self._fault_next is not None:  # found by the last advance()

@@ -74,6 +74,7 @@ def build(s: dict) -> Simulation:
     """Assemble a :class:`~wholearm.sim.Simulation` from a resolved scenario."""
     from .camera import CameraConfig
     from .master import ParallelMaster3
+    from .obstacle import segments
     from .runtime import Controller, ControllerConfig
     from .supervisor import SUPERVISOR_KEYS, SupervisorConfig
     from .sim import Simulation
@@ -107,6 +108,11 @@ def build(s: dict) -> Simulation:
         cam = make_camera(CameraConfig(**s["camera"], seed=s["seed"]))
     except ParameterError as exc:
         raise _relabel(exc, {}, "camera", "camera.") from None
+    if cam.config.baseline <= 0:
+        for k, ob in enumerate(obstacles):
+            if ob.length > 0:
+                raise ScenarioError(f"obstacle[{k}].shape", "a capsule is seen by the stereo "
+                                    "camera only: set camera.baseline > 0")
     _check_view(cam, obstacles, s["duration"])
     c = s["controller"]
     sub = option_table_name(c["avoidance"])
@@ -125,9 +131,11 @@ def build(s: dict) -> Simulation:
     # reset, which the controller's construction does: an option that does not fit them is
     # refused here, before any run folder exists.
     try:
-        controller = Controller(robot, config, [o.radius for o in obstacles])
+        controller = Controller(robot, config, [o.radius for o in obstacles],
+                                obstacle_segments=segments(obstacles))
     except ParameterError as exc:
-        raise _relabel(exc, {"obstacle_radii": "obstacle"}, f"controller.{sub}",
+        raise _relabel(exc, {"obstacle_radii": "obstacle", "obstacle_segments": "obstacle"},
+                       f"controller.{sub}",
                        f"controller.{sub}.") from None
     q0 = np.asarray(r["q0"], float) if "q0" in r else None
     try:
@@ -229,7 +237,8 @@ def build_obstacles(s: dict) -> list[Obstacle]:
             mo = ConstantVelocity(o["start"], o["velocity"], o["t0"], o.get("t1", math.inf))
         else:
             mo = CircularMotion(o["center"], o["circle_radius"], o["omega"], o["phase"])
-        obstacles.append(Obstacle(o["radius"], mo))
+        obstacles.append(Obstacle(o["radius"], mo, o.get("length", 0.0),
+                                  tuple(o.get("axis", (0.0, 0.0, 1.0)))))
     return obstacles
 
 
@@ -242,7 +251,10 @@ def _check_view(cam, obstacles: list[Obstacle], duration: float) -> None:
     radii = np.array([ob.radius for ob in obstacles])
     for k, ob in enumerate(obstacles):
         c = ob.motion.positions(t)
-        if not cam.in_view(c, np.full(len(t), radii[k])).any():
+        r = np.full(len(t), radii[k])
+        seen = cam.in_view(c, r) if ob.length == 0 else \
+            cam.in_view(c - ob.segment, r) & cam.in_view(c + ob.segment, r)  # both caps
+        if not seen.any():
             p = ", ".join(f"{v:g}" for v in c[0])
             raise ScenarioError("camera", f"obstacle {k + 1} (at [{p}] m at the start) is never "
                                 "wholly inside the camera's image; move camera.center over "

@@ -26,7 +26,7 @@ from .exceptions import ParameterError, SimulationError, Terminated, WholearmErr
 from .mapping import WorkspaceMap
 from .master import MasterDevice
 from .metrics import compute_metrics, fallback_metrics, stale_metrics
-from .obstacle import Obstacle
+from .obstacle import Obstacle, segments
 from .plant import Plant
 from .robot import Robot
 from .runtime import Controller
@@ -108,6 +108,12 @@ class Simulation:
             raise ParameterError(f"the controller knows obstacles of radii "
                                  f"{controller.radii.tolist()} m, the scene has {radii}",
                                  parameter="obstacles")
+        seg = segments(self.obstacles)
+        if not ((seg is None and controller.segments is None) or (
+                seg is not None and controller.segments is not None
+                and np.array_equal(seg, controller.segments))):
+            raise ParameterError("the controller's capsule half-axes (obstacle_segments) are "
+                                 "not the scene's obstacles'", parameter="obstacles")
         self.camera = camera or Camera()
         self.duration = float(duration)
         self.rate_hz = controller.rate_hz
@@ -167,13 +173,15 @@ class Simulation:
             "obstacle_stamp": np.zeros((N, K)),
             "obstacle_radius": radii.copy(),
         }
+        if ctl.segments is not None:  # capsules: each obstacle's half-axis (K, 3) [m]
+            rec["obstacle_segment"] = ctl.segments.copy()
         sup = ctl.supervisor
         if sup is not None:
             rec["obstacle_estimate"] = np.zeros((N, K, 3))
             rec["obstacle_radius_seen"] = np.zeros((N, K))
         diag: dict[str, list] = {}
         true0 = np.array([o.position(0.0) for o in self.obstacles]).reshape(K, 3)
-        stream = CameraStream(self.camera, true0)
+        stream = CameraStream(self.camera, true0, segments=ctl.segments)
         q, v = self.q0.copy(), np.zeros(n)
         done, error, trace = 0, None, None
         wall0 = time.perf_counter()

@@ -136,21 +136,24 @@ class SpatialScan:
         return q, float(np.linalg.norm(x_ref - x))
 
     def score(self, q: np.ndarray, obstacles: np.ndarray, radii: np.ndarray,
-              offset: np.ndarray | None = None) -> float:
+              offset: np.ndarray | None = None, segments: np.ndarray | None = None) -> float:
         """The smaller of the clearance [m] and the joint margin times rad_to_m, capped.
         ``offset`` ``(K,)`` [m] is added to each obstacle's clearance (the slack of a
-        prediction)."""
+        prediction); ``segments``: capsules' half-axes ``(K, 3)`` (None: spheres)."""
         s = float(joint_margin(q, self.lower, self.upper)) * self.rad_to_m
         if len(radii):
-            c = self.distance.query(obstacles, radii, q=q, gradient=False).clearance
+            c = self.distance.query(obstacles, radii, q=q, gradient=False,
+                                    segments=segments).clearance
             s = min(s, float((c.min(axis=1) + (0.0 if offset is None else offset)).min()))
         return min(s, self.cap)
 
     def scan(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
-             radii: np.ndarray, velocities: np.ndarray | None = None) -> SpatialScanResult:
+             radii: np.ndarray, velocities: np.ndarray | None = None,
+             segments: np.ndarray | None = None) -> SpatialScanResult:
         """The best sampled posture reachable from q at the reference x_ref; with
         ``velocities`` ``(K, 3)`` and ``foresight_s`` > 0 the samples are ranked by the
-        smaller of their present and predicted scores (the path keeps the present floor)."""
+        smaller of their present and predicted scores (the path keeps the present floor).
+        ``segments``: capsules' half-axes ``(K, 3)`` (None: spheres)."""
         q = np.asarray(q, float)
         x_ref = np.asarray(x_ref, float)
         obstacles = np.asarray(obstacles, float)
@@ -161,8 +164,9 @@ class SpatialScan:
             pred = np.vstack([obstacles] + [obstacles + t * np.asarray(velocities, float)
                                             for t in self.taus])
             rank = (pred, np.tile(radii, len(self.taus) + 1),
-                    np.concatenate([np.zeros(K), np.repeat(self.slack * self.taus, K)]))
-        now = self.score(q, obstacles, radii)
+                    np.concatenate([np.zeros(K), np.repeat(self.slack * self.taus, K)]),
+                    None if segments is None else np.tile(segments, (len(self.taus) + 1, 1)))
+        now = self.score(q, obstacles, radii, segments=segments)
         now_goal = now if rank is None else self.score(q, *rank)
         if now_goal >= self.cap:
             return SpatialScanResult(None, now_goal, now_goal, 0.0, 0)
@@ -178,7 +182,7 @@ class SpatialScan:
                 count += 1
                 if not err <= self.tol:  # (NaN too) the projection did not reach the tip:
                     break  # the manifold turns away, this direction ends here
-                v = self.score(qc, obstacles, radii)
+                v = self.score(qc, obstacles, radii, segments=segments)
                 if v < floor:
                     break  # the path would pass nearer than the floor
                 if rank is not None:

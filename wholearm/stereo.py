@@ -3,7 +3,7 @@
 The overhead camera of :mod:`wholearm.camera` measures x and y and back-projects on the
 obstacle's own height: it cannot see z. Here two calibrated pinhole cameras, a baseline
 apart and both aimed at the workspace point ``center`` from ``distance`` above it, each
-render the binarized image (one ray per pixel against each obstacle sphere), find each
+render the binarized image (one ray per pixel against each obstacle sphere or capsule), find each
 obstacle's blob centroid from its image moments, and the two centroids' rays are
 triangulated: the midpoint of their common perpendicular. Frames come at ``rate_hz`` with
 the latency, noise (on each image's centroid), dropout and lost or NaN windows of
@@ -18,6 +18,12 @@ and an obstacle whose pixels touch an image's
 border is not seen in that frame (its clipped centroid would be biased), so the stream
 holds its last measurement. Reflections and the gated association are one-camera features
 and are refused here.
+
+A capsule (a segment of half-axis h swept by its radius) is rendered as the pixels whose ray
+passes within the radius of its segment. Its blob's centroid is not exactly the image of
+its centre under perspective; the triangulated centre is within 2 mm of the truth for the
+shipped capsules at zero noise (tested), and the capsule's axis is known to the controller,
+not measured.
 """
 
 from __future__ import annotations
@@ -80,23 +86,57 @@ class PinholeView:
         v0, v1 = max(0, math.floor(uv[0, 1] - rpx)), min(self.H - 1, math.ceil(uv[0, 1] + rpx))
         return (u0, u1, v0, v1) if u0 <= u1 and v0 <= v1 else None
 
-    def render(self, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
-        """Binarized image ``(H, W)``: True where a pixel's ray hits an obstacle sphere."""
+    def render(self, centers: np.ndarray, radii: np.ndarray,
+               segments: np.ndarray | None = None) -> np.ndarray:
+        """Binarized image ``(H, W)``: True where a pixel's ray hits an obstacle sphere, or
+        a capsule of half-axis ``segments[k]`` ``(K, 3)`` (None: spheres)."""
         img = np.zeros((self.H, self.W), bool)
-        for c, r in zip(np.atleast_2d(centers), radii, strict=True):
+        centers = np.atleast_2d(centers)
+        for k, (c, r) in enumerate(zip(centers, radii, strict=True)):
             if not (np.all(np.isfinite(c)) and math.isfinite(r)):
                 continue
-            box = self._box(c, float(r))
+            h = None if segments is None or not np.any(segments[k]) else \
+                np.asarray(segments[k], float)
+            if h is None:
+                box = self._box(c, float(r))
+            else:  # the two end caps' boxes
+                b1, b2 = self._box(c - h, float(r)), self._box(c + h, float(r))
+                box = None if b1 is None or b2 is None else (
+                    min(b1[0], b2[0]), max(b1[1], b2[1]), min(b1[2], b2[2]), max(b1[3], b2[3]))
             if box is None:
                 continue
             u0, u1, v0, v1 = box
             uu, vv = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
             d = self.rays(np.column_stack([uu.ravel(), vv.ravel()]))
-            oc = self.eye - c
-            b = d @ oc
-            hit = b * b - (oc @ oc - r * r) >= 0
-            img[v0:v1 + 1, u0:u1 + 1] |= (hit & (b < 0)).reshape(uu.shape)
+            hit = self._hits(d, c, float(r)) if h is None else self._hits_capsule(d, c, h, float(r))
+            img[v0:v1 + 1, u0:u1 + 1] |= hit.reshape(uu.shape)
         return img
+
+    def _hits(self, d: np.ndarray, c: np.ndarray, r: float) -> np.ndarray:
+        """Which rays ``(N, 3)`` from the eye hit the sphere (c, r) in front of the camera."""
+        oc = self.eye - c
+        b = d @ oc
+        return (b * b - (oc @ oc - r * r) >= 0) & (b < 0)
+
+    def _hits_capsule(self, d: np.ndarray, c: np.ndarray, h: np.ndarray,
+                      r: float) -> np.ndarray:
+        """Which rays ``(N, 3)`` from the eye pass within r of the segment c +- h (ahead
+        of the eye): the closest points of the ray and the segment, the segment's
+        parameter clamped to [-1, 1] and the ray's to s >= 0, then the segment's again."""
+        w = self.eye - c  # ray origin relative to the centre
+        hh = float(h @ h)
+        b = d @ h  # (N,)
+        e = float(w @ h)
+        dw = d @ w  # (N,)
+        den = hh - b * b  # |d| = 1; zero when the ray runs along the segment
+        # the infinite lines' closest points: minimise |w + s d - t h|^2 over s and t
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(den > 1e-12 * hh, (e - b * dw) / den, 0.0)
+        t = np.clip(t, -1.0, 1.0)
+        s = np.maximum(t * b - dw, 0.0)
+        t = np.clip((e + s * b) / hh, -1.0, 1.0)
+        p = w[None] + s[:, None] * d - t[:, None] * h[None]
+        return ((p * p).sum(axis=1) <= r * r) & (s > 0)
 
     def in_view(self, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
         """Whether each sphere ``(K,)`` lies wholly inside the image, in front of the camera."""
@@ -172,18 +212,51 @@ class StereoCamera:
         """Whether each sphere ``(K,)`` is wholly inside both images."""
         return self.views[0].in_view(centers, radii) & self.views[1].in_view(centers, radii)
 
-    def render(self, centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The two binarized images."""
-        return self.views[0].render(centers, radii), self.views[1].render(centers, radii)
+    def render(self, centers: np.ndarray, radii: np.ndarray,
+               segments: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The two binarized images (capsules with their half-axes ``segments``)."""
+        return (self.views[0].render(centers, radii, segments),
+                self.views[1].render(centers, radii, segments))
 
-    def measure(self, images, guesses: np.ndarray) -> np.ndarray:
-        """Triangulated centres ``(K, 3)`` [m], NaN for an obstacle not seen in both."""
+    def measure(self, images, guesses: np.ndarray, radii: np.ndarray | None = None,
+                segments: np.ndarray | None = None) -> np.ndarray:
+        """Triangulated centres ``(K, 3)`` [m], NaN for an obstacle not seen in both.
+
+        A capsule's blob centroid lies off its centre's image (perspective enlarges the
+        nearer end). With its radius and half-axis (``radii``, ``segments``: known to the
+        scene)
+        each image's centroid is corrected by the offset of the capsule's own rendered
+        centroid from its projected centre, at the triangulated estimate, twice.
+        """
         K = len(guesses)
         uv = [v.centroids(img, guesses) for v, img in zip(self.views, images, strict=True)]
         if self.config.noise_px > 0:
             uv = [u + self.rng.normal(0.0, self.config.noise_px, u.shape) for u in uv]
-        out = np.full((K, 3), np.nan)
         seen = np.all(np.isfinite(uv[0]), axis=1) & np.all(np.isfinite(uv[1]), axis=1)
+        out = self._triangulate(uv, seen)
+        if segments is None or not seen.any():
+            return out
+        if radii is None:
+            raise ParameterError("measuring capsules needs their radii")
+        radii = np.asarray(radii, float)
+        for k in np.flatnonzero(seen & np.any(np.asarray(segments) != 0, axis=1)):
+            h = np.asarray(segments[k], float)[None]
+            p = out[k:k + 1]
+            for _ in range(2):
+                fixed = []
+                for view, u in zip(self.views, uv, strict=True):
+                    img = view.render(p, radii[k:k + 1], h)
+                    model = view.centroids(img, p)
+                    fixed.append(u[k:k + 1] - (model - view.project(p)[0]))
+                if not all(np.all(np.isfinite(f)) for f in fixed):
+                    break
+                p = self._triangulate(fixed, np.ones(1, bool))
+            out[k] = p[0]
+        return out
+
+    def _triangulate(self, uv: list[np.ndarray], seen: np.ndarray) -> np.ndarray:
+        """Centres ``(K, 3)`` from the two images' pixels, NaN where not ``seen``."""
+        out = np.full((len(seen), 3), np.nan)
         if seen.any():
             a, b = self.views
             out[seen] = triangulate(np.broadcast_to(a.eye, (int(seen.sum()), 3)),
@@ -193,13 +266,15 @@ class StereoCamera:
         return out
 
     def frame(self, t: float, centers: np.ndarray, radii: np.ndarray, guesses: np.ndarray,
-              keep_image: bool = False, spread: np.ndarray | None = None) -> Frame | None:
-        """Expose both cameras at time t; ``None`` if the frame is dropped."""
+              keep_image: bool = False, spread: np.ndarray | None = None,
+              segments: np.ndarray | None = None) -> Frame | None:
+        """Expose both cameras at time t; ``None`` if the frame is dropped. ``segments``:
+        capsules' half-axes ``(K, 3)`` (None: spheres)."""
         c = self.config
         if c.frame_lost(t, self.rng):
             return None
-        images = self.render(centers, radii)
-        fr = Frame(t, t + c.latency_s, self.measure(images, guesses),
+        images = self.render(centers, radii, segments)
+        fr = Frame(t, t + c.latency_s, self.measure(images, guesses, radii, segments),
                    np.stack(images) if keep_image else None)
         if c.vision_fails(t):
             fr.centroids = np.full_like(fr.centroids, np.nan)

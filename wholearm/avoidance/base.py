@@ -61,6 +61,12 @@ class Avoidance(ABC):
     def advance(self, u: ControlInput, out: ControlOutput, dt: float) -> None:  # noqa: B027
         """Update internal state over the control period ``dt`` [s]."""
 
+    def takes_capsules(self) -> bool:
+        """Whether the distances this method uses (after :meth:`reset`) are defined for
+        capsule obstacles: the whole-arm clearance is, the link-end distance (18) and the
+        planar 3R's closed-form self-motion scan are not."""
+        return True
+
     def diagnostics(self) -> dict[str, float]:
         """Scalars worth recording each step (objective value, sensitivity norm, ...)."""
         return {}

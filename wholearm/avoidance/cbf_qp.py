@@ -168,7 +168,7 @@ class CbfQp(Avoidance):
         dpsi_j = np.concatenate([-v, v])
         if not len(u.radii):
             return psi_j, dpsi_j, self._joint_rows
-        r = self.distance.query(u.obstacles, u.radii)
+        r = self.distance.query(u.obstacles, u.radii, segments=u.segments)
         near = r.clearance < o["influence"]
         g = r.gradient[near]  # (p, n)
         k = np.nonzero(near)[0]

@@ -491,7 +491,7 @@ class GradientFlow(Avoidance):
                                  self._D)
         S = self.sens.step(lj.A, lj.B, dt)
         ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, self.obstacle_positions(u), u.radii,
-                               self._estimate)
+                               self._estimate, u.segments)
         if self.lm:
             self._advance_lm(u, out, ctx, S, dt)
             return
@@ -502,6 +502,11 @@ class GradientFlow(Avoidance):
         if u.t < self.start_s:
             return
         self._integrate(-dt * (self.gamma * g + self.leak * self.tau_o), out, u.t)  # (10)
+
+    def takes_capsules(self) -> bool:
+        """The whole-arm obstacle term, and no planar closed-form self-motion scan."""
+        return self.obst.capsules and not any(isinstance(t, SelfMotionTerm)
+                                              for t in self.extra)
 
     def obstacle_positions(self, u) -> np.ndarray:
         """Obstacle centres ``(K, 3)`` the objective sees: the camera's held samples, or the

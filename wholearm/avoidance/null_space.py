@@ -120,7 +120,8 @@ class NullSpace(Avoidance):
         """tau_o of (NS) at this instant."""
         if not np.isfinite(u.obstacles).all():
             raise MeasurementError(f"obstacle measurement is not finite at t = {u.t:.3f} s")
-        ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii)
+        ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii,
+                               segments=u.segments)
         self.tau_o = self.torque(u.kin, self.cost_gradient(ctx))
         return self.tau_o
 

@@ -65,10 +65,11 @@ class PotentialField(Avoidance):
         if not np.isfinite(u.obstacles).all():
             raise MeasurementError(f"obstacle measurement is not finite at t = {u.t:.3f} s")
         o, n = self.options, self.n
-        ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii)
+        ctx = ObjectiveContext(self.robot, u.kin, u.x_ref, u.obstacles, u.radii,
+                               segments=u.segments)
         grad = np.zeros(n)  # dU/dq
         if len(u.radii):
-            r = self.distance.query(u.obstacles, u.radii)  # this step's robot data
+            r = self.distance.query(u.obstacles, u.radii, segments=u.segments)  # this step's data
             c, dc = r.clearance, r.gradient  # (K, L), (K, L, n)
             ce = np.maximum(c, 1e-3)
             w = np.where(c < o["influence"], o["eta"] * (1 / ce - 1 / o["influence"]) / ce**2,

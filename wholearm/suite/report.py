@@ -175,7 +175,7 @@ def classify(scenario: dict, arrays: dict, metrics: dict) -> dict:
         c = np.full(len(t), np.nan)
         if len(sel) and "obstacle_true" in arrays and len(arrays["obstacle_radius"]):
             cc = clearances(robot, arrays["q"][sel], arrays["obstacle_true"][sel],
-                            arrays["obstacle_radius"])
+                            arrays["obstacle_radius"], segments=arrays.get("obstacle_segment"))
             c[sel] = cc.min(axis=(1, 2))
         ctl = scenario.get("controller", {})
         opts = ctl.get(str(ctl.get("avoidance", "none")).replace("-", "_"), {})

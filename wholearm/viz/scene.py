@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from ..exceptions import ParameterError, WholearmError
@@ -170,9 +171,11 @@ class Replay:
         pts.append(self._to3(self.arrays["x_master"][self.index]))
         pts.append(self._to3(self.arrays["x_slave"][self.index]))
         true, _, radius = self._obstacles()
+        seg = self._segments(len(radius))
         for j, r in enumerate(radius):
             c = true[:, j, :]
-            pts += [c - r, c + r]
+            ext = r + float(np.linalg.norm(seg[j]))
+            pts += [c - ext, c + ext]
         P = np.vstack(pts)
         P = P[np.all(np.isfinite(P), axis=1)]
         lo, hi = P.min(axis=0), P.max(axis=0)
@@ -294,12 +297,26 @@ class Replay:
             self._track(anim, node, "quaternion", "quaternion", placements[:, i, 3:].tolist())
         return names
 
+    def _segments(self, K: int) -> np.ndarray:
+        """Each obstacle's capsule half-axis ``(K, 3)`` [m] (zeros: spheres)."""
+        seg = self.arrays.get("obstacle_segment")
+        return np.zeros((K, 3)) if seg is None else np.asarray(seg, float).reshape(K, 3)
+
     def _obstacle_nodes(self, root: Any, g: Any, anim: Any) -> None:
         true, meas, radius = self._obstacles()
+        seg = self._segments(len(radius))
         for j, r in enumerate(radius):
             node = root[f"obstacles/{j}/true"]
-            node.set_object(g.Sphere(float(r)),
-                            g.MeshPhongMaterial(color=hex_color(OBSTACLE_RGBA)))
+            material = g.MeshPhongMaterial(color=hex_color(OBSTACLE_RGBA))
+            half = float(np.linalg.norm(seg[j]))
+            if half == 0:
+                node.set_object(g.Sphere(float(r)), material)
+            else:  # a capsule: its two caps and a cylinder (MeshCat's runs along y)
+                for side, sign in (("cap0", -1.0), ("cap1", 1.0)):
+                    node[side].set_object(g.Sphere(float(r)), material)
+                    node[side].set_transform(_translation(sign * seg[j]))
+                node["body"].set_object(g.Cylinder(2.0 * half, float(r)), material)
+                node["body"].set_transform(_y_to(seg[j] / half))
             self._track(anim, node, "position", "vector3", true[:, j, :].tolist())
             m = meas[:, j, :]
             ok = np.all(np.isfinite(m), axis=1)
@@ -418,3 +435,18 @@ class Replay:
 def load_replay(run_dir: str | Path, **options: Any) -> Replay:
     """:class:`Replay` of a run folder (same options)."""
     return Replay(run_dir, **options)
+
+
+def _translation(p: np.ndarray) -> np.ndarray:
+    """The homogeneous transform ``(4, 4)`` of a translation p."""
+    T = np.eye(4)
+    T[:3, 3] = p
+    return T
+
+
+def _y_to(axis: np.ndarray) -> np.ndarray:
+    """A homogeneous rotation ``(4, 4)`` taking +y to the unit ``axis``."""
+    T = np.eye(4)
+    T[:3, :3] = pin.Quaternion.FromTwoVectors(np.array([0.0, 1.0, 0.0]),
+                                              np.asarray(axis, float)).matrix()
+    return T
