@@ -1,6 +1,6 @@
 """The spatial scenarios (scenarios/spatial/) and the variants of their settings.
 
-    python benchmarks/spatial.py            # about 7 min on 2 shared cores
+    python benchmarks/spatial.py            # about 10 min on 2 shared cores
     python benchmarks/spatial.py FILE ...   # those scenarios only
     python benchmarks/spatial.py --stereo   # the stereo pair's error at zero noise (10 s)
     python benchmarks/spatial.py --scan     # the sampled self-motion scan's cost (5 s)
@@ -147,4 +147,5 @@ if __name__ == "__main__":
         step_costs()
         sys.exit(0)
     main(sys.argv[1:] or [str(ROOT / n) for n in ("panda-board.toml", "ur5-table.toml",
-                                                   "panda-eight.toml")])
+                                                   "panda-eight.toml",
+                                                   "ur5-forearm-sweep.toml")])
