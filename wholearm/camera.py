@@ -327,8 +327,16 @@ class Camera:
         return self.back_project(uv, plane_z)[0]
 
     def frame(self, t: float, centers: np.ndarray, radii: np.ndarray, guesses: np.ndarray,
-              keep_image: bool = False, spread: np.ndarray | None = None) -> Frame | None:
-        """Expose at time t; ``None`` if the frame is dropped."""
+              keep_image: bool = False, spread: np.ndarray | None = None,
+              segments: np.ndarray | None = None) -> Frame | None:
+        """Expose at time t; ``None`` if the frame is dropped.
+
+        Raises:
+            ParameterError: capsules (``segments``): this camera renders spheres only.
+        """
+        if segments is not None:
+            raise ParameterError("the overhead camera renders spheres only; capsules need "
+                                 "the stereo pair (baseline > 0)", parameter="segments")
         c = self.config
         if c.frame_lost(t, self.rng):
             return None
@@ -357,7 +365,6 @@ class CameraStream:
         self.camera = camera
         #: capsules' half-axes ``(K, 3)`` for the stereo camera's rendering (None: spheres)
         self.segments = segments
-        self._seg_kw = {} if segments is None else {"segments": segments}
         self.period = 1.0 / camera.config.rate_hz
         self.next_exposure = 0.0
         self.pending: list[Frame] = []
@@ -379,10 +386,12 @@ class CameraStream:
         while self.next_exposure <= t + eps:
             te = self.next_exposure
             if self.tracker is None:
-                fr = self.camera.frame(te, centers, radii, self.held, **self._seg_kw)
+                fr = self.camera.frame(te, centers, radii, self.held,
+                                       segments=self.segments)
             else:  # gate against the track's prediction at the exposure
                 fr = self.camera.frame(te, centers, radii, self.tracker.predict(te),
-                                       spread=self.tracker.position_std(te), **self._seg_kw)
+                                       spread=self.tracker.position_std(te),
+                                       segments=self.segments)
             if fr is not None:
                 self.pending.append(fr)
                 for key, n in fr.info.items():
