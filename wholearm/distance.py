@@ -164,57 +164,54 @@ class WholeArmDistance:
         pin.computeDistances(self.gmodel, gd)  # the (active) link-obstacle pairs, coal
         results = gd.distanceResults
         L = self.L
-        rows = []  # per obstacle and link: c, the link's witness point w, the normal n
-        g6 = []  # and the 6-vector of dc/dq
-        geom = []
-        cmin = float("nan") if K == 0 else np.inf
+        P = len(self.pair_geom)
         multi = self._multi
-        mask_idx = self._mask_idx.copy() if multi else self._mask_idx
-        for o in range(K):
-            for i, pairs in enumerate(self.pairs[o]):
-                if len(pairs) == 1:
-                    pk = pairs[0]
-                elif far is None:
-                    pk = min(pairs, key=lambda p: results[p].min_distance)
-                else:
-                    pk = min(pairs, key=lambda p: lb[p] if far[p] else results[p].min_distance)
-                if len(pairs) > 1:
-                    mask_idx[o, i] = self._pair_mask[pk]
-                    geom.append((o * L + i, self.pair_geom[pk]))
-                if far is not None and far[pk]:  # not computed: the bounding spheres
-                    c = float(lb[pk])
-                    cmin = min(cmin, c)
-                    w = centre[pk]
-                    nv = obstacles[o] - w
-                    nv = nv / max(float(np.linalg.norm(nv)), 1e-12)
-                    w = w + self._bs_r[self._pair_gi[pk]] * nv
-                    rows.append((c, *w.tolist(), *nv.tolist()))
-                    g6.append((0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-                    continue
-                res = results[pk]
-                c = res.min_distance
-                if c < cmin:
-                    cmin = c
-                wx, wy, wz = res.getNearestPoint1().tolist()  # witness point on the link
-                nx, ny, nz = res.normal.tolist()  # unit normal, link -> obstacle
-                rows.append((c, wx, wy, wz, nx, ny, nz))
-                # dc/dq = -n^T J_p(w), J_p = J_v - [w]x J_w, so n^T J_p = [n, w x n] . J
-                g6.append((-nx, -ny, -nz, wz * ny - wy * nz, wx * nz - wz * nx,
-                           wy * nx - wx * ny))
-        A = np.array(rows, dtype=float).reshape(K, L, 7)
+        cand = self._cand  # (K, L, M) each link's pairs, padded with P
+        if multi:  # the nearest of a link's objects: coal's distance, or the lower bound
+            dist = np.full(P + 1, np.inf)
+            if far is not None:
+                dist[:P] = lb
+            for p_ in (range(P) if far is None else np.flatnonzero(~far).tolist()):
+                dist[p_] = results[p_].min_distance
+            pk = np.take_along_axis(cand, dist[cand].argmin(axis=2)[..., None], axis=2)[..., 0]
+        else:
+            pk = cand[..., 0]
+        A = np.empty((K, L, 7))  # per obstacle and link: c, the link's witness w, normal n
+        g6 = np.zeros((K, L, 6))  # and the 6-vector of dc/dq
+        skipped = np.zeros((K, L), dtype=bool) if far is None else far[pk]
+        if skipped.any():  # not computed by coal: the bounding spheres, a zero gradient
+            pf = pk[skipped]
+            w = centre[pf]
+            nv = obstacles[np.nonzero(skipped)[0]] - w
+            nv = nv / np.maximum(np.linalg.norm(nv, axis=1), 1e-12)[:, None]
+            A[skipped] = np.column_stack([lb[pf], w + self._bs_r[self._pair_gi[pf]][:, None] * nv,
+                                          nv])
+        rows = []
+        grads = []
+        where = np.nonzero(~skipped)
+        for p_ in pk[where].tolist():
+            res = results[p_]
+            wx, wy, wz = res.getNearestPoint1().tolist()  # witness point on the link
+            nx, ny, nz = res.normal.tolist()  # unit normal, link -> obstacle
+            rows.append((res.min_distance, wx, wy, wz, nx, ny, nz))
+            # dc/dq = -n^T J_p(w), J_p = J_v - [w]x J_w, so n^T J_p = [n, w x n] . J
+            grads.append((-nx, -ny, -nz, wz * ny - wy * nz, wx * nz - wz * nx,
+                          wy * nx - wx * ny))
+        if rows:
+            A[where] = rows
+            g6[where] = grads
+        cmin = float("nan") if K == 0 else float(A[:, :, 0].min())
         A.flags.writeable = False  # and so the views of it in the result
         if gradient:
             # data.J holds every joint's WORLD Jacobian column; a joint's Jacobian keeps its
             # supporting columns (the mask).
-            mask = self._masks[mask_idx] if multi else self._mask_K
-            de = (np.array(g6, dtype=float).reshape(K, L, 6) @ data.J) * mask
+            mask = self._masks[self._pair_mask_arr[pk]] if multi else self._mask_K
+            de = (g6 @ data.J) * mask
         else:
             de = np.empty((K, L, 0))
         de.flags.writeable = False
-        if geom:  # links with several objects: which one is the nearest
-            nearest = self._geom_first.copy()
-            for flat, gid in geom:
-                nearest.flat[flat] = gid
+        if multi:  # links with several objects: which one is the nearest
+            nearest = self._pair_geom_arr[pk]
             nearest.flags.writeable = False
         else:  # shared between results: read-only
             nearest = self._geom_first
@@ -316,6 +313,15 @@ class WholeArmDistance:
                                     dtype=np.intp).reshape(K, self.L)
         self._geom_first.flags.writeable = False
         self._multi = any(len(pl) > 1 for po in self.pairs for pl in po)
+        # each obstacle's and link's pairs (K, L, M), padded with the index P (distance inf)
+        M = max((len(pl) for po in self.pairs for pl in po), default=1)
+        P = len(self.pair_geom)
+        self._cand = np.full((K, self.L, M), P, dtype=np.intp)
+        for o, po in enumerate(self.pairs):
+            for i, pl in enumerate(po):
+                self._cand[o, i, :len(pl)] = pl
+        self._pair_mask_arr = np.array(self._pair_mask + [0], dtype=np.intp)
+        self._pair_geom_arr = np.array(self.pair_geom + [-1], dtype=np.intp)
         # The broad phase's bounding spheres: each link object's, from its local AABB.
         self._bs_geom = sorted(set(self.pair_geom))
         cs, rs = [], []
