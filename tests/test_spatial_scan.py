@@ -131,3 +131,47 @@ def test_the_sampled_scan_needs_the_damping_drive():
                                               self_motion_drive="flow")
     with pytest.raises(WholearmError, match="self_motion"):
         build(resolve(raw))
+
+
+def test_the_scan_in_parts_is_the_whole_scan(scan, panda):
+    """`parts` yields after its setup and after each sample, and returns what `scan`
+    returns; the term spreads it over steps and takes the same choice when it ends."""
+    from wholearm.objective import ObjectiveContext, SpatialSelfMotionTerm
+
+    x, _ = scan.tip(Q0)
+    obs, radii = near_elbow(panda, Q0, [0.0, 0.05, 0.0])
+    whole = scan.scan(Q0, x, obs, radii)
+    assert whole.target is not None and whole.samples > 10
+    gen = scan.parts(Q0, x, obs, radii)
+    k = 0
+    while True:
+        try:
+            next(gen)
+            k += 1
+        except StopIteration as done:
+            parted = done.value
+            break
+    assert k == whole.samples  # a part ends before each sample: samples + 1 parts
+    assert np.array_equal(parted.target, whole.target) and parted.score == whole.score
+
+    kin = panda.kinematics(Q0, np.zeros(panda.n))
+    ctx = ObjectiveContext(panda, kin, x, obs, radii)
+    for per_step in (1, 3):
+        term = SpatialSelfMotionTerm(panda, 0.1, per_step=per_step)
+        steps = 0
+        t = 0.0
+        while term.target is None:
+            term.update(ctx, t)
+            steps += 1
+            t += 0.002
+            assert steps < 100
+        assert steps == -(-(whole.samples + 1) // per_step)  # per_step parts a step
+        assert np.array_equal(term.target, whole.target) and term.scans == 1
+    # a scan still under way when the next period starts is finished first
+    term = SpatialSelfMotionTerm(panda, 0.004, per_step=1)
+    term.update(ctx, 0.0)
+    term.update(ctx, 0.004)
+    assert term.scans == 2 and term.last is not None
+    assert np.array_equal(term.last.target, whole.target)
+    with pytest.raises(ParameterError, match="per step"):
+        SpatialSelfMotionTerm(panda, 0.1, per_step=-1)

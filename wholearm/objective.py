@@ -700,7 +700,7 @@ class SpatialSelfMotionTerm(Term):
     LIMIT_ZONE = SelfMotionTerm.LIMIT_ZONE
 
     def __init__(self, robot: Robot, period: float = 0.1, drive_speed: float = 1.5,
-                 drive_lead: float = 0.5, **scan):
+                 drive_lead: float = 0.5, per_step: int = 0, **scan):
         from .spatial_motion import SpatialScan
 
         if not (math.isfinite(period) and period > 0):
@@ -710,14 +710,25 @@ class SpatialSelfMotionTerm(Term):
             raise ParameterError("self-motion drive_speed and drive_lead must be positive")
         self.period, self.drive_speed, self.drive_lead = float(period), float(drive_speed), \
             float(drive_lead)
+        if not (isinstance(per_step, int) and per_step >= 0):
+            raise ParameterError(f"samples per step must be a non-negative integer, got "
+                                 f"{per_step!r}", parameter="per_step")
+        #: samples of a scan done per control step (0: the whole scan in one step)
+        self.per_step = per_step
         self.scanner = SpatialScan(robot, **scan)
         self.target: np.ndarray | None = None
         self.next_t = -math.inf
         self.scans = 0
         self.last = None  # the last SpatialScanResult
+        self.job = None  # a scan under way (SpatialScan.parts), or None
 
     def update(self, ctx: ObjectiveContext, t: float) -> None:
-        """Scan again once ``period`` has passed since the last scan."""
+        """Scan again once ``period`` has passed since the last scan; with ``per_step``
+        > 0 a scan is spread over steps, ``per_step`` samples a step (its setup is the
+        first), and its choice replaces the target when it ends. A scan still under way
+        when the next period starts is finished at once."""
+        if self.job is not None:
+            self._advance(self.per_step if t < self.next_t else 0)
         if t < self.next_t:
             return
         self.next_t = t + self.period
@@ -725,9 +736,22 @@ class SpatialSelfMotionTerm(Term):
         obstacles, vel = ctx.obstacles, None
         if len(self.scanner.taus) and ctx.estimate is not None:
             obstacles, vel = ctx.estimate  # the estimate now, and its velocities
-        self.last = r = self.scanner.scan(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii, vel,
-                                          segments=ctx.segments)
-        self.target = r.target
+        self.job = self.scanner.parts(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii, vel,
+                                      segments=ctx.segments)
+        self._advance(self.per_step)
+
+    def _advance(self, parts: int) -> None:
+        """Run ``parts`` parts of the scan under way (0: all); take its choice if it ends."""
+        assert self.job is not None
+        k = 0
+        try:
+            while parts == 0 or k < parts:
+                next(self.job)
+                k += 1
+        except StopIteration as done:
+            self.last = r = done.value
+            self.target = r.target
+            self.job = None
 
     def velocity_reference(self, kin: Kinematics) -> np.ndarray:
         """The null-space velocity toward the chosen posture ``(n,)`` [rad/s] (zero when

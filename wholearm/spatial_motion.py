@@ -118,7 +118,9 @@ class SpatialScan:
         model, data, r = self.robot.model, self.data, self.robot
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
-        x = data.oMf[r.tip_id].translation[self.rows]
+        # a copy: the translation is a view of this scan's own data, which the next call
+        # overwrites (a caller keeping x as a reference would see it move)
+        x = data.oMf[r.tip_id].translation[self.rows].copy()
         J = pin.getFrameJacobian(model, data, r.tip_id, pin.LOCAL_WORLD_ALIGNED)[:3][self.rows]
         return x, J
 
@@ -154,10 +156,25 @@ class SpatialScan:
         ``velocities`` ``(K, 3)`` and ``foresight_s`` > 0 the samples are ranked by the
         smaller of their present and predicted scores (the path keeps the present floor).
         ``segments``: capsules' half-axes ``(K, 3)`` (None: spheres)."""
-        q = np.asarray(q, float)
-        x_ref = np.asarray(x_ref, float)
-        obstacles = np.asarray(obstacles, float)
-        radii = np.asarray(radii, float)
+        parts = self.parts(q, x_ref, obstacles, radii, velocities, segments)
+        while True:
+            try:
+                next(parts)
+            except StopIteration as done:
+                return done.value
+
+    def parts(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
+              radii: np.ndarray, velocities: np.ndarray | None = None,
+              segments: np.ndarray | None = None):
+        """:meth:`scan` as a generator that yields before each sample (the first part is
+        the present posture's score, the null basis and nothing more) and returns the
+        :class:`SpatialScanResult`: a caller can spread one scan over control steps
+        (:class:`wholearm.objective.SpatialSelfMotionTerm`). Its inputs are copied."""
+        q = np.array(q, float)
+        x_ref = np.array(x_ref, float)
+        obstacles = np.array(obstacles, float)
+        radii = np.array(radii, float)
+        segments = None if segments is None else np.array(segments, float)
         rank = None  # (obstacles, radii, offsets) the samples are ranked against
         if velocities is not None and len(self.taus) and len(radii):
             K = len(radii)
@@ -178,6 +195,7 @@ class SpatialScan:
         for c in self.coords:
             u = N @ c  # unit: N is orthonormal, c a unit vector
             for s in self.steps:
+                yield  # a part ends before each sample
                 qc, err = self.project(q + s * u, x_ref)
                 count += 1
                 if not err <= self.tol:  # (NaN too) the projection did not reach the tip:

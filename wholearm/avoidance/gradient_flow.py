@@ -79,7 +79,7 @@ RECOMMENDED = {
 #: free from drifting (README, "Spatial arms").
 SPATIAL = {
     **RECOMMENDED, "self_motion_space": "sampled", "scan_foresight_s": 0.0,
-    "joint_limits": "model", "relative_leak": 2.0, "posture": 0.1,
+    "joint_limits": "model", "relative_leak": 2.0, "posture": 0.1, "sampled_per_step": 2,
 }
 
 PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED,
@@ -197,6 +197,10 @@ class GradientFlowOptions(Options):
     sampled_steps: float = key("num_or_vec", (0.2, 0.4, 0.7, 1.0), "[rad] with 'sampled': "
                                "the path lengths tried along each direction",
                                nonneg=True, when=("self_motion_space", "sampled"))
+    sampled_per_step: int = key("int", 0, "with 'sampled': samples of a scan per control "
+                                "step, spreading the scan over steps from its start (0: the "
+                                "whole scan in the step that starts it)", nonneg=True,
+                                hi=100000, when=("self_motion_space", "sampled"))
     self_motion_drive: str = choice_key(
         ("flow", "damping"), "flow", "the flow's pull moves the arm along the self-motion, or "
         "the null-space damping tracks a velocity toward the chosen posture")
@@ -338,7 +342,8 @@ class GradientFlow(Avoidance):
                                      parameter="self_motion_space")
             self.extra.append(SpatialSelfMotionTerm(
                 robot, float(o["self_motion_period"]), drive_speed=float(o["drive_speed"]),
-                drive_lead=float(o["drive_lead_s"]), steps=tuple(
+                drive_lead=float(o["drive_lead_s"]), per_step=int(o["sampled_per_step"]),
+                steps=tuple(
                     float(x) for x in np.atleast_1d(o["sampled_steps"])),
                 directions=int(o["sampled_directions"]),
                 foresight_s=float(o["scan_foresight_s"]),
@@ -418,6 +423,9 @@ class GradientFlow(Avoidance):
         for term in self.extra:
             if isinstance(term, SelfMotionTerm):
                 term.chunks = 0
+                term.job = None
+            elif isinstance(term, SpatialSelfMotionTerm):
+                term.per_step = 0
                 term.job = None
 
     def command(self, u) -> np.ndarray:
