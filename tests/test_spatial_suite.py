@@ -138,33 +138,36 @@ def test_bad_spatial_arguments_are_refused(tmp_path, cli):
 
 
 def test_the_command_line_writes_a_spatial_suite(tmp_path, cli):
-    """Scenario 0 of seed 3 with short paths: a stop the oracle's search does not pass."""
+    """Scenario 0 of seed 3 with short paths, counted: it collides without avoidance and the
+    oracle finds a path."""
     from wholearm.suite.runner import read_index
 
     out = tmp_path / "suite"
     r = cli("suite", "generate", "--arm", "panda", "--seed", "3", "--count", "1",
             "--path-time", *SPAN, "--no-progress", "--out", out, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert "1 scenarios in" in r.stdout and "0 counted, 0 trivial, 1 infeasible" in r.stdout
+    assert "1 scenarios in" in r.stdout and "1 counted, 0 trivial, 0 infeasible" in r.stdout
     rows = read_index(out)
     assert [row["scenario"] for row in rows] == ["panda-seed3-0000"]
-    assert not rows[0]["feasible"] and rows[0]["oracle_blocked_at_s"] > 2.0
+    assert rows[0]["feasible"] and rows[0]["counted"]
+    assert rows[0]["oracle_min_clearance_m"] >= 0.01
     assert rows[0]["nominal_min_clearance_m"] < 0
     sc = tomllib.loads((out / "panda-seed3-0000.toml").read_text())
     assert sc["robot"]["model"] == "erd:panda" and sc["mapping"]["board"] in ("flat",
                                                                               "vertical")
 
 
-def test_a_wider_ranking_finds_the_path_the_default_beam_misses():
-    """Scenario 0 of seed 3 (short paths): the default beam ranks clearances capped at
-    0.1 m, stays near the nominal posture while the fast sphere is farther, and is caught
-    at 4.8 s; the spatial settings clear it (36 mm, README "Spatial suites"). Ranked up to
-    0.3 m the search finds a path, and it keeps every condition."""
+def test_the_wider_ranking_finds_the_path_a_narrow_one_misses():
+    """Scenario 0 of seed 3 (short paths): a beam that ranks clearances capped at 0.1 m
+    (the default until this release) stays near the nominal posture while the obstacles
+    are farther, and is caught at 4.6 s. Ranked up to 0.3 m (the default) the search finds
+    a path, and it keeps every condition."""
     sc = tomllib.loads(generate_one(3, 0, path_time_s=SPAN).toml())
     nominal = nominal_run(sc)
-    f = check(sc, nominal)
-    assert not f.feasible and f.blocked_at_s == pytest.approx(4.8)
-    g = check(sc, nominal, SpatialOracleOptions(rank_cap_m=0.3))
+    f = check(sc, nominal, SpatialOracleOptions(rank_cap_m=0.1))
+    assert not f.feasible and f.blocked_at_s == pytest.approx(4.6)
+    g = check(sc, nominal)
+    assert SpatialOracleOptions().rank_cap_m == 0.3
     assert g.feasible and g.min_clearance_m >= 0.01
     assert np.all(np.abs(np.diff(g.q, axis=0)).max(axis=1) <= 2.0 / 5.0 + 1e-9)
     with pytest.raises(ParameterError, match="lookahead_s"):

@@ -610,8 +610,10 @@ def scenario_name(seed: int, number: int) -> str:
 
 def file_header(what_made: str, task: str, obs: list, fault: str, lab: Labels) -> str:
     """A scenario file's heading: how it was made, what was drawn, how it is labelled."""
-    what = "; ".join(f"{o.behaviour} at link {o.link} ({o.table['radius'] * 1e3:.0f} mm, "
-                     f"{o.speed:.3g} m/s)" for o in obs)
+    what = "; ".join(f"{o.behaviour} at link {o.link} ({o.table['radius'] * 1e3:.0f} mm"
+                     + (f" capsule {o.table['length'] * 1e3:.0f} mm long"
+                        if o.table.get("shape") == "capsule" else "")
+                     + f", {o.speed:.3g} m/s)" for o in obs)
     counted = "counted" if lab.counted else ("trivial" if lab.trivial else "not counted")
     return (
         f"# Generated: `{what_made}.\n"

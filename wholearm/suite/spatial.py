@@ -22,16 +22,18 @@ One scenario is drawn in these steps:
 2. **The PID-only run** of that task (avoidance "none", no obstacle): the nominal motion.
 3. **The obstacles** (set ``k``: stream ``(i, 1, k)`` draws how many, one or two, and
    each one's behaviour; stream ``(i, 1, k, j, attempt)`` the rest): spheres of radius
-   30-50 mm on straight paths of 0.7 m, in a direction drawn uniformly in azimuth and
-   within 45 degrees of the horizontal, at a peak speed of 0.03-0.2 m/s (log-uniform),
-   that pass within about half a radius of a point of one of the arm's links (a link
-   drawn, a point along it, farther than :data:`HAND_M` from the tool point: the tip
+   30-50 mm, or with :data:`CAPSULE_P` capsules of that radius, 10-25 cm long, about a
+   random axis, on straight paths of 0.7 m, in a direction drawn uniformly in azimuth and
+   within 45 degrees of the horizontal, at a peak speed of 0.03-0.3 m/s (log-uniform),
+   whose centre passes within about half a radius of a point of one of the arm's links (a
+   link drawn, a point along it, farther than :data:`HAND_M` from the tool point: the tip
    cannot leave its path) on the nominal motion at a time drawn over 15-85 % of the path.
-   The behaviours: ``pass`` (through the point and on, then at rest) and ``stop`` (comes
-   to the point and stays). An attempt is redrawn (up to :data:`ATTEMPTS`) unless the
-   obstacle keeps :data:`START_CLEARANCE_M` from the nominal arm until ``settle_s + 1`` s
-   and both cameras of the stereo pair see it whole all along. An obstacle set that the
-   oracle finds infeasible is replaced by the next (up to
+   The behaviours: ``pass`` (through the point and on, then at rest), ``stop`` (comes to
+   the point and stays) and ``return`` (comes to the point, goes back out along its path
+   and comes to the point again). An attempt is redrawn (up to :data:`ATTEMPTS`) unless
+   the obstacle keeps :data:`START_CLEARANCE_M` from the nominal arm until ``settle_s +
+   1`` s and both cameras of the stereo pair see it whole all along. An obstacle set that
+   the oracle finds infeasible is replaced by the next (up to
    :data:`~wholearm.suite.generator.OBSTACLE_SETS`; the last is kept).
 4. **The camera** (stream ``(i, 2)``): the stereo pair of the shipped Panda scenarios
    (overhead, 3.5 m, 1.4 m apart), with the planar suite's faults
@@ -88,10 +90,12 @@ FLAT_TURN_DEG = 30.0
 SELF_MOTION_RAD = 0.6
 START_MARGIN_RAD = 0.3
 RADIUS_M = (0.03, 0.05)
-SPEED_MPS = (0.03, 0.2)  # peak speed, log-uniform
+SPEED_MPS = (0.03, 0.3)  # peak speed, log-uniform
 N_OBSTACLES_P = (0.6, 0.4)
-BEHAVIOURS = ("pass", "stop")
-BEHAVIOUR_P = (0.6, 0.4)
+BEHAVIOURS = ("pass", "stop", "return")
+BEHAVIOUR_P = (0.45, 0.3, 0.25)
+CAPSULE_P = 0.3  # the chance that an obstacle is a capsule
+CAPSULE_LENGTH_M = (0.1, 0.25)
 HALF_PATH_M = 0.35
 ELEVATION_DEG = 45.0
 HAND_M = 0.15
@@ -132,7 +136,7 @@ class SpatialOracleOptions:
     joint_margin_rad: float = 0.05
     branch_within_m: float = 0.25
     tolerance_m: float = 2e-3
-    rank_cap_m: float = 0.1
+    rank_cap_m: float = 0.3
     lookahead_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -174,6 +178,7 @@ def check(scenario: dict, nominal: Nominal | None = None,
     condition at the layers and half-way), "infeasible" only means that the beam found no
     path (README, "Spatial suites": how often that was wrong).
     """
+    from ..obstacle import segments
     from ..scenario import build_obstacles, resolve, robot_from_config
     from ..self_motion import joint_margin
     from ..spatial_motion import SpatialScan
@@ -194,6 +199,7 @@ def check(scenario: dict, nominal: Nominal | None = None,
     x_ref = nominal.x_ref[idx]
     q_nom = nominal.q[idx]
     radii = np.array([ob.radius for ob in obstacles])
+    seg = segments(obstacles)
 
     def centres(tt: float) -> np.ndarray:
         return np.array([ob.motion.positions(np.array([tt]))[0] for ob in obstacles])
@@ -201,7 +207,7 @@ def check(scenario: dict, nominal: Nominal | None = None,
     def clearance(q: np.ndarray, c: np.ndarray) -> float:
         if not len(radii):
             return math.inf
-        return float(dist.query(c, radii, q=q, gradient=False).min)
+        return float(dist.query(c, radii, q=q, gradient=False, segments=seg).min)
 
     q0 = q_nom[0]
     c0 = clearance(q0, centres(t[0]))
@@ -278,6 +284,7 @@ def label(scenario: dict, nominal: Nominal | None = None,
     """A spatial scenario's labels: trivial (the PID-only arm does not collide) and
     feasible (:func:`check`). ``robot``: the scenario's robot, if the caller has it."""
     from ..distance import WholeArmDistance
+    from ..obstacle import segments
     from ..scenario import build_obstacles, resolve, robot_from_config
 
     s = resolve(scenario)
@@ -293,7 +300,8 @@ def label(scenario: dict, nominal: Nominal | None = None,
         every = max(1, int(round(0.02 / float(nominal.t[1] - nominal.t[0]))))
         tt = nominal.t[::every]
         cs = np.stack([ob.motion.positions(tt) for ob in obstacles], axis=1)
-        nom_c = min(float(dist.query(c, radii, q=q, gradient=False).min)
+        seg = segments(obstacles)
+        nom_c = min(float(dist.query(c, radii, q=q, gradient=False, segments=seg).min)
                     for q, c in zip(nominal.q[::every], cs, strict=True))
     f = check(s, nominal, options, robot)
     return Labels(nom_c > 0.0, f.feasible, nom_c, f.min_clearance_m, f.blocked_at_s, f.reason)
@@ -452,19 +460,35 @@ def draw_obstacles(seed: int, number: int, robot, nominal: Nominal,
             if t0 < EARLIEST_S:
                 continue
             a = p - HALF_PATH_M * u
-            rows = [[t0, *a], [tc, *p]] if kind == "stop" else [[t0, *a], [tc + half_t,
-                                                                          *(p + HALF_PATH_M * u)]]
+            if kind == "stop":
+                rows = [[t0, *a], [tc, *p]]
+            elif kind == "return":  # in to the point, back out, and in again
+                rows = [[t0, *a], [tc, *p], [tc + half_t, *a], [tc + 2 * half_t, *p]]
+            else:
+                rows = [[t0, *a], [tc + half_t, *(p + HALF_PATH_M * u)]]
             rows = [[round(float(v), 4) for v in row] for row in rows]
             motion = WaypointMotion(rows)
+            table: dict = {"radius": round(r, 4), "waypoints": rows}
+            h = np.zeros((1, 3))
+            if float(g.uniform()) < CAPSULE_P:  # a capsule of random length and axis
+                ax = g.normal(size=3)
+                ax = ax / max(float(np.linalg.norm(ax)), 1e-12)
+                length = round(float(g.uniform(*CAPSULE_LENGTH_M)), 4)
+                ax = np.round(ax, 4)
+                table.update(shape="capsule", length=length, axis=[float(x) for x in ax])
+                h = (0.5 * length * ax / float(np.linalg.norm(ax)))[None]
             # clear of the nominal arm until settle_s + 1 s, in view all along
             c_early = motion.positions(t_early)
-            if min(float(dist.query(c[None], np.array([r]), q=q, gradient=False).min)
+            seg = h if np.any(h) else None
+            if min(float(dist.query(c[None], np.array([r]), q=q, gradient=False,
+                                    segments=seg).min)
                    for q, c in zip(q_early, c_early, strict=True)) < START_CLEARANCE_M:
                 continue
-            if not camera.in_view(motion.positions(t_view), np.full(len(t_view), r)).all():
+            c_view, r_view = motion.positions(t_view), np.full(len(t_view), r)
+            if not (camera.in_view(c_view - h, r_view) & camera.in_view(c_view + h,
+                                                                        r_view)).all():
                 continue
-            out.append(SpatialObstacle({"radius": round(r, 4), "waypoints": rows}, kind, link,
-                                       speed, attempt))
+            out.append(SpatialObstacle(table, kind, link, speed, attempt))
             break
         else:
             raise ParameterError(f"spatial scenario {number} of seed {seed}: no obstacle "
