@@ -25,4 +25,7 @@ ctl.step = timed
 r = sim.run()
 T = np.array(T[1:]) * 1e6
 slow = np.flatnonzero(T > 2000); print("slow steps at", (slow[:12] + 1) * sim.dt)
-print(sets, "p50 %.0f us, p99 %.0f, max %.0f, steps over 2 ms: %d of %d" % (np.median(T), np.percentile(T, 99), T.max(), (T > 2000).sum(), len(T)), "min clearance", round(r.metrics["min_clearance_m"], 4))
+late = T[int(1.1 / sim.dt):]  # after the one-off first steps (the start, the flow's start)
+print(sets, "p50 %.0f us, p99 %.0f, max %.0f (after 1.1 s: %.0f), steps over 2 ms: %d of %d"
+      % (np.median(T), np.percentile(T, 99), T.max(), late.max(), (T > 2000).sum(), len(T)),
+      "min clearance", round(r.metrics["min_clearance_m"], 4))

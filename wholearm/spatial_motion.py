@@ -104,6 +104,9 @@ class SpatialScan:
         self.data = robot.model.createData()
         # pairs farther than the cap are not computed: the score does not see past it
         self.distance = WholeArmDistance(robot, influence=self.cap + 0.03)
+        # the foresight's predicted obstacles ((T + 1) K of them) in a query of their own:
+        # one query for both sizes would rebuild its geometry model at every switch
+        self.rank_distance = WholeArmDistance(robot, influence=self.cap + 0.03)
         self.rows = robot.task_rows
         if not (math.isfinite(foresight_s) and foresight_s >= 0 and int(foresight_samples) >= 1
                 and math.isfinite(foresight_slack) and foresight_slack >= 0):
@@ -138,13 +141,15 @@ class SpatialScan:
         return q, float(np.linalg.norm(x_ref - x))
 
     def score(self, q: np.ndarray, obstacles: np.ndarray, radii: np.ndarray,
-              offset: np.ndarray | None = None, segments: np.ndarray | None = None) -> float:
+              offset: np.ndarray | None = None, segments: np.ndarray | None = None,
+              distance: WholeArmDistance | None = None) -> float:
         """The smaller of the clearance [m] and the joint margin times rad_to_m, capped.
         ``offset`` ``(K,)`` [m] is added to each obstacle's clearance (the slack of a
-        prediction); ``segments``: capsules' half-axes ``(K, 3)`` (None: spheres)."""
+        prediction); ``segments``: capsules' half-axes ``(K, 3)`` (None: spheres);
+        ``distance``: the query to use (default: :attr:`distance`)."""
         s = float(joint_margin(q, self.lower, self.upper)) * self.rad_to_m
         if len(radii):
-            c = self.distance.query(obstacles, radii, q=q, gradient=False,
+            c = (distance or self.distance).query(obstacles, radii, q=q, gradient=False,
                                     segments=segments).clearance
             s = min(s, float((c.min(axis=1) + (0.0 if offset is None else offset)).min()))
         return min(s, self.cap)
@@ -184,7 +189,7 @@ class SpatialScan:
                     np.concatenate([np.zeros(K), np.repeat(self.slack * self.taus, K)]),
                     None if segments is None else np.tile(segments, (len(self.taus) + 1, 1)))
         now = self.score(q, obstacles, radii, segments=segments)
-        now_goal = now if rank is None else self.score(q, *rank)
+        now_goal = now if rank is None else self.score(q, *rank, distance=self.rank_distance)
         if now_goal >= self.cap:
             return SpatialScanResult(None, now_goal, now_goal, 0.0, 0)
         _, J = self.tip(q)
@@ -204,7 +209,7 @@ class SpatialScan:
                 if v < floor:
                     break  # the path would pass nearer than the floor
                 if rank is not None:
-                    v = min(v, self.score(qc, *rank))
+                    v = min(v, self.score(qc, *rank, distance=self.rank_distance))
                 d = float(np.abs(qc - q).max())
                 gain = v - self.per_rad * d
                 if gain > best_u - self.per_rad * best_d + (0.0 if best is not None

@@ -78,7 +78,7 @@ RECOMMENDED = {
 #: joint's own URDF range, a faster leak and a posture term that keeps what the task leaves
 #: free from drifting (README, "Spatial arms").
 SPATIAL = {
-    **RECOMMENDED, "self_motion_space": "sampled", "scan_foresight_s": 0.0,
+    **RECOMMENDED, "self_motion_space": "sampled",
     "joint_limits": "model", "relative_leak": 2.0, "posture": 0.1, "sampled_per_step": 2,
 }
 
