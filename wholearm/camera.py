@@ -197,10 +197,18 @@ class Camera:
         s = (plane_z - self.eye[2]) / ray[:, 2]
         return self.eye + s[:, None] * ray
 
-    def in_view(self, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    def in_view(self, centers: np.ndarray, radii: np.ndarray,
+                segments: np.ndarray | None = None) -> np.ndarray:
         """Whether each sphere ``(K,)`` lies wholly inside the image, below the camera:
         the blobs the camera can measure (a sphere cut by the image's edge or above the
-        optical centre gives no centroid, or a biased one)."""
+        optical centre gives no centroid, or a biased one).
+
+        Raises:
+            ParameterError: capsules (``segments``): this camera renders spheres only.
+        """
+        if segments is not None:
+            raise ParameterError("the overhead camera renders spheres only; capsules need "
+                                 "the stereo pair (baseline > 0)", parameter="segments")
         centers = np.atleast_2d(np.asarray(centers, float))
         radii = np.asarray(radii, float)
         depth = self.eye[2] - centers[:, 2]

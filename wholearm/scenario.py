@@ -251,9 +251,8 @@ def _check_view(cam, obstacles: list[Obstacle], duration: float) -> None:
     radii = np.array([ob.radius for ob in obstacles])
     for k, ob in enumerate(obstacles):
         c = ob.motion.positions(t)
-        r = np.full(len(t), radii[k])
-        seen = cam.in_view(c, r) if ob.length == 0 else \
-            cam.in_view(c - ob.segment, r) & cam.in_view(c + ob.segment, r)  # both caps
+        seen = cam.in_view(c, np.full(len(t), radii[k]),
+                           segments=ob.segment if ob.length > 0 else None)
         if not seen.any():
             p = ", ".join(f"{v:g}" for v in c[0])
             raise ScenarioError("camera", f"obstacle {k + 1} (at [{p}] m at the start) is never "

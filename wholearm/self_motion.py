@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Generator
+from typing import TypeVar
 from dataclasses import dataclass
 
 import numpy as np
@@ -294,7 +295,7 @@ class SelfMotionScan:
         if velocities is not None and self.foresees(velocities, radii):
             G = (self.timeline if self.arrival_speed > 0 else self.foresight_scores)(
                 Q, V, obstacles, velocities, radii)
-        return _finish(self._decide(Q, reached, V, G, q, obstacles, radii, velocities))
+        return run_parts(self._decide(Q, reached, V, G, q, obstacles, radii, velocities))
 
     def start(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
               radii: np.ndarray, chunks: int, velocities: np.ndarray | None = None) -> ScanJob:
@@ -380,8 +381,12 @@ class SelfMotionScan:
 DECISION_PARTS = 4
 
 
-def _finish(parts: Generator[None, None, ScanResult]) -> ScanResult:
-    """Run the generator ``parts`` to its end and return its result."""
+T = TypeVar("T")
+
+
+def run_parts(parts: Generator[None, None, T]) -> T:
+    """Run the generator ``parts`` to its end and return its result (a scan done in parts,
+    taken whole)."""
     while True:
         try:
             next(parts)

@@ -30,7 +30,7 @@ import pinocchio as pin
 from .distance import WholeArmDistance
 from .exceptions import ParameterError
 from .robot import Robot
-from .self_motion import joint_margin
+from .self_motion import joint_margin, run_parts
 
 
 @dataclass(frozen=True)
@@ -150,7 +150,7 @@ class SpatialScan:
         s = float(joint_margin(q, self.lower, self.upper)) * self.rad_to_m
         if len(radii):
             c = (distance or self.distance).query(obstacles, radii, q=q, gradient=False,
-                                    segments=segments).clearance
+                                                  segments=segments).clearance
             s = min(s, float((c.min(axis=1) + (0.0 if offset is None else offset)).min()))
         return min(s, self.cap)
 
@@ -161,12 +161,7 @@ class SpatialScan:
         ``velocities`` ``(K, 3)`` and ``foresight_s`` > 0 the samples are ranked by the
         smaller of their present and predicted scores (the path keeps the present floor).
         ``segments``: capsules' half-axes ``(K, 3)`` (None: spheres)."""
-        parts = self.parts(q, x_ref, obstacles, radii, velocities, segments)
-        while True:
-            try:
-                next(parts)
-            except StopIteration as done:
-                return done.value
+        return run_parts(self.parts(q, x_ref, obstacles, radii, velocities, segments))
 
     def parts(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
               radii: np.ndarray, velocities: np.ndarray | None = None,

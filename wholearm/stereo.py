@@ -208,8 +208,14 @@ class StereoCamera:
                            for s in (-1.0, 1.0))
         self.rng = np.random.default_rng(c.seed)
 
-    def in_view(self, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
-        """Whether each sphere ``(K,)`` is wholly inside both images."""
+    def in_view(self, centers: np.ndarray, radii: np.ndarray,
+                segments: np.ndarray | None = None) -> np.ndarray:
+        """Whether each sphere ``(K,)`` is wholly inside both images; with half-axes
+        ``segments`` (``(3,)`` or ``(K, 3)``), each capsule: both its end caps are (the
+        capsule's image is their images' convex hull)."""
+        if segments is not None:
+            h = np.asarray(segments, float)
+            return self.in_view(centers - h, radii) & self.in_view(centers + h, radii)
         return self.views[0].in_view(centers, radii) & self.views[1].in_view(centers, radii)
 
     def render(self, centers: np.ndarray, radii: np.ndarray,

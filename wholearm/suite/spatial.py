@@ -484,9 +484,8 @@ def draw_obstacles(seed: int, number: int, robot, nominal: Nominal,
                                     segments=seg).min)
                    for q, c in zip(q_early, c_early, strict=True)) < START_CLEARANCE_M:
                 continue
-            c_view, r_view = motion.positions(t_view), np.full(len(t_view), r)
-            if not (camera.in_view(c_view - h, r_view) & camera.in_view(c_view + h,
-                                                                        r_view)).all():
+            if not camera.in_view(motion.positions(t_view), np.full(len(t_view), r),
+                                  segments=seg).all():
                 continue
             out.append(SpatialObstacle(table, kind, link, speed, attempt))
             break
