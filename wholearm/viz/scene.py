@@ -226,7 +226,7 @@ class Replay:
             if self.planar:
                 root["ghost"].set_transform(tf.translation_matrix([0, 0, -GHOST_DEPTH]))
             self._arm(vis, f"{ROOT}/ghost/arm", self.ghost_q, GHOST_RGBA, anim)
-        self._obstacle_nodes(root, g, anim)
+        self._obstacle_nodes(root, g, tf, anim)
         xm = self._to3(self.arrays["x_master"][self.index])
         marker = g.MeshPhongMaterial(color=hex_color(MASTER_RGBA), depthTest=False,
                                      transparent=True)
@@ -302,7 +302,7 @@ class Replay:
         seg = self.arrays.get("obstacle_segment")
         return np.zeros((K, 3)) if seg is None else np.asarray(seg, float).reshape(K, 3)
 
-    def _obstacle_nodes(self, root: Any, g: Any, anim: Any) -> None:
+    def _obstacle_nodes(self, root: Any, g: Any, tf: Any, anim: Any) -> None:
         true, meas, radius = self._obstacles()
         seg = self._segments(len(radius))
         for j, r in enumerate(radius):
@@ -314,9 +314,11 @@ class Replay:
             else:  # a capsule: its two caps and a cylinder (MeshCat's runs along y)
                 for side, sign in (("cap0", -1.0), ("cap1", 1.0)):
                     node[side].set_object(g.Sphere(float(r)), material)
-                    node[side].set_transform(_translation(sign * seg[j]))
+                    node[side].set_transform(tf.translation_matrix(sign * seg[j]))
                 node["body"].set_object(g.Cylinder(2.0 * half, float(r)), material)
-                node["body"].set_transform(_y_to(seg[j] / half))
+                y_to_axis = pin.Quaternion.FromTwoVectors(np.array([0.0, 1.0, 0.0]),
+                                                          seg[j] / half).matrix()
+                node["body"].set_transform(pin.SE3(y_to_axis, np.zeros(3)).homogeneous)
             self._track(anim, node, "position", "vector3", true[:, j, :].tolist())
             m = meas[:, j, :]
             ok = np.all(np.isfinite(m), axis=1)
@@ -436,17 +438,3 @@ def load_replay(run_dir: str | Path, **options: Any) -> Replay:
     """:class:`Replay` of a run folder (same options)."""
     return Replay(run_dir, **options)
 
-
-def _translation(p: np.ndarray) -> np.ndarray:
-    """The homogeneous transform ``(4, 4)`` of a translation p."""
-    T = np.eye(4)
-    T[:3, 3] = p
-    return T
-
-
-def _y_to(axis: np.ndarray) -> np.ndarray:
-    """A homogeneous rotation ``(4, 4)`` taking +y to the unit ``axis``."""
-    T = np.eye(4)
-    T[:3, :3] = pin.Quaternion.FromTwoVectors(np.array([0.0, 1.0, 0.0]),
-                                              np.asarray(axis, float)).matrix()
-    return T
