@@ -87,15 +87,46 @@ class WholeArmDistance:
     clearance above ``influence``, with a zero gradient. Pairs nearer than that are
     computed in full, so every clearance up to ``influence`` is exact.
 
+    ``far_field`` [m] (None: off) is a broad phase for a query that is repeated along a
+    motion, as in a control loop, and whose far pairs still count (the linear obstacle
+    potential). A pair whose bounding spheres are farther apart than ``far_field`` is held:
+    its clearance, normal and gradient are those of the link's witness point of its last
+    full computation, fixed on the link object. That is an upper bound of its clearance,
+    and within ``2 far_drift`` of it while the obstacle has moved less than ``far_drift``
+    [m] in the link object's frame since (the clearance is 1-Lipschitz in the obstacle's
+    position). A held pair that has moved more is computed again, the most moved first and
+    at most ``far_budget`` a query; at rest none is. Every pair nearer than ``far_field``,
+    and so every clearance up to it, is computed in full at each query. Queries at
+    unrelated states (a scan over postures) must not use it.
+
     Raises:
-        ParameterError: a link carries no collision geometry, or a bad ``influence``.
+        ParameterError: a link carries no collision geometry, a bad ``influence``,
+            ``far_field``, ``far_drift`` or ``far_budget``, or both broad phases at once.
     """
 
-    def __init__(self, robot: Robot, influence: float | None = None):
+    def __init__(self, robot: Robot, influence: float | None = None,
+                 far_field: float | None = None, far_drift: float = 0.001,
+                 far_budget: int = 8):
         if influence is not None and not (math.isfinite(influence) and influence > 0):
             raise ParameterError(f"influence must be positive and finite, got {influence}",
                                  parameter="influence")
+        if far_field is not None and not (math.isfinite(far_field) and far_field > 0):
+            raise ParameterError(f"far_field must be positive and finite, got {far_field}",
+                                 parameter="far_field")
+        if far_field is not None and influence is not None:
+            raise ParameterError("influence and far_field are two broad phases; give one",
+                                 parameter="far_field")
+        if not (math.isfinite(far_drift) and far_drift > 0):
+            raise ParameterError(f"far_drift must be positive and finite, got {far_drift}",
+                                 parameter="far_drift")
+        if isinstance(far_budget, bool) or not isinstance(far_budget, (int, np.integer)) \
+                or far_budget < 0:
+            raise ParameterError(f"far_budget must be a non-negative integer, got "
+                                 f"{far_budget}", parameter="far_budget")
         self.influence = influence
+        self.far_field = far_field
+        self.far_drift = float(far_drift)
+        self.far_budget = int(far_budget)
         self._far: np.ndarray = np.zeros(0, dtype=bool)  # the broad phase's skipped pairs
         self.robot = robot
         self.link_geoms = robot.link_geometry_ids()
@@ -161,6 +192,8 @@ class WholeArmDistance:
         lb = centre = _NONE  # read only where far is set
         if self.influence is not None and K:
             far, lb, centre = self._broad_phase(obstacles, radii)
+        elif self.far_field is not None and K:
+            return self._query_far_field(obstacles, radii, data, gradient)
         pin.computeDistances(self.gmodel, gd)  # the (active) link-obstacle pairs, coal
         results = gd.distanceResults
         L = self.L
@@ -216,6 +249,101 @@ class WholeArmDistance:
         else:  # shared between results: read-only
             nearest = self._geom_first
         return Clearances(A[:, :, 0], A[:, :, 1:4], A[:, :, 4:7], de, nearest, float(cmin))
+
+    def _query_far_field(self, obstacles: np.ndarray, radii: np.ndarray, data: pin.Data,
+                         gradient: bool) -> Clearances:
+        """:meth:`query` with the ``far_field`` broad phase (placements already updated)."""
+        gd = self.gdata
+        oMg = gd.oMg
+        H = np.array([oMg[g].homogeneous for g in self._bs_geom])[self._pair_gi]
+        Rp, tp = H[:, :3, :3], H[:, :3, 3]  # (P, 3, 3), (P, 3): each pair's link object
+        po = self._pair_obst
+        xo = obstacles[po]
+        d = xo - (np.einsum("pij,pj->pi", Rp, self._pair_c) + tp)
+        if self._pad_for is not radii:  # the bounding spheres' radii, per pair
+            self._pad = self._bs_r[self._pair_gi] + radii[po] + self._half[po]
+            self._pad_for = radii
+        lb = np.sqrt(np.einsum("pa,pa->p", d, d)) - self._pad
+        # the obstacle in each pair's link-object frame (a capsule: its centre and half-axis)
+        y = np.einsum("pji,pj->pi", Rp, xo - tp)
+        dy = y - self._y0
+        drift = np.sqrt(np.einsum("pa,pa->p", dy, dy))
+        if self._seg is not None:
+            hl = np.einsum("pji,pj->pi", Rp, self._seg_arr[po])
+            dh = hl - self._h0
+            drift += np.sqrt(np.einsum("pa,pa->p", dh, dh))  # bounds both ends' drift
+        held = (lb > self.far_field) & self._cached  # pairs read from their witness point
+        stale = np.flatnonzero(held & (drift > self.far_drift))
+        if len(stale) > self.far_budget:  # the most moved first
+            stale = stale[np.argsort(-drift[stale], kind="stable")[:self.far_budget]]
+        held[stale] = False
+        P = len(lb)
+        for k in np.nonzero(held != self._far)[0].tolist():
+            if held[k]:
+                gd.deactivateCollisionPair(k)
+            else:
+                gd.activateCollisionPair(k)
+        self._far, self._far_lb = held, lb
+        pin.computeDistances(self.gmodel, gd)  # the active pairs, coal
+        # Every pair from its held witness point w: c = |x - w| - r, x the obstacle's point
+        # nearest w (its centre, or on a capsule's axis); then the active pairs from coal.
+        Ap = np.empty((P + 1, 7))  # per pair: c, the link's witness w, normal n; P: padding
+        Ap[P] = (np.inf, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+        w = np.einsum("pij,pj->pi", Rp, self._witness) + tp
+        if self._seg is not None:
+            h = self._seg_arr[po]
+            hh = np.einsum("pa,pa->p", h, h)
+            s_ = np.clip(np.einsum("pa,pa->p", w - xo, h) / np.where(hh > 0, hh, 1.0),
+                         -1.0, 1.0)
+            xo = xo + s_[:, None] * h
+        d = xo - w
+        dn = np.sqrt(np.einsum("pa,pa->p", d, d))
+        Ap[:P, 0] = dn - radii[po]
+        Ap[:P, 1:4] = w
+        Ap[:P, 4:7] = d / np.maximum(dn, 1e-12)[:, None]
+        act = np.flatnonzero(~held)
+        results = gd.distanceResults
+        rows = []
+        for p_ in act.tolist():
+            res = results[p_]
+            rows.append((res.min_distance, *res.getNearestPoint1().tolist(),
+                         *res.normal.tolist()))
+        if rows:
+            Ap[act] = rows
+        # the active pairs' witness points, held on their link objects, and where the
+        # obstacle was then
+        self._witness[act] = np.einsum("pji,pj->pi", Rp[act], Ap[act, 1:4] - tp[act])
+        self._y0[act] = y[act]
+        if self._seg is not None:
+            self._h0[act] = hl[act]
+        self._cached[act] = True
+        cand = self._cand
+        if self._multi:  # the nearest of a link's objects
+            ki, li = self._kl_index
+            pk = cand[ki, li, Ap[:, 0][cand].argmin(axis=2)]
+        else:
+            pk = cand[..., 0]
+        A = Ap[pk]  # (K, L, 7)
+        cmin = float(A[:, :, 0].min())
+        A.flags.writeable = False
+        if gradient:  # dc/dq = -n^T J_p(w) = -[n, w x n] . J, as in query
+            wx, wy, wz, nx, ny, nz = (A[:, :, j] for j in range(1, 7))
+            g6 = np.empty(A.shape[:2] + (6,))
+            g6[:, :, :3] = -A[:, :, 4:7]
+            g6[:, :, 3] = wz * ny - wy * nz
+            g6[:, :, 4] = wx * nz - wz * nx
+            g6[:, :, 5] = wy * nx - wx * ny
+            mask = self._masks[self._pair_mask_arr[pk]] if self._multi else self._mask_K
+            de = (g6 @ data.J) * mask
+        else:
+            de = np.empty((len(radii), self.L, 0))
+        de.flags.writeable = False
+        if self._multi:
+            nearest = self._pair_geom_arr[pk]
+            nearest.flags.writeable = False
+        else:
+            nearest = self._geom_first
+        return Clearances(A[:, :, 0], A[:, :, 1:4], A[:, :, 4:7], de, nearest, cmin)
 
     def _broad_phase(self, obstacles: np.ndarray,
                      radii: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -337,3 +465,13 @@ class WholeArmDistance:
             for pl in po:
                 self._pair_obst[pl] = o
         self._far = np.zeros(len(self.pair_geom), dtype=bool)  # all pairs active
+        # The far field's state: each pair's held witness point (link object frame).
+        self._bs_c_arr = np.array(cs, float).reshape(-1, 3)
+        self._seg_arr = np.zeros((K, 3)) if seg_key is None else np.reshape(seg_key, (K, 3))
+        self._witness = np.zeros((len(self.pair_geom), 3))
+        self._cached = np.zeros(len(self.pair_geom), dtype=bool)
+        self._y0 = np.zeros((len(self.pair_geom), 3))
+        self._h0 = np.zeros((len(self.pair_geom), 3))
+        self._kl_index = np.ogrid[:K, :self.L]
+        self._pair_c = self._bs_c_arr[self._pair_gi]
+        self._pad_for: np.ndarray | None = None

@@ -298,19 +298,31 @@ class ClearanceTerm(ObstacleTerm):
     Inside the geometry (c < 0) the potential continues linearly with that slope, so it
     stays finite and keeps pushing out.
 
+    ``far_field`` [m] (None: off), ``far_drift`` [m] and ``far_budget`` are the query's
+    far-field broad phase (:class:`wholearm.distance.WholeArmDistance`): a pair farther
+    apart than ``far_field`` is held on its last witness point, within ``2 far_drift`` of
+    its clearance, and computed again once its obstacle has moved ``far_drift`` on the link
+    (at most ``far_budget`` pairs a step). Every clearance up to ``far_field`` is exact at
+    each step.
+
     Raises:
-        ParameterError: a link carries no collision geometry.
+        ParameterError: a link carries no collision geometry, or a bad ``far_field``,
+            ``far_drift`` or ``far_budget``.
     """
 
     unit = "m"
     linear_inside = True
     capsules = True
 
-    def __init__(self, robot: Robot, alpha, rho):
+    def __init__(self, robot: Robot, alpha, rho, far_field: float | None = None,
+                 far_drift: float = 0.001, far_budget: int = 8):
         super().__init__(robot, alpha, rho)
         try:
-            self.query = WholeArmDistance(robot)
+            self.query = WholeArmDistance(robot, far_field=far_field, far_drift=far_drift,
+                                          far_budget=far_budget)
         except ParameterError as exc:
+            if exc.parameter in ("far_field", "far_drift", "far_budget"):
+                raise
             raise ParameterError(f"{exc}; use distance = 'link-ends'",
                                  parameter="distance") from None
 
@@ -393,11 +405,14 @@ class InfluenceClearanceTerm(ClearanceTerm):
 
 
 def obstacle_term(robot: Robot, alpha, rho, distance: str = "link-ends",
-                  whole_arm_form: str = "linear", influence: float = 0.1) -> ObstacleTerm:
+                  whole_arm_form: str = "linear", influence: float = 0.1,
+                  far_field: float | None = None, far_drift: float = 0.001,
+                  far_budget: int = 8) -> ObstacleTerm:
     """The obstacle term of the options ``distance`` and ``whole_arm_form``.
 
     ``"link-ends"``: :class:`LinkEndTerm` (alpha, rho in m^2); ``"whole-arm"`` with
-    ``"linear"``: :class:`ClearanceTerm` (m), with ``"squared"``:
+    ``"linear"``: :class:`ClearanceTerm` (m; with its far field, ``far_field``,
+    ``far_drift`` and ``far_budget``), with ``"squared"``:
     :class:`SquaredClearanceTerm` (m^2), with ``"influence"``:
     :class:`InfluenceClearanceTerm` (alpha in m^2, zero beyond ``influence`` [m]).
 
@@ -414,6 +429,8 @@ def obstacle_term(robot: Robot, alpha, rho, distance: str = "link-ends",
     cls = obstacle_term_class(distance, whole_arm_form)
     if cls is InfluenceClearanceTerm:
         return InfluenceClearanceTerm(robot, alpha, rho, influence)
+    if cls is ClearanceTerm:
+        return ClearanceTerm(robot, alpha, rho, far_field, far_drift, far_budget)
     return cls(robot, alpha, rho)
 
 

@@ -124,6 +124,16 @@ class GradientFlowOptions(Options):
                                      "; 'influence': a potential that ends at influence")
     influence: float = option_key(0.1, "[m] d0: with 'influence', no push beyond this "
                                   "clearance", pos=True, when=("whole_arm_form", "influence"))
+    far_field: float = option_key(0.0, "[m] with 'linear': a link-obstacle pair farther "
+                                  "apart than this is held on its last witness point (0: "
+                                  "every pair in full every step)",
+                                  when=("whole_arm_form", "linear"))
+    far_drift: float = option_key(0.001, "[m] a held pair is computed again once its "
+                                  "obstacle has moved this far on the link (its clearance "
+                                  "is within twice this)", pos=True, when=("far_field", ">0"))
+    far_budget: int = key("int", 8, "[pairs] at most this many held pairs computed again a "
+                          "step, the most moved first", nonneg=True, hi=100000,
+                          when=("far_field", ">0"))
     joint_limits: str = choice_key(("q_star", "model"), "q_star",
                                    "barrier on +-q* (20), or each joint's URDF limits")
     flow: str = choice_key(("gradient", "levenberg-marquardt"), "gradient",
@@ -304,7 +314,9 @@ class GradientFlow(Avoidance):
             self.track = TrackingTerm(o["tracking_weight"])
         with _option_error({}):
             self.obst = obstacle_term(robot, o["alpha"], o["rho"], o["distance"],
-                                      o["whole_arm_form"], o["influence"])
+                                      o["whole_arm_form"], o["influence"],
+                                      o["far_field"] or None, o["far_drift"],
+                                      o["far_budget"])
         if o["joint_limits"] == "model":  # asymmetric limits: centre +- half range
             lo, hi = robot.lower, robot.upper
             with _option_error({"center": "joint_limits", "q_star": "joint_limits"}):
