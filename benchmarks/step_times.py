@@ -6,7 +6,9 @@ many calls exceed the 2 ms period.
 
 Extra arguments set ``[controller.gradient_flow]`` keys (JSON values); ``DUR`` (seconds,
 default 14) shortens or lengthens the run. Each call is timed around ``Controller.step``
-inside ``Simulation.run`` (the plant, camera and recording are outside it).
+inside ``Simulation.run`` (the plant, camera and recording are outside it), on the wall
+clock and on the thread's CPU clock (which the preemptions of a busy machine, some 4 ms
+each, do not reach). The second line gives the CPU clock's figures.
 """
 
 import sys, time, json, numpy as np
@@ -18,14 +20,20 @@ for kv in sets:
 sim = S.build(S.resolve(raw))
 ctl = sim.controller
 orig = ctl.step
-T = []
+T, C = [], []
 def timed(*a, **k):
-    t0 = time.perf_counter(); r = orig(*a, **k); T.append(time.perf_counter() - t0); return r
+    t0, c0 = time.perf_counter(), time.thread_time()
+    r = orig(*a, **k)
+    C.append(time.thread_time() - c0); T.append(time.perf_counter() - t0)
+    return r
 ctl.step = timed
 r = sim.run()
-T = np.array(T[1:]) * 1e6
-slow = np.flatnonzero(T > 2000); print("slow steps at", (slow[:12] + 1) * sim.dt)
-late = T[int(1.1 / sim.dt):]  # after the one-off first steps (the start, the flow's start)
-print(sets, "p50 %.0f us, p99 %.0f, max %.0f (after 1.1 s: %.0f), steps over 2 ms: %d of %d"
-      % (np.median(T), np.percentile(T, 99), T.max(), late.max(), (T > 2000).sum(), len(T)),
-      "min clearance", round(r.metrics["min_clearance_m"], 4))
+slow = np.flatnonzero(np.array(C[1:]) > 2e-3); print("slow steps (CPU clock) at", (slow[:12] + 1) * sim.dt)
+for clock, X in (("wall", T), ("cpu", C)):
+    X = np.array(X[1:]) * 1e6
+    late = X[int(1.1 / sim.dt):]  # after the one-off first steps (the start, the flow's start)
+    print(sets, clock, "p50 %.0f us, p99 %.0f, max %.0f (after 1.1 s: %.0f), steps over 2 ms: "
+          "%d of %d (after 1.1 s: %d)" % (np.median(X), np.percentile(X, 99), X.max(),
+                                         late.max(), (X > 2000).sum(), len(X),
+                                         (late > 2000).sum()),
+          "min clearance", round(r.metrics["min_clearance_m"], 4))

@@ -7,6 +7,7 @@ import dataclasses
 
 import coal
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from wholearm.distance import Clearances, WholeArmDistance
@@ -273,3 +274,45 @@ def test_each_obstacle_term_states_its_unit(planar):
     e_lin, _, clear = obstacle_term(planar, 0.05, 0.08, "whole-arm").distances(ctx)
     e_sq, _, _ = squared.distances(ctx)
     assert np.allclose(e_lin, clear) and np.allclose(e_sq, np.maximum(clear, 0) ** 2)
+
+
+@pytest.mark.parametrize("spec", ["planar3r", "erd:panda"])
+def test_min_clearance_is_the_querys_smallest_clearance(spec, rng):
+    """The branch-and-bound smallest clearance equals min(bound, min(c + offset)) of the full
+    query, bit for bit, with spheres or capsules, offsets and bounds; it computes fewer
+    pairs than there are."""
+    robot = load_robot(spec)
+    full, bb = WholeArmDistance(robot), WholeArmDistance(robot)
+    computed = []
+    orig = pin.computeDistance
+
+    def counting(*a):
+        computed[-1] += 1
+        return orig(*a)
+
+    for i in range(60):
+        K = 4
+        q = rng.uniform(robot.lower, robot.upper) if spec == "planar3r" else \
+            np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]) + rng.normal(0, 0.3, 7)
+        obs = near_links(robot, q, rng, K)
+        radii = rng.uniform(0.01, 0.05, K)
+        seg = rng.normal(0.0, 0.04, (K, 3)) if i % 3 == 0 else None
+        if seg is not None and robot.task_axes == (0, 1):
+            seg[:, 2] = 0.0
+        off = rng.uniform(0.0, 0.03, K) if i % 2 else None
+        bound = (np.inf, 0.3, 0.05)[i % 3]
+        c = full.query(obs, radii, q=q, gradient=False, segments=seg).clearance
+        want = min(bound, float((c.min(axis=1) + (0.0 if off is None else off)).min()))
+        computed.append(0)
+        pin.computeDistance = counting
+        try:
+            got = bb.min_clearance(obs, radii, q, offset=off, bound=bound, segments=seg)
+        finally:
+            pin.computeDistance = orig
+        assert got == want
+    assert np.mean(computed) < 0.5 * len(full.pair_geom)
+    with pytest.raises(ParameterError, match="offset must be 4 finite values"):
+        bb.min_clearance(obs, radii, q, offset=np.zeros(3))
+    with pytest.raises(ParameterError, match="finite points"):
+        bb.min_clearance(obs * np.nan, radii, q)
+    assert bb.min_clearance(np.zeros((0, 3)), np.zeros(0), q, bound=0.2) == 0.2

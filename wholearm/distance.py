@@ -250,6 +250,57 @@ class WholeArmDistance:
             nearest = self._geom_first
         return Clearances(A[:, :, 0], A[:, :, 1:4], A[:, :, 4:7], de, nearest, float(cmin))
 
+    def min_clearance(self, obstacles: np.ndarray, radii: np.ndarray, q: np.ndarray,
+                      offset: np.ndarray | None = None, bound: float = math.inf,
+                      segments: np.ndarray | None = None) -> float:
+        """``min(bound, min_ki (c_ki + offset_k))`` [m] at q: the smallest clearance alone,
+        the same value as from :meth:`query`, found by computing the pairs in the order of
+        their bounding spheres' distance (+ offset) and stopping at the first whose bound
+        is no smaller than the smallest found (nor than ``bound``). The broad phases do not
+        act here; the query's own data holds q's kinematics afterwards.
+
+        Raises:
+            ParameterError: obstacles, radii, offsets and segments do not match, or are not
+                finite.
+        """
+        obstacles = np.asarray(obstacles, float)
+        radii = np.asarray(radii, float)
+        K = len(radii)
+        if obstacles.shape != (K, 3) or not np.isfinite(obstacles).all():
+            raise ParameterError(f"obstacles must be {K} finite points (K, 3) to match the "
+                                 f"{K} radii, got shape {obstacles.shape}")
+        off = np.zeros(K) if offset is None else np.asarray(offset, float)
+        if off.shape != (K,) or not np.isfinite(off).all():
+            raise ParameterError(f"offset must be {K} finite values, got shape {off.shape}",
+                                 parameter="offset")
+        model = self.robot.model
+        q = np.asarray(q, float)
+        if q.shape != (model.nq,) or not np.isfinite(q).all():
+            raise ParameterError(f"q must be {model.nq} finite values, got shape {q.shape}")
+        best = float(bound)
+        if K == 0:
+            return best
+        self._ensure(radii, segments)
+        for o in range(K):
+            self.obstacle_objects[o].placement.translation = obstacles[o]
+        pin.forwardKinematics(model, self.data, q)
+        gm, gd = self.gmodel, self.gdata
+        pin.updateGeometryPlacements(model, self.data, gm, gd)
+        oMg = gd.oMg
+        po, gi = self._pair_obst, self._pair_gi
+        C = np.array([oMg[g].act(c) for g, c in zip(self._bs_geom, self._bs_c, strict=True)])
+        d = obstacles[po] - C[gi]
+        lb = (np.sqrt(np.einsum("pa,pa->p", d, d)) - self._bs_r[gi] - radii[po]
+              - self._half[po] + off[po])
+        order = np.argsort(lb, kind="stable")
+        for p_, b in zip(order.tolist(), lb[order].tolist(), strict=True):
+            if b >= best:
+                break  # this pair and every later one are no nearer
+            c = pin.computeDistance(gm, gd, p_).min_distance + off[po[p_]]
+            if c < best:
+                best = float(c)
+        return best
+
     def _query_far_field(self, obstacles: np.ndarray, radii: np.ndarray, data: pin.Data,
                          gradient: bool) -> Clearances:
         """:meth:`query` with the ``far_field`` broad phase (placements already updated)."""

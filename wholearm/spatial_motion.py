@@ -102,11 +102,12 @@ class SpatialScan:
         self.rad_to_m, self.per_rad, self.tol = float(rad_to_m), float(per_rad), float(tolerance)
         self.lower, self.upper = robot.lower, robot.upper
         self.data = robot.model.createData()
-        # pairs farther than the cap are not computed: the score does not see past it
-        self.distance = WholeArmDistance(robot, influence=self.cap + 0.03)
+        # the score's smallest clearance (WholeArmDistance.min_clearance: no pair is
+        # computed whose bound exceeds the best so far, nor the cap)
+        self.distance = WholeArmDistance(robot)
         # the foresight's predicted obstacles ((T + 1) K of them) in a query of their own:
         # one query for both sizes would rebuild its geometry model at every switch
-        self.rank_distance = WholeArmDistance(robot, influence=self.cap + 0.03)
+        self.rank_distance = WholeArmDistance(robot)
         self.rows = robot.task_rows
         if not (math.isfinite(foresight_s) and foresight_s >= 0 and int(foresight_samples) >= 1
                 and math.isfinite(foresight_slack) and foresight_slack >= 0):
@@ -147,12 +148,11 @@ class SpatialScan:
         ``offset`` ``(K,)`` [m] is added to each obstacle's clearance (the slack of a
         prediction); ``segments``: capsules' half-axes ``(K, 3)`` (None: spheres);
         ``distance``: the query to use (default: :attr:`distance`)."""
-        s = float(joint_margin(q, self.lower, self.upper)) * self.rad_to_m
-        if len(radii):
-            c = (distance or self.distance).query(obstacles, radii, q=q, gradient=False,
-                                                  segments=segments).clearance
-            s = min(s, float((c.min(axis=1) + (0.0 if offset is None else offset)).min()))
-        return min(s, self.cap)
+        s = min(float(joint_margin(q, self.lower, self.upper)) * self.rad_to_m, self.cap)
+        if len(radii):  # only the smallest clearance, pairs nearest first (branch and bound)
+            s = (distance or self.distance).min_clearance(obstacles, radii, q, offset, s,
+                                                          segments)
+        return s
 
     def scan(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
              radii: np.ndarray, velocities: np.ndarray | None = None,
