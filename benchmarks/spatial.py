@@ -5,7 +5,7 @@
     python benchmarks/spatial.py --stereo   # the stereo pair's error at zero noise (10 s)
     python benchmarks/spatial.py --scan     # the sampled self-motion scan's cost (5 s)
     python benchmarks/spatial.py --step     # the 16-sphere Panda step, with and without
-                                            # the broad phase (about 30 s)
+                                            # the broad phases, at rest and moving (1 min)
 
 Prints one Markdown row per scenario and variant: collision, minimum clearance, tracking
 after settling, the largest joint motion from q0 (the drift of what the task leaves free),
@@ -69,23 +69,41 @@ def main(files: list[str]) -> None:
 
 
 def step_costs() -> None:
-    """The Panda's 16-sphere avoiding step [us], the linear potential (every pair computed)
-    against the influence form (the broad phase skips pairs beyond d0 = 0.1 m), side by
-    side in the same blocks."""
-    from wholearm.bench import PANDA_Q0, _avoiding_step, _side_by_side_us, panda_scenario
+    """The Panda's 16-sphere avoiding step [us], side by side in the same blocks: every
+    pair computed in full (``far_field = 0``), the spatial settings (the far field, 0.1 m)
+    and the influence form (pairs beyond d0 = 0.1 m skipped); at rest at q0 (the
+    benchmark's state) and along a motion of up to 0.5 rad/s per joint, in which the far
+    field computes the pairs that drift (at most far_budget a step)."""
+    from wholearm.bench import PANDA_Q0, _side_by_side_us, panda_scenario
+    from wholearm.controller import ControlInput
 
+    q0 = np.array(PANDA_Q0)
+    rng = np.random.default_rng(0)
+    amp, w = rng.uniform(0.1, 0.3, 7), rng.uniform(1.0, 1.7, 7)
     fns = {}
-    for form, over in (("linear", {}), ("influence", {"whole_arm_form": "influence",
-                                                      "alpha": 0.01})):
-        raw = panda_scenario(16)
-        raw["controller"]["gradient_flow"].update(over)
-        sim = scenario.build(scenario.resolve(raw))
-        sim.controller.reset()
-        obs = np.array([o.position(0.0) for o in sim.obstacles])
-        radii = np.array([o.radius for o in sim.obstacles])
-        fns[f"panda_step_us_16_{form}"] = (_avoiding_step(
-            sim.robot, sim.controller.slave, sim.avoidance, np.array(PANDA_Q0), obs, radii,
-            sim.dt), 300)
+    for form, over in (("all_pairs", {"far_field": 0.0}), ("spatial", {}),
+                       ("influence", {"whole_arm_form": "influence", "alpha": 0.01,
+                                      "far_field": 0.0})):
+        for moving in (False, True):
+            raw = panda_scenario(16)
+            raw["controller"]["gradient_flow"].update(over)
+            sim = scenario.build(scenario.resolve(raw))
+            sim.controller.reset()
+            obs = np.array([o.position(0.0) for o in sim.obstacles])
+            radii = np.array([o.radius for o in sim.obstacles])
+            robot, ctl, av = sim.robot, sim.controller.slave, sim.avoidance
+            x_ref, zero = robot.tip_position(q0), np.zeros(robot.m)
+            k = [0]
+
+            def step(robot=robot, ctl=ctl, av=av, x_ref=x_ref, obs=obs, radii=radii,
+                     moving=moving, k=k, dt=sim.dt):
+                t = k[0] * dt if moving else 0.0
+                k[0] += 1
+                q, v = q0 + amp * np.sin(w * t), amp * w * np.cos(w * t) * moving
+                u = ControlInput(10.0, robot.kinematics(q, v), x_ref, zero, zero, obs, radii)
+                av.advance(u, ctl.compute(u, av.command(u)), dt)
+
+            fns[f"panda_step_us_16_{form}_{'moving' if moving else 'rest'}"] = (step, 300)
     print({k: round(v, 1) for k, v in _side_by_side_us(fns, rounds=5).items()})
 
 

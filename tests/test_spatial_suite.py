@@ -122,7 +122,7 @@ def test_nested_tables_are_written_as_toml():
 def test_bad_spatial_arguments_are_refused(tmp_path, cli):
     import wholearm.suite as ws
 
-    with pytest.raises(ParameterError, match="unknown spatial arm 'ur10'; choices: panda"):
+    with pytest.raises(ParameterError, match="unknown spatial arm 'ur10'; choices: panda, ur5"):
         ws.generate_spatial(tmp_path / "a", seed=1, count=1, arm="ur10")
     with pytest.raises(ParameterError, match="count must be"):
         ws.generate_spatial(tmp_path / "b", seed=1, count=0)

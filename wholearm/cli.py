@@ -351,9 +351,9 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--jobs", type=_int_at_least(1), default=1, help="worker processes")
     g.add_argument("--path-time", type=_duration, nargs=2, default=(15.0, 35.0),
                    metavar=("MIN", "MAX"), help="range of the path's duration at speed 1 [s]")
-    g.add_argument("--arm", choices=("planar", "panda"), default="planar",
-                   help="the slave: the paper's planar arm, or the Panda writing on a random "
-                        "board in 3-D")
+    g.add_argument("--arm", choices=("planar", "panda", "ur5"), default="planar",
+                   help="the slave: the paper's planar arm, or the Panda or the UR5 writing "
+                        "on a random board in 3-D")
     progress_flags(g)
     g.set_defaults(func=_suite_generate)
     sr = ss.add_parser("run", help="run a suite with one avoidance method")

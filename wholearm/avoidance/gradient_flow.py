@@ -75,11 +75,12 @@ RECOMMENDED = {
 
 #: The recommended flow for arms other than the planar 3R (the Panda, the UR5): the sampled
 #: self-motion scan in place of the planar 3R's closed-form curve, the barrier on each
-#: joint's own URDF range, a faster leak and a posture term that keeps what the task leaves
-#: free from drifting (README, "Spatial arms").
+#: joint's own URDF range, a faster leak, a posture term that keeps what the task leaves
+#: free from drifting, and the distance query's far field (README, "Spatial arms").
 SPATIAL = {
     **RECOMMENDED, "self_motion_space": "sampled",
     "joint_limits": "model", "relative_leak": 2.0, "posture": 0.1, "sampled_per_step": 2,
+    "far_field": 0.1,
 }
 
 PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED,

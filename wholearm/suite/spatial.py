@@ -1,6 +1,7 @@
-"""Generated scenario suites for a spatial arm (the Panda): the draws, the labels, the files.
+"""Generated scenario suites for a spatial arm (the Panda, the UR5): the draws, the labels,
+the files.
 
-``wholearm suite generate --arm panda`` writes these; the suite runner, ``compare`` and the
+``wholearm suite generate --arm panda`` (or ``--arm ur5``) writes these; the suite runner, ``compare`` and the
 report read them as they read the planar suites (the same ``index.csv`` columns). Scenario
 ``i`` of seed ``S`` depends only on (S, i), through ``SeedSequence(S, spawn_key=(i, ...))``
 streams, as in :mod:`wholearm.suite.generator`.
@@ -16,7 +17,7 @@ One scenario is drawn in these steps:
    more). The master starts 3-8 cm above the word's centre (pen lifted), and the arm starts
    at rest with its tip there (``[master] start`` maps onto ``[robot] q0``: no start-up
    jump), in the posture that Gauss-Newton steps on the tip reach from the arm's ready
-   posture, then moved by up to :data:`SELF_MOTION_RAD` along a random direction of its
+   posture (:data:`ARMS`; the same board bands for both arms), then moved by up to :data:`SELF_MOTION_RAD` along a random direction of its
    self-motion, every joint at least :data:`START_MARGIN_RAD` inside the model's limits.
    A draw whose board the arm or the master cannot reach is drawn again.
 2. **The PID-only run** of that task (avoidance "none", no obstacle): the nominal motion.
@@ -35,7 +36,7 @@ One scenario is drawn in these steps:
    1`` s and both cameras of the stereo pair see it whole all along. An obstacle set that
    the oracle finds infeasible is replaced by the next (up to
    :data:`~wholearm.suite.generator.OBSTACLE_SETS`; the last is kept).
-4. **The camera** (stream ``(i, 2)``): the stereo pair of the shipped Panda scenarios
+4. **The camera** (stream ``(i, 2)``): the stereo pair of the shipped scenarios
    (overhead, 3.5 m, 1.4 m apart), with the planar suite's faults
    (:func:`~wholearm.suite.generator.draw_camera`).
 
@@ -77,6 +78,9 @@ class SpatialArm:
 ARMS: dict[str, SpatialArm] = {
     "panda": SpatialArm("erd:panda", (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785),
                         (("center", [0.3, 0.0, 0.3]), ("distance", 3.5), ("baseline", 1.4))),
+    # upper arm up, forearm forward, tool down (scenarios/spatial/ur5-table.toml)
+    "ur5": SpatialArm("erd:ur5", (0.0, -1.57, 1.57, -1.57, -1.57, 0.0),
+                      (("center", [0.3, 0.0, 0.3]), ("distance", 3.5), ("baseline", 1.4))),
 }
 
 TEXT_HEIGHT_M = (0.03, 0.05)
