@@ -213,3 +213,25 @@ def test_a_capsule_run_records_its_half_axes_and_the_viewer_draws_it(tmp_path):
     assert type(body.object.geometry).__name__ == "Cylinder"
     assert not any("obstacles/1/true/" in p for p in drawn)  # the sphere stays one sphere
     assert any(p.endswith("obstacles/1/true") for p in drawn)
+
+
+def test_the_clearance_plot_measures_capsules_as_the_metrics_do(tmp_path):
+    """wholearm plot's clearance curve of a capsule run is the metrics' clearance (the
+    capsule's, not its centre's sphere's), and the run's figures are drawn."""
+    pytest.importorskip("matplotlib")
+    from wholearm import io, plots
+    from wholearm.metrics import clearances
+
+    raw = _ur5_capsule_raw()
+    raw["duration"] = 7.0  # the bar has come to rest against the forearm
+    s = scenario.resolve(raw)
+    sim = scenario.build(s)
+    r = sim.run()
+    a = dict(r.arrays)
+    t, c = plots.clearance_curve(sim.robot, a, samples=len(a["t"]))
+    assert len(t) == len(a["t"])
+    assert c.min() == pytest.approx(r.metrics["min_clearance_m"], abs=1e-12)
+    sphere = clearances(sim.robot, a["q"], a["obstacle_true"], a["obstacle_radius"])
+    assert np.abs(sphere.min(axis=(1, 2)) - c).max() > 0.01  # the centre's sphere is not it
+    paths = plots.plot_run(io.write_run(tmp_path / "run", s, r))
+    assert [p.name for p in paths][-2:] == ["fig4_configurations.png", "clearance.png"]

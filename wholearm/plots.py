@@ -226,10 +226,17 @@ def fig4_spatial(robot: Robot, runs: Runs, path: Path, n_snap: int = 8) -> Path:
         x = a["x_slave"]
         ax.plot(x[:, 0], x[:, 1], x[:, 2], color="tab:orange", lw=0.6)
         ob, rad = a["obstacle_true"], a["obstacle_radius"]
+        seg = a.get("obstacle_segment")
         for o in range(ob.shape[1]):
             ax.plot(ob[:, o, 0], ob[:, o, 1], ob[:, o, 2], "k:", lw=0.8)
-            size = (72 * 6 * float(rad[o])) ** 2  # a marker about the sphere's size
-            ax.scatter(*ob[-1, o], s=size, color="0.5", alpha=0.4)
+            if seg is not None and np.any(seg[o] != 0):  # a capsule: its axis, as thick
+                ends = ob[-1, o] + np.outer((-1.0, 1.0), seg[o])
+                ax.plot(*ends.T, color="0.5", alpha=0.4, solid_capstyle="round",
+                        lw=72 * 6 * float(rad[o]))  # the sphere marker's diameter [pt]
+                pts_all.append(ends)
+            else:
+                size = (72 * 6 * float(rad[o])) ** 2  # a marker about the sphere's size
+                ax.scatter(*ob[-1, o], s=size, color="0.5", alpha=0.4)
             pts_all.append(ob[:, o])
     P = np.concatenate(pts_all)
     lo, hi = P.min(axis=0), P.max(axis=0)
@@ -245,21 +252,29 @@ def fig4_spatial(robot: Robot, runs: Runs, path: Path, n_snap: int = 8) -> Path:
     return _save(plt, fig, path)
 
 
+def clearance_curve(robot: Robot, a: dict[str, np.ndarray],
+                    samples: int = 400) -> tuple[np.ndarray, np.ndarray]:
+    """A run's instants (up to ``samples`` of them) and its smallest clearance there [m]:
+    the metrics' query, on the recorded obstacles (capsules with their half-axes)."""
+    from .metrics import clearances
+
+    every = max(1, len(a["t"]) // samples)
+    c = clearances(robot, a["q"], a["obstacle_true"], a["obstacle_radius"], every=every,
+                   segments=a.get("obstacle_segment"))
+    k = np.arange(0, len(a["t"]), every)
+    return a["t"][k], c[k].min(axis=(1, 2))
+
+
 def fig_clearance(robot: Robot, runs: Runs, path: Path, samples: int = 400) -> Path:
     """Each run's smallest clearance over time (coal's, the metrics' query), on up to
     ``samples`` instants, with zero (contact) marked."""
-    from .metrics import clearances
-
     plt = _plt()
     fig, ax = plt.subplots(figsize=(9, 3.2))
     for label, a in runs.items():
-        rad = a["obstacle_radius"]
-        if not rad.size:
+        if not a["obstacle_radius"].size:
             continue
-        every = max(1, len(a["t"]) // samples)
-        c = clearances(robot, a["q"], a["obstacle_true"], rad, every=every)
-        k = np.arange(0, len(a["t"]), every)
-        ax.plot(a["t"][k], 1000 * c[k].min(axis=(1, 2)), lw=0.9, label=label)
+        t, c = clearance_curve(robot, a, samples)
+        ax.plot(t, 1000 * c, lw=0.9, label=label)
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("min clearance [mm]")
@@ -286,3 +301,7 @@ def _check_arrays(run: Path, a: dict[str, np.ndarray], robot: Robot) -> None:
     if rad.ndim != 1 or ob.shape != (n, rad.size, 3):
         raise RunFolderError(f"{npz}: 'obstacle_true' {ob.shape} does not fit {n} samples of "
                              f"{rad.size} obstacles")
+    seg = a.get("obstacle_segment")
+    if seg is not None and (seg.shape != (rad.size, 3) or not np.all(np.isfinite(seg))):
+        raise RunFolderError(f"{npz}: 'obstacle_segment' {seg.shape} is not {rad.size} "
+                             f"finite half-axes")
