@@ -286,12 +286,8 @@ class WholeArmDistance:
         pin.forwardKinematics(model, self.data, q)
         gm, gd = self.gmodel, self.gdata
         pin.updateGeometryPlacements(model, self.data, gm, gd)
-        oMg = gd.oMg
-        po, gi = self._pair_obst, self._pair_gi
-        C = np.array([oMg[g].act(c) for g, c in zip(self._bs_geom, self._bs_c, strict=True)])
-        d = obstacles[po] - C[gi]
-        lb = (np.sqrt(np.einsum("pa,pa->p", d, d)) - self._bs_r[gi] - radii[po]
-              - self._half[po] + off[po])
+        po = self._pair_obst
+        lb = self._bounds(obstacles, radii, *self._placements()) + off[po]
         order = np.argsort(lb, kind="stable")
         for p_, b in zip(order.tolist(), lb[order].tolist(), strict=True):
             if b >= best:
@@ -305,16 +301,10 @@ class WholeArmDistance:
                          gradient: bool) -> Clearances:
         """:meth:`query` with the ``far_field`` broad phase (placements already updated)."""
         gd = self.gdata
-        oMg = gd.oMg
-        H = np.array([oMg[g].homogeneous for g in self._bs_geom])[self._pair_gi]
-        Rp, tp = H[:, :3, :3], H[:, :3, 3]  # (P, 3, 3), (P, 3): each pair's link object
+        Rp, tp = self._placements()
+        lb = self._bounds(obstacles, radii, Rp, tp)
         po = self._pair_obst
         xo = obstacles[po]
-        d = xo - (np.einsum("pij,pj->pi", Rp, self._pair_c) + tp)
-        if self._pad_for is not radii:  # the bounding spheres' radii, per pair
-            self._pad = self._bs_r[self._pair_gi] + radii[po] + self._half[po]
-            self._pad_for = radii
-        lb = np.sqrt(np.einsum("pa,pa->p", d, d)) - self._pad
         # the obstacle in each pair's link-object frame (a capsule: its centre and half-axis)
         y = np.einsum("pji,pj->pi", Rp, xo - tp)
         dy = y - self._y0
@@ -395,6 +385,24 @@ class WholeArmDistance:
         else:
             nearest = self._geom_first
         return Clearances(A[:, :, 0], A[:, :, 1:4], A[:, :, 4:7], de, nearest, cmin)
+
+    def _placements(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each pair's link-object placement in the world (from the geometry data): its
+        rotation ``(P, 3, 3)`` and translation ``(P, 3)``."""
+        oMg = self.gdata.oMg
+        H = np.array([oMg[g].homogeneous for g in self._bs_geom])[self._pair_gi]
+        return H[:, :3, :3], H[:, :3, 3]
+
+    def _bounds(self, obstacles: np.ndarray, radii: np.ndarray, Rp: np.ndarray,
+                tp: np.ndarray) -> np.ndarray:
+        """Each pair's bounding spheres' distance ``(P,)`` [m] (the link object's, from its
+        local AABB, and the obstacle's): a lower bound of its clearance."""
+        d = obstacles[self._pair_obst] - (np.einsum("pij,pj->pi", Rp, self._pair_c) + tp)
+        if self._pad_for is not radii:  # the bounding spheres' radii, per pair
+            po = self._pair_obst
+            self._pad = self._bs_r[self._pair_gi] + radii[po] + self._half[po]
+            self._pad_for = radii
+        return np.sqrt(np.einsum("pa,pa->p", d, d)) - self._pad
 
     def _broad_phase(self, obstacles: np.ndarray,
                      radii: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
