@@ -47,6 +47,26 @@ def test_a_drawn_scenario_is_labelled_and_its_file_is_the_scenario(drawn):
     assert generate_one(3, 1, path_time_s=SPAN).toml() == g.toml()
 
 
+def test_a_ur5_draw_starts_on_its_board_with_its_stiffer_pid():
+    """The UR5's draws: its model and the generator's PID gains in the file, the arm at
+    rest with its tip at the master's mapped start, and a label with its oracle result."""
+    from wholearm.scenario import build, resolve
+
+    g = generate_one(3, 0, "ur5", path_time_s=SPAN)
+    sc = tomllib.loads(g.toml())
+    assert sc["robot"]["model"] == "erd:ur5" and g.name == "ur5-seed3-0000"
+    assert {k: sc["controller"][k] for k in ("kp", "kd", "ki")} == \
+        {"kp": 4000.0, "kd": 120.0, "ki": 100.0}
+    sim = build(resolve(sc))
+    assert sim.robot.n == 6
+    x0 = sim.robot.tip_position(np.asarray(sc["robot"]["q0"]))
+    assert np.linalg.norm(x0 - sim.mapping(np.asarray(sc["master"]["start"]))) < 2e-4
+    row = g.row
+    assert row["counted"] == (row["feasible"] and not row["trivial"])
+    if row["feasible"]:
+        assert row["oracle_min_clearance_m"] >= 0.01
+
+
 def test_the_oracles_path_keeps_every_condition(drawn):
     """Checked again without the oracle's broad phase: the tip on the reference, joints
     inside the limits, the speed bound, and 10 mm from every obstacle at each layer."""

@@ -66,21 +66,27 @@ from .oracle import Feasibility, Nominal, nominal_run
 
 @dataclass(frozen=True)
 class SpatialArm:
-    """What the generator needs of an arm: its model, a ready posture, a stereo pair."""
+    """What the generator needs of an arm: its model, a ready posture, a stereo pair, and
+    the ``[controller]`` keys its files set (the Cartesian PID's gains)."""
 
     model: str
     ready: tuple[float, ...]
     camera: tuple[tuple[str, object], ...]
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    controller: tuple[tuple[str, object], ...] = ()
 
 
 #: The arms ``suite generate --arm`` knows.
 ARMS: dict[str, SpatialArm] = {
     "panda": SpatialArm("erd:panda", (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785),
                         (("center", [0.3, 0.0, 0.3]), ("distance", 3.5), ("baseline", 1.4))),
-    # upper arm up, forearm forward, tool down (scenarios/spatial/ur5-table.toml)
+    # upper arm up, forearm forward, tool down (scenarios/spatial/ur5-table.toml); the
+    # PID 4 times stiffer than the paper's (kd and ki scaled to keep its damping ratio
+    # and about its integral time): with the paper's gains the UR5's PID-only tracking is
+    # 2.5-3.3 mm rms at the suite's faster pen speeds, at the success rule's 3 mm (README)
     "ur5": SpatialArm("erd:ur5", (0.0, -1.57, 1.57, -1.57, -1.57, 0.0),
-                      (("center", [0.3, 0.0, 0.3]), ("distance", 3.5), ("baseline", 1.4))),
+                      (("center", [0.3, 0.0, 0.3]), ("distance", 3.5), ("baseline", 1.4)),
+                      controller=(("kp", 4000.0), ("kd", 120.0), ("ki", 100.0))),
 }
 
 TEXT_HEIGHT_M = (0.03, 0.05)
@@ -530,7 +536,8 @@ def generate_one(seed: int, number: int, arm: str = "panda",
         "name": name, "duration": task.duration, "settle_s": SETTLE_S, "seed": cam_seed,
         "robot": {**robot_table, "q0": list(task.q0)},
         "master": task.master, "mapping": task.mapping, "camera": camera_table,
-        "controller": {"avoidance": "gradient-flow", "gradient_flow": {"preset": "spatial"}},
+        "controller": {"avoidance": "gradient-flow", **dict(spec.controller),
+                       "gradient_flow": {"preset": "spatial"}},
     }
     nominal = nominal_run(sc)
     camera = make_camera(CameraConfig(**{**defaults()["camera"], **camera_table},
