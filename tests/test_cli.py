@@ -130,6 +130,12 @@ def _npz_other_robot(d):
     np.savez(d / "run.npz", **z)
 
 
+def _npz_bad_segments(d):
+    z = dict(np.load(d / "run.npz"))
+    z["obstacle_segment"] = np.zeros((len(z["obstacle_radius"]) + 1, 3))  # one too many
+    np.savez(d / "run.npz", **z)
+
+
 def _bad_metrics(d):
     (d / "metrics.json").write_text('{"collided": fal')
 
@@ -153,6 +159,7 @@ def _no_metrics(d):
     (_truncated_npz, ["run.npz"]),
     (_npz_without_q, ["run.npz", "q"]),
     (_npz_other_robot, ["7 columns", "3 joints"]),
+    (_npz_bad_segments, ["run.npz", "obstacle_segment", "half-axes"]),
     (_bad_metrics, ["metrics.json", "not valid JSON"]),
     (_bad_toml, ["scenario.toml", "not valid TOML"]),
     (_unknown_robot, ["scenario.toml", "unknown robot 'nosuchbot'", "planar3r"]),

@@ -279,8 +279,8 @@ def test_each_obstacle_term_states_its_unit(planar):
 @pytest.mark.parametrize("spec", ["planar3r", "erd:panda"])
 def test_min_clearance_is_the_querys_smallest_clearance(spec, rng):
     """The branch-and-bound smallest clearance equals min(bound, min(c + offset)) of the full
-    query, bit for bit, with spheres or capsules, offsets and bounds; it computes fewer
-    pairs than there are."""
+    query, bit for bit with spheres and to GJK's tolerance with capsules, with offsets and
+    bounds; it computes fewer pairs than there are."""
     robot = load_robot(spec)
     full, bb = WholeArmDistance(robot), WholeArmDistance(robot)
     computed = []
@@ -290,15 +290,16 @@ def test_min_clearance_is_the_querys_smallest_clearance(spec, rng):
         computed[-1] += 1
         return orig(*a)
 
+    fixed_seg = rng.normal(0.0, 0.04, (4, 3))
+    if robot.task_axes == (0, 1):
+        fixed_seg[:, 2] = 0.0
     for i in range(60):
         K = 4
         q = rng.uniform(robot.lower, robot.upper) if spec == "planar3r" else \
             np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]) + rng.normal(0, 0.3, 7)
         obs = near_links(robot, q, rng, K)
         radii = rng.uniform(0.01, 0.05, K)
-        seg = rng.normal(0.0, 0.04, (K, 3)) if i % 3 == 0 else None
-        if seg is not None and robot.task_axes == (0, 1):
-            seg[:, 2] = 0.0
+        seg = fixed_seg if i % 3 == 0 else None  # one capsule set: its geometry persists
         off = rng.uniform(0.0, 0.03, K) if i % 2 else None
         bound = (np.inf, 0.3, 0.05)[i % 3]
         c = full.query(obs, radii, q=q, gradient=False, segments=seg).clearance
@@ -309,10 +310,38 @@ def test_min_clearance_is_the_querys_smallest_clearance(spec, rng):
             got = bb.min_clearance(obs, radii, q, offset=off, bound=bound, segments=seg)
         finally:
             pin.computeDistance = orig
-        assert got == want
+        if seg is None:
+            assert got == want
+        else:  # GJK (capsule against mesh) starts from its last guess: to its tolerance
+            assert got == pytest.approx(want, abs=1e-6)
     assert np.mean(computed) < 0.5 * len(full.pair_geom)
     with pytest.raises(ParameterError, match="offset must be 4 finite values"):
         bb.min_clearance(obs, radii, q, offset=np.zeros(3))
     with pytest.raises(ParameterError, match="finite points"):
         bb.min_clearance(obs * np.nan, radii, q)
     assert bb.min_clearance(np.zeros((0, 3)), np.zeros(0), q, bound=0.2) == 0.2
+
+
+@pytest.mark.parametrize("capsules", [False, True])
+def test_radii_changed_in_place_reach_the_query(panda, rng, capsules):
+    """A caller that inflates its radii array in place (as the supervisor's estimate does)
+    gets the clearances of the new radii, from the full query, the far field and
+    min_clearance alike: the same as a fresh query's."""
+    q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    obs = near_links(panda, q, rng, 3) + 0.1
+    seg = rng.normal(0.0, 0.04, (3, 3)) if capsules else None
+    radii = np.array([0.02, 0.03, 0.04])
+    queries = [WholeArmDistance(panda), WholeArmDistance(panda, far_field=0.05)]
+    for d in queries:
+        d.query(obs, radii, q=q, segments=seg)
+    bb = WholeArmDistance(panda)
+    bb.min_clearance(obs, radii, q, segments=seg)
+    radii += 0.015  # in place
+    fresh = WholeArmDistance(panda).query(obs, radii.copy(), q=q, segments=seg)
+    # a capsule against a mesh goes through GJK, which starts from its last guess: equal to
+    # its tolerance, not bit for bit
+    tol = 1e-6 if capsules else 1e-12
+    for d in queries:
+        got = d.query(obs, radii, q=q, segments=seg)
+        np.testing.assert_allclose(got.clearance, fresh.clearance, rtol=0, atol=tol)
+    assert bb.min_clearance(obs, radii, q, segments=seg) == pytest.approx(fresh.min, abs=tol)

@@ -130,3 +130,16 @@ def test_the_flow_option_reaches_the_query_and_a_bad_one_names_its_key():
         with pytest.raises(ScenarioError) as err:
             build(resolve(s))
         assert err.value.key == f"controller.gradient_flow.{k}"
+
+
+def test_the_far_field_acts_on_the_linear_form_only(panda):
+    """The spatial preset's far field serves the linear whole-arm clearance; another form
+    over that preset (as the README's variants set) computes its own way, without it."""
+    from wholearm.bench import panda_scenario
+
+    s = panda_scenario(1)
+    assert build(resolve(s)).avoidance.obst.query.far_field == 0.1  # the preset's
+    for form in ("influence", "squared"):
+        s = panda_scenario(1)
+        s["controller"]["gradient_flow"]["whole_arm_form"] = form
+        assert build(resolve(s)).avoidance.obst.query.far_field is None

@@ -78,8 +78,10 @@ class WholeArmDistance:
 
     The geometry model (the arm's collision objects, one sphere or capsule per obstacle and
     one signed-distance pair per link object and obstacle) is built on the first query and
-    again only when the radii or the capsules' half-axes change. Its ``gmodel``, ``gdata`` and ``obstacle_objects``
-    are public, for a caller that times the bare Pinocchio calls (``wholearm bench``).
+    again only when the number of obstacles or the capsules' half-axes change; new radii
+    (compared by value, so an array changed in place counts) are set on the shapes. Its
+    ``gmodel``, ``gdata`` and ``obstacle_objects`` are public, for a caller that times the
+    bare Pinocchio calls (``wholearm bench``).
 
     ``influence`` [m] (None: off) adds a broad phase: a pair whose bounding spheres (each
     link object's, from its local AABB, and the obstacle's) are farther apart than it is not
@@ -137,7 +139,8 @@ class WholeArmDistance:
         self.L = len(self.link_geoms)
         self.data = robot.model.createData()  # for queries at a given q
         self._radii: tuple[float, ...] | None = None
-        self._radii_obj: np.ndarray | None = None
+        self._seg_val: np.ndarray | None = None
+        self._pad = np.zeros(0)
         self._seg: tuple[float, ...] | None = None
         self._seg_obj: np.ndarray | None = None
         self._half = np.zeros(0)
@@ -254,7 +257,9 @@ class WholeArmDistance:
                       offset: np.ndarray | None = None, bound: float = math.inf,
                       segments: np.ndarray | None = None) -> float:
         """``min(bound, min_ki (c_ki + offset_k))`` [m] at q: the smallest clearance alone,
-        the same value as from :meth:`query`, found by computing the pairs in the order of
+        the same value as from :meth:`query` (bit for bit with spheres; with capsules to
+        GJK's tolerance, as GJK starts from its last guess), found by computing the pairs
+        in the order of
         their bounding spheres' distance (+ offset) and stopping at the first whose bound
         is no smaller than the smallest found (nor than ``bound``). The broad phases do not
         act here; the query's own data holds q's kinematics afterwards.
@@ -287,7 +292,7 @@ class WholeArmDistance:
         gm, gd = self.gmodel, self.gdata
         pin.updateGeometryPlacements(model, self.data, gm, gd)
         po = self._pair_obst
-        lb = self._bounds(obstacles, radii, *self._placements()) + off[po]
+        lb = self._bounds(obstacles, *self._placements()) + off[po]
         order = np.argsort(lb, kind="stable")
         for p_, b in zip(order.tolist(), lb[order].tolist(), strict=True):
             if b >= best:
@@ -302,7 +307,7 @@ class WholeArmDistance:
         """:meth:`query` with the ``far_field`` broad phase (placements already updated)."""
         gd = self.gdata
         Rp, tp = self._placements()
-        lb = self._bounds(obstacles, radii, Rp, tp)
+        lb = self._bounds(obstacles, Rp, tp)
         po = self._pair_obst
         xo = obstacles[po]
         # the obstacle in each pair's link-object frame (a capsule: its centre and half-axis)
@@ -393,15 +398,10 @@ class WholeArmDistance:
         H = np.array([oMg[g].homogeneous for g in self._bs_geom])[self._pair_gi]
         return H[:, :3, :3], H[:, :3, 3]
 
-    def _bounds(self, obstacles: np.ndarray, radii: np.ndarray, Rp: np.ndarray,
-                tp: np.ndarray) -> np.ndarray:
+    def _bounds(self, obstacles: np.ndarray, Rp: np.ndarray, tp: np.ndarray) -> np.ndarray:
         """Each pair's bounding spheres' distance ``(P,)`` [m] (the link object's, from its
         local AABB, and the obstacle's): a lower bound of its clearance."""
         d = obstacles[self._pair_obst] - (np.einsum("pij,pj->pi", Rp, self._pair_c) + tp)
-        if self._pad_for is not radii:  # the bounding spheres' radii, per pair
-            po = self._pair_obst
-            self._pad = self._bs_r[self._pair_gi] + radii[po] + self._half[po]
-            self._pad_for = radii
         return np.sqrt(np.einsum("pa,pa->p", d, d)) - self._pad
 
     def _broad_phase(self, obstacles: np.ndarray,
@@ -426,10 +426,14 @@ class WholeArmDistance:
 
     def _ensure(self, radii: np.ndarray, segments: np.ndarray | None = None) -> None:
         """A geometry model with one sphere or capsule per obstacle and a pair per link
-        geometry."""
-        if radii is self._radii_obj and segments is self._seg_obj:
-            return
+        geometry. Radii are compared by value at every query (a caller may change its
+        array in place, as an inflated estimate does); new radii with the same obstacles
+        and half-axes are set on the shapes, other changes rebuild the model."""
         key = tuple(float(x) for x in radii)
+        if key == self._radii and segments is self._seg_obj \
+                and (segments is None or self._seg_val is not None
+                     and np.array_equal(segments, self._seg_val)):
+            return
         if segments is None:
             seg_key: tuple[float, ...] | None = None
         else:
@@ -439,11 +443,15 @@ class WholeArmDistance:
                                      f"to match the radii, got shape {seg.shape}",
                                      parameter="segments")
             seg_key = tuple(seg.ravel().tolist()) if np.any(seg != 0) else None
-        if key == self._radii and seg_key == self._seg:
-            self._radii_obj, self._seg_obj = radii, segments
-            return
         if not all(np.isfinite(r) and r >= 0 for r in key):
             raise ParameterError(f"obstacle radii must be finite and non-negative, got {key}")
+        self._seg_obj = segments
+        self._seg_val = None if segments is None else np.array(segments, float)
+        if key == self._radii and seg_key == self._seg:
+            return
+        if self._radii is not None and len(key) == len(self._radii) and seg_key == self._seg:
+            self._set_radii(key)  # the same obstacles: the model stays
+            return
         half = np.zeros(len(key)) if seg_key is None else \
             np.linalg.norm(np.reshape(seg_key, (-1, 3)), axis=1)
         gm = self.robot.collision_model.copy()
@@ -479,8 +487,8 @@ class WholeArmDistance:
         self.gmodel, self.gdata = gm, pin.GeometryData(gm)
         for req in self.gdata.distanceRequests:
             req.enable_signed_distance = True
-        self._radii, self._radii_obj = key, radii
-        self._seg, self._seg_obj, self._half = seg_key, segments, half
+        self._radii = key
+        self._seg, self._half = seg_key, half
         self.obstacle_objects = [gm.geometryObjects[i] for i in obs_ids]
         model = self.robot.model
         # Support mask of each joint: which columns of data.J act on a point of that joint.
@@ -533,4 +541,15 @@ class WholeArmDistance:
         self._h0 = np.zeros((len(self.pair_geom), 3))
         self._kl_index = np.ogrid[:K, :self.L]
         self._pair_c = self._bs_c_arr[self._pair_gi]
-        self._pad_for: np.ndarray | None = None
+        # the bounding spheres' radii per pair: the link object's, the obstacle's, a half-axis
+        self._pad = self._bs_r[self._pair_gi] + np.asarray(key)[self._pair_obst] \
+            + half[self._pair_obst]
+
+    def _set_radii(self, key: tuple[float, ...]) -> None:
+        """New radii on the obstacles' shapes (a sphere's or a capsule's radius), the model
+        and its pairs unchanged."""
+        for obj, r in zip(self.obstacle_objects, key, strict=True):
+            obj.geometry.radius = r
+        self._radii = key
+        self._pad = self._bs_r[self._pair_gi] + np.asarray(key)[self._pair_obst] \
+            + self._half[self._pair_obst]

@@ -301,9 +301,9 @@ class ClearanceTerm(ObstacleTerm):
     ``far_field`` [m] (None: off), ``far_drift`` [m] and ``far_budget`` are the query's
     far-field broad phase (:class:`wholearm.distance.WholeArmDistance`): a pair farther
     apart than ``far_field`` is held on its last witness point, within ``2 far_drift`` of
-    its clearance, and computed again once its obstacle has moved ``far_drift`` on the link
-    (at most ``far_budget`` pairs a step). Every clearance up to ``far_field`` is exact at
-    each step.
+    its clearance while the budget keeps up, and computed again once its obstacle has moved
+    ``far_drift`` on the link (at most ``far_budget`` pairs a step, the most moved first).
+    Every clearance up to ``far_field`` is exact at each step.
 
     Raises:
         ParameterError: a link carries no collision geometry, or a bad ``far_field``,
@@ -412,7 +412,8 @@ def obstacle_term(robot: Robot, alpha, rho, distance: str = "link-ends",
 
     ``"link-ends"``: :class:`LinkEndTerm` (alpha, rho in m^2); ``"whole-arm"`` with
     ``"linear"``: :class:`ClearanceTerm` (m; with its far field, ``far_field``,
-    ``far_drift`` and ``far_budget``), with ``"squared"``:
+    ``far_drift`` and ``far_budget``, which the other terms do not take), with
+    ``"squared"``:
     :class:`SquaredClearanceTerm` (m^2), with ``"influence"``:
     :class:`InfluenceClearanceTerm` (alpha in m^2, zero beyond ``influence`` [m]).
 

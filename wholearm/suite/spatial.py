@@ -1,9 +1,9 @@
 """Generated scenario suites for a spatial arm (the Panda, the UR5): the draws, the labels,
 the files.
 
-``wholearm suite generate --arm panda`` (or ``--arm ur5``) writes these; the suite runner, ``compare`` and the
-report read them as they read the planar suites (the same ``index.csv`` columns). Scenario
-``i`` of seed ``S`` depends only on (S, i), through ``SeedSequence(S, spawn_key=(i, ...))``
+``wholearm suite generate --arm panda`` (or ``--arm ur5``) writes these; the suite
+runner, ``compare`` and the report read them as they read the planar suites (the same
+``index.csv`` columns). Scenario ``i`` of seed ``S`` depends only on (S, i), through ``SeedSequence(S, spawn_key=(i, ...))``
 streams, as in :mod:`wholearm.suite.generator`.
 
 One scenario is drawn in these steps:
@@ -17,7 +17,8 @@ One scenario is drawn in these steps:
    more). The master starts 3-8 cm above the word's centre (pen lifted), and the arm starts
    at rest with its tip there (``[master] start`` maps onto ``[robot] q0``: no start-up
    jump), in the posture that Gauss-Newton steps on the tip reach from the arm's ready
-   posture (:data:`ARMS`; the same board bands for both arms), then moved by up to :data:`SELF_MOTION_RAD` along a random direction of its
+   posture (:data:`ARMS`; the same board bands for both arms), then moved by up to
+   :data:`SELF_MOTION_RAD` along a random direction of its
    self-motion, every joint at least :data:`START_MARGIN_RAD` inside the model's limits.
    A draw whose board the arm or the master cannot reach is drawn again.
 2. **The PID-only run** of that task (avoidance "none", no obstacle): the nominal motion.
