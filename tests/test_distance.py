@@ -10,6 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from wholearm.bench import PANDA_Q0
 from wholearm.distance import Clearances, WholeArmDistance
 from wholearm.exceptions import ParameterError
 from wholearm.metrics import clearances
@@ -296,7 +297,7 @@ def test_min_clearance_is_the_querys_smallest_clearance(spec, rng):
     for i in range(60):
         K = 4
         q = rng.uniform(robot.lower, robot.upper) if spec == "planar3r" else \
-            np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]) + rng.normal(0, 0.3, 7)
+            np.array(PANDA_Q0) + rng.normal(0, 0.3, 7)
         obs = near_links(robot, q, rng, K)
         radii = rng.uniform(0.01, 0.05, K)
         seg = fixed_seg if i % 3 == 0 else None  # one capsule set: its geometry persists
@@ -327,7 +328,7 @@ def test_radii_changed_in_place_reach_the_query(panda, rng, capsules):
     """A caller that inflates its radii array in place (as the supervisor's estimate does)
     gets the clearances of the new radii, from the full query, the far field and
     min_clearance alike: the same as a fresh query's."""
-    q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    q = np.array(PANDA_Q0)
     obs = near_links(panda, q, rng, 3) + 0.1
     seg = rng.normal(0.0, 0.04, (3, 3)) if capsules else None
     radii = np.array([0.02, 0.03, 0.04])

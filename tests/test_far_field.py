@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from wholearm.bench import PANDA_Q0 as Q0
 from wholearm.distance import WholeArmDistance
 from wholearm.exceptions import ParameterError, ScenarioError
 from wholearm.objective import obstacle_term
@@ -14,7 +15,7 @@ from wholearm.scenario import build, resolve
 
 from test_distance import check_geometry, near_links
 
-PANDA_Q0 = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+PANDA_Q0 = np.array(Q0)
 
 
 def spheres_about(robot, q, rng, K):

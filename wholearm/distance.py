@@ -142,7 +142,6 @@ class WholeArmDistance:
         self._seg_val: np.ndarray | None = None
         self._pad = np.zeros(0)
         self._seg: tuple[float, ...] | None = None
-        self._seg_obj: np.ndarray | None = None
         self._half = np.zeros(0)
 
     def geometry(self, radii: np.ndarray, segments: np.ndarray | None = None
@@ -167,20 +166,15 @@ class WholeArmDistance:
         Raises:
             ParameterError: obstacles, radii and segments do not match, or are not finite.
         """
-        obstacles = np.asarray(obstacles, float)
         if not isinstance(radii, np.ndarray):
             radii = np.asarray(radii, float)
         K = len(radii)
-        if obstacles.shape != (K, 3) or not all(map(math.isfinite, obstacles.flat)):
-            raise ParameterError(f"obstacles must be {K} finite points (K, 3) to match the "
-                                 f"{K} radii, got shape {obstacles.shape}")
+        obstacles = self._checked_obstacles(obstacles, K)
         model = self.robot.model
         if q is None:
             data = self.robot.data
         else:
-            q = np.asarray(q, float)
-            if q.shape != (model.nq,) or not np.isfinite(q).all():
-                raise ParameterError(f"q must be {model.nq} finite values, got shape {q.shape}")
+            q = self._checked_q(q)
             data = self.data
             if gradient:
                 pin.computeJointJacobians(model, data, q)
@@ -194,7 +188,7 @@ class WholeArmDistance:
         far: np.ndarray | None = None
         lb = centre = _NONE  # read only where far is set
         if self.influence is not None and K:
-            far, lb, centre = self._broad_phase(obstacles, radii)
+            far, lb, centre = self._broad_phase(obstacles)
         elif self.far_field is not None and K:
             return self._query_far_field(obstacles, radii, data, gradient)
         pin.computeDistances(self.gmodel, gd)  # the (active) link-obstacle pairs, coal
@@ -236,22 +230,46 @@ class WholeArmDistance:
         if rows:
             A[where] = rows
             g6[where] = grads
+        return self._result(A, g6 if gradient else None, pk, data)
+
+    def _result(self, A: np.ndarray, g6: np.ndarray | None, pk: np.ndarray,
+                data: pin.Data) -> Clearances:
+        """The frozen result from each obstacle's and link's chosen pair ``pk`` ``(K, L)``,
+        its row ``A`` (c, the link's witness w, normal n) and its 6-vector ``g6`` of dc/dq
+        (None: no gradient)."""
+        K, L = pk.shape
         cmin = float("nan") if K == 0 else float(A[:, :, 0].min())
         A.flags.writeable = False  # and so the views of it in the result
-        if gradient:
+        if g6 is not None:
             # data.J holds every joint's WORLD Jacobian column; a joint's Jacobian keeps its
             # supporting columns (the mask).
-            mask = self._masks[self._pair_mask_arr[pk]] if multi else self._mask_K
+            mask = self._masks[self._pair_mask_arr[pk]] if self._multi else self._mask_K
             de = (g6 @ data.J) * mask
         else:
             de = np.empty((K, L, 0))
         de.flags.writeable = False
-        if multi:  # links with several objects: which one is the nearest
+        if self._multi:  # links with several objects: which one is the nearest
             nearest = self._pair_geom_arr[pk]
             nearest.flags.writeable = False
         else:  # shared between results: read-only
             nearest = self._geom_first
-        return Clearances(A[:, :, 0], A[:, :, 1:4], A[:, :, 4:7], de, nearest, float(cmin))
+        return Clearances(A[:, :, 0], A[:, :, 1:4], A[:, :, 4:7], de, nearest, cmin)
+
+    def _checked_obstacles(self, obstacles: np.ndarray, K: int) -> np.ndarray:
+        """The obstacle centres as a finite ``(K, 3)`` array, or a ParameterError."""
+        obstacles = np.asarray(obstacles, float)
+        if obstacles.shape != (K, 3) or not all(map(math.isfinite, obstacles.flat)):
+            raise ParameterError(f"obstacles must be {K} finite points (K, 3) to match the "
+                                 f"{K} radii, got shape {obstacles.shape}")
+        return obstacles
+
+    def _checked_q(self, q: np.ndarray) -> np.ndarray:
+        """q as a finite ``(nq,)`` array, or a ParameterError."""
+        nq = self.robot.model.nq
+        q = np.asarray(q, float)
+        if q.shape != (nq,) or not np.isfinite(q).all():
+            raise ParameterError(f"q must be {nq} finite values, got shape {q.shape}")
+        return q
 
     def min_clearance(self, obstacles: np.ndarray, radii: np.ndarray, q: np.ndarray,
                       offset: np.ndarray | None = None, bound: float = math.inf,
@@ -268,20 +286,15 @@ class WholeArmDistance:
             ParameterError: obstacles, radii, offsets and segments do not match, or are not
                 finite.
         """
-        obstacles = np.asarray(obstacles, float)
         radii = np.asarray(radii, float)
         K = len(radii)
-        if obstacles.shape != (K, 3) or not np.isfinite(obstacles).all():
-            raise ParameterError(f"obstacles must be {K} finite points (K, 3) to match the "
-                                 f"{K} radii, got shape {obstacles.shape}")
+        obstacles = self._checked_obstacles(obstacles, K)
         off = np.zeros(K) if offset is None else np.asarray(offset, float)
         if off.shape != (K,) or not np.isfinite(off).all():
             raise ParameterError(f"offset must be {K} finite values, got shape {off.shape}",
                                  parameter="offset")
         model = self.robot.model
-        q = np.asarray(q, float)
-        if q.shape != (model.nq,) or not np.isfinite(q).all():
-            raise ParameterError(f"q must be {model.nq} finite values, got shape {q.shape}")
+        q = self._checked_q(q)
         best = float(bound)
         if K == 0:
             return best
@@ -292,7 +305,7 @@ class WholeArmDistance:
         gm, gd = self.gmodel, self.gdata
         pin.updateGeometryPlacements(model, self.data, gm, gd)
         po = self._pair_obst
-        lb = self._bounds(obstacles, *self._placements()) + off[po]
+        lb = self._bounds(obstacles, *self._placements())[0] + off[po]
         order = np.argsort(lb, kind="stable")
         for p_, b in zip(order.tolist(), lb[order].tolist(), strict=True):
             if b >= best:
@@ -307,7 +320,7 @@ class WholeArmDistance:
         """:meth:`query` with the ``far_field`` broad phase (placements already updated)."""
         gd = self.gdata
         Rp, tp = self._placements()
-        lb = self._bounds(obstacles, Rp, tp)
+        lb, _ = self._bounds(obstacles, Rp, tp)
         po = self._pair_obst
         xo = obstacles[po]
         # the obstacle in each pair's link-object frame (a capsule: its centre and half-axis)
@@ -324,12 +337,8 @@ class WholeArmDistance:
             stale = stale[np.argsort(-drift[stale], kind="stable")[:self.far_budget]]
         held[stale] = False
         P = len(lb)
-        for k in np.nonzero(held != self._far)[0].tolist():
-            if held[k]:
-                gd.deactivateCollisionPair(k)
-            else:
-                gd.activateCollisionPair(k)
-        self._far, self._far_lb = held, lb
+        self._deactivate(held)
+        self._far_lb = lb
         pin.computeDistances(self.gmodel, gd)  # the active pairs, coal
         # Every pair from its held witness point w: c = |x - w| - r, x the obstacle's point
         # nearest w (its centre, or on a capsule's axis); then the active pairs from coal.
@@ -370,8 +379,7 @@ class WholeArmDistance:
         else:
             pk = cand[..., 0]
         A = Ap[pk]  # (K, L, 7)
-        cmin = float(A[:, :, 0].min())
-        A.flags.writeable = False
+        g6 = None
         if gradient:  # dc/dq = -n^T J_p(w) = -[n, w x n] . J, as in query
             wx, wy, wz, nx, ny, nz = (A[:, :, j] for j in range(1, 7))
             g6 = np.empty(A.shape[:2] + (6,))
@@ -379,17 +387,7 @@ class WholeArmDistance:
             g6[:, :, 3] = wz * ny - wy * nz
             g6[:, :, 4] = wx * nz - wz * nx
             g6[:, :, 5] = wy * nx - wx * ny
-            mask = self._masks[self._pair_mask_arr[pk]] if self._multi else self._mask_K
-            de = (g6 @ data.J) * mask
-        else:
-            de = np.empty((len(radii), self.L, 0))
-        de.flags.writeable = False
-        if self._multi:
-            nearest = self._pair_geom_arr[pk]
-            nearest.flags.writeable = False
-        else:
-            nearest = self._geom_first
-        return Clearances(A[:, :, 0], A[:, :, 1:4], A[:, :, 4:7], de, nearest, cmin)
+        return self._result(A, g6, pk, data)
 
     def _placements(self) -> tuple[np.ndarray, np.ndarray]:
         """Each pair's link-object placement in the world (from the geometry data): its
@@ -398,31 +396,33 @@ class WholeArmDistance:
         H = np.array([oMg[g].homogeneous for g in self._bs_geom])[self._pair_gi]
         return H[:, :3, :3], H[:, :3, 3]
 
-    def _bounds(self, obstacles: np.ndarray, Rp: np.ndarray, tp: np.ndarray) -> np.ndarray:
+    def _bounds(self, obstacles: np.ndarray, Rp: np.ndarray,
+                tp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each pair's bounding spheres' distance ``(P,)`` [m] (the link object's, from its
-        local AABB, and the obstacle's): a lower bound of its clearance."""
-        d = obstacles[self._pair_obst] - (np.einsum("pij,pj->pi", Rp, self._pair_c) + tp)
-        return np.sqrt(np.einsum("pa,pa->p", d, d)) - self._pad
+        local AABB, and the obstacle's): a lower bound of its clearance; and the link
+        object's bounding-sphere centre ``(P, 3)``."""
+        centre = np.einsum("pij,pj->pi", Rp, self._pair_c) + tp
+        d = obstacles[self._pair_obst] - centre
+        return np.sqrt(np.einsum("pa,pa->p", d, d)) - self._pad, centre
 
-    def _broad_phase(self, obstacles: np.ndarray,
-                     radii: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _broad_phase(self, obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Which pairs are beyond ``influence`` (then deactivated for coal), the bounding
         spheres' distance of each pair, and the link object's bounding-sphere centre."""
-        oMg = self.gdata.oMg
-        C = np.array([oMg[g].act(c) for g, c in zip(self._bs_geom, self._bs_c, strict=True)])
-        po, pg = self._pair_obst, self._pair_gi
-        centre = C[pg]
-        lb = (np.linalg.norm(obstacles[po] - centre, axis=1) - self._bs_r[pg] - radii[po]
-              - self._half[po])
+        lb, centre = self._bounds(obstacles, *self._placements())
         far = lb > self.influence
-        gd = self.gdata
-        for k in np.nonzero(far != self._far)[0]:
-            if far[k]:
-                gd.deactivateCollisionPair(int(k))
-            else:
-                gd.activateCollisionPair(int(k))
-        self._far = far
+        self._deactivate(far)
         return far, lb, centre
+
+    def _deactivate(self, skipped: np.ndarray) -> None:
+        """Deactivate for coal the pairs ``skipped`` ``(P,)`` and activate the others,
+        toggling only those that change (:attr:`_far` holds the state)."""
+        gd = self.gdata
+        for k in np.nonzero(skipped != self._far)[0].tolist():
+            if skipped[k]:
+                gd.deactivateCollisionPair(k)
+            else:
+                gd.activateCollisionPair(k)
+        self._far = skipped
 
     def _ensure(self, radii: np.ndarray, segments: np.ndarray | None = None) -> None:
         """A geometry model with one sphere or capsule per obstacle and a pair per link
@@ -430,9 +430,10 @@ class WholeArmDistance:
         array in place, as an inflated estimate does); new radii with the same obstacles
         and half-axes are set on the shapes, other changes rebuild the model."""
         key = tuple(float(x) for x in radii)
-        if key == self._radii and segments is self._seg_obj \
-                and (segments is None or self._seg_val is not None
-                     and np.array_equal(segments, self._seg_val)):
+        held = self._seg_val
+        if key == self._radii and (segments is None if held is None
+                                   else segments is not None
+                                   and np.array_equal(segments, held)):
             return
         if segments is None:
             seg_key: tuple[float, ...] | None = None
@@ -445,7 +446,6 @@ class WholeArmDistance:
             seg_key = tuple(seg.ravel().tolist()) if np.any(seg != 0) else None
         if not all(np.isfinite(r) and r >= 0 for r in key):
             raise ParameterError(f"obstacle radii must be finite and non-negative, got {key}")
-        self._seg_obj = segments
         self._seg_val = None if segments is None else np.array(segments, float)
         if key == self._radii and seg_key == self._seg:
             return
@@ -525,25 +525,23 @@ class WholeArmDistance:
             geo.computeLocalAABB()
             cs.append(np.array(geo.aabb_center, float))
             rs.append(float(geo.aabb_radius))
-        self._bs_c, self._bs_r = cs, np.array(rs)
+        self._bs_r = np.array(rs)
         self._pair_gi = np.array([self._bs_geom.index(g) for g in self.pair_geom], dtype=int)
+        # each pair's link object's bounding-sphere centre, in that object's frame
+        self._pair_c = np.array(cs, float).reshape(-1, 3)[self._pair_gi]
         self._pair_obst = np.empty(len(self.pair_geom), dtype=int)
         for o, po in enumerate(self.pairs):
             for pl in po:
                 self._pair_obst[pl] = o
         self._far = np.zeros(len(self.pair_geom), dtype=bool)  # all pairs active
         # The far field's state: each pair's held witness point (link object frame).
-        self._bs_c_arr = np.array(cs, float).reshape(-1, 3)
         self._seg_arr = np.zeros((K, 3)) if seg_key is None else np.reshape(seg_key, (K, 3))
         self._witness = np.zeros((len(self.pair_geom), 3))
         self._cached = np.zeros(len(self.pair_geom), dtype=bool)
         self._y0 = np.zeros((len(self.pair_geom), 3))
         self._h0 = np.zeros((len(self.pair_geom), 3))
         self._kl_index = np.ogrid[:K, :self.L]
-        self._pair_c = self._bs_c_arr[self._pair_gi]
-        # the bounding spheres' radii per pair: the link object's, the obstacle's, a half-axis
-        self._pad = self._bs_r[self._pair_gi] + np.asarray(key)[self._pair_obst] \
-            + half[self._pair_obst]
+        self._set_pad()
 
     def _set_radii(self, key: tuple[float, ...]) -> None:
         """New radii on the obstacles' shapes (a sphere's or a capsule's radius), the model
@@ -551,5 +549,10 @@ class WholeArmDistance:
         for obj, r in zip(self.obstacle_objects, key, strict=True):
             obj.geometry.radius = r
         self._radii = key
-        self._pad = self._bs_r[self._pair_gi] + np.asarray(key)[self._pair_obst] \
-            + self._half[self._pair_obst]
+        self._set_pad()
+
+    def _set_pad(self) -> None:
+        """Each pair's bounding spheres' radii summed: the link object's, the obstacle's
+        and its half-axis (:meth:`_bounds`)."""
+        po = self._pair_obst
+        self._pad = self._bs_r[self._pair_gi] + np.asarray(self._radii)[po] + self._half[po]

@@ -229,14 +229,13 @@ def fig4_spatial(robot: Robot, runs: Runs, path: Path, n_snap: int = 8) -> Path:
         seg = a.get("obstacle_segment")
         for o in range(ob.shape[1]):
             ax.plot(ob[:, o, 0], ob[:, o, 1], ob[:, o, 2], "k:", lw=0.8)
+            dia = 72 * 6 * float(rad[o])  # [pt] a marker about the obstacle's size
             if seg is not None and np.any(seg[o] != 0):  # a capsule: its axis, as thick
                 ends = ob[-1, o] + np.outer((-1.0, 1.0), seg[o])
-                ax.plot(*ends.T, color="0.5", alpha=0.4, solid_capstyle="round",
-                        lw=72 * 6 * float(rad[o]))  # the sphere marker's diameter [pt]
+                ax.plot(*ends.T, color="0.5", alpha=0.4, solid_capstyle="round", lw=dia)
                 pts_all.append(ends)
             else:
-                size = (72 * 6 * float(rad[o])) ** 2  # a marker about the sphere's size
-                ax.scatter(*ob[-1, o], s=size, color="0.5", alpha=0.4)
+                ax.scatter(*ob[-1, o], s=dia ** 2, color="0.5", alpha=0.4)
             pts_all.append(ob[:, o])
     P = np.concatenate(pts_all)
     lo, hi = P.min(axis=0), P.max(axis=0)

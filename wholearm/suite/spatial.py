@@ -3,8 +3,8 @@ the files.
 
 ``wholearm suite generate --arm panda`` (or ``--arm ur5``) writes these; the suite
 runner, ``compare`` and the report read them as they read the planar suites (the same
-``index.csv`` columns). Scenario ``i`` of seed ``S`` depends only on (S, i), through ``SeedSequence(S, spawn_key=(i, ...))``
-streams, as in :mod:`wholearm.suite.generator`.
+``index.csv`` columns). Scenario ``i`` of seed ``S`` depends only on (S, i), through
+``SeedSequence(S, spawn_key=(i, ...))`` streams, as in :mod:`wholearm.suite.generator`.
 
 One scenario is drawn in these steps:
 
@@ -18,8 +18,8 @@ One scenario is drawn in these steps:
    at rest with its tip there (``[master] start`` maps onto ``[robot] q0``: no start-up
    jump), in the posture that Gauss-Newton steps on the tip reach from the arm's ready
    posture (:data:`ARMS`; the same board bands for both arms), then moved by up to
-   :data:`SELF_MOTION_RAD` along a random direction of its
-   self-motion, every joint at least :data:`START_MARGIN_RAD` inside the model's limits.
+   :data:`SELF_MOTION_RAD` along a random direction of its self-motion, every joint at
+   least :data:`START_MARGIN_RAD` inside the model's limits.
    A draw whose board the arm or the master cannot reach is drawn again.
 2. **The PID-only run** of that task (avoidance "none", no obstacle): the nominal motion.
 3. **The obstacles** (set ``k``: stream ``(i, 1, k)`` draws how many, one or two, and
@@ -77,16 +77,17 @@ class SpatialArm:
     controller: tuple[tuple[str, object], ...] = ()
 
 
+#: The stereo pair of the shipped spatial scenarios: overhead, 3.5 m up, 1.4 m apart.
+STEREO = (("center", [0.3, 0.0, 0.3]), ("distance", 3.5), ("baseline", 1.4))
+
 #: The arms ``suite generate --arm`` knows.
 ARMS: dict[str, SpatialArm] = {
-    "panda": SpatialArm("erd:panda", (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785),
-                        (("center", [0.3, 0.0, 0.3]), ("distance", 3.5), ("baseline", 1.4))),
+    "panda": SpatialArm("erd:panda", (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785), STEREO),
     # upper arm up, forearm forward, tool down (scenarios/spatial/ur5-table.toml); the
     # PID 4 times stiffer than the paper's (kd and ki scaled to keep its damping ratio
     # and about its integral time): with the paper's gains the UR5's PID-only tracking is
     # 2.5-3.3 mm rms at the suite's faster pen speeds, at the success rule's 3 mm (README)
-    "ur5": SpatialArm("erd:ur5", (0.0, -1.57, 1.57, -1.57, -1.57, 0.0),
-                      (("center", [0.3, 0.0, 0.3]), ("distance", 3.5), ("baseline", 1.4)),
+    "ur5": SpatialArm("erd:ur5", (0.0, -1.57, 1.57, -1.57, -1.57, 0.0), STEREO,
                       controller=(("kp", 4000.0), ("kd", 120.0), ("ki", 100.0))),
 }
 
