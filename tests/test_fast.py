@@ -124,6 +124,64 @@ def test_the_backend_is_chosen_per_controller(planar):
         SensitivitySystem(8, 3, backend="fortran")
 
 
+def test_planar_clearance_is_the_same_bit_for_bit(planar, rng):
+    """The compiled planar clearance (the self-motion scan's) equals numpy's exactly, for a
+    single posture, batches, and obstacles broadcast per batch row (the planner's)."""
+    from wholearm.planar import PlanarArm
+
+    arm = PlanarArm.from_robot(planar)
+    for trial in range(80):
+        K = int(rng.integers(1, 6))
+        shape = [(3,), (7, 3), (2, 45, 3), (1, 20, 3)][trial % 4]
+        q = rng.uniform(-4, 4, shape)
+        centers = rng.uniform(-0.6, 0.6, (4, 1, K, 3) if trial % 4 == 3 else (K, 3))
+        radii = rng.uniform(0.005, 0.05, K)
+        want = arm.clearance(q, centers, radii)
+        got = arm.clearance(q, centers, radii, backend="numba")
+        assert got.shape == want.shape
+        assert np.array_equal(got, want)
+    # a sphere inside a link: the negative branch
+    q = np.zeros(3)
+    c = arm.joint_origins(q)[1:3].mean(axis=0)
+    inside = np.array([[c[0], c[1], 0.0]])
+    got = arm.clearance(q, inside, np.array([0.01]), backend="numba")
+    assert got.min() < 0 and np.array_equal(got, arm.clearance(q, inside, np.array([0.01])))
+
+
+def test_the_scan_follows_the_flow_backend(planar):
+    """The planar scan's clearances take the flow's backend, also when it is switched."""
+    from wholearm.avoidance.gradient_flow import GradientFlow
+    from wholearm.objective import SelfMotionTerm
+    from wholearm.runtime import ControllerConfig
+
+    ctl = ControllerConfig().slave_controller(planar)
+    for name in ("numba", "numpy"):
+        f = GradientFlow(planar.n, backend=name)
+        f.reset(planar, ctl, 0.002)
+        (scan,) = [t for t in f.extra if isinstance(t, SelfMotionTerm)]
+        assert scan.scanner.backend == name
+        f.backend = "numpy" if name == "numba" else "numba"
+        assert scan.scanner.backend == f.backend
+
+
+@pytest.mark.parametrize("spec", ["planar3r", "erd:panda"])
+def test_plant_step_is_the_same_bit_for_bit(spec, rng):
+    """The plant's compiled RK4 stages give numpy's states exactly, over many steps."""
+    from wholearm.plant import Plant
+
+    robot = load_robot(spec)
+    a, b = Plant(robot, 4, "numpy"), Plant(robot, 4, "numba")
+    q = rng.uniform(-1, 1, robot.n)
+    v = rng.uniform(-2, 2, robot.n)
+    qa, va, qb, vb = q, v, q.copy(), v.copy()
+    for _ in range(200):
+        tau = rng.uniform(-5, 5, robot.n)
+        qa, va = a.step(qa, va, tau, 0.002)
+        qb, vb = b.step(qb, vb, tau, 0.002)
+    assert np.array_equal(qa, qb) and np.array_equal(va, vb)
+    assert not np.array_equal(qa, q)  # it moved
+
+
 def test_the_backend_is_a_scenario_option_and_both_give_the_same_torque():
     """``[controller.gradient_flow] backend``: "auto" is the default backend, "numba" and
     "numpy" are what they say, and the two give the same torques along a run (the last

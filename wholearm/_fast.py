@@ -381,3 +381,63 @@ def lm_update(gq, H, S, mu, step_max, gamma, kappa, leak, tau_o, tau_max, satura
         if not _integrate(j, step, tau_o, tau_max, saturated, tau_cmd):
             ok = False
     return ok
+
+
+@njit(cache=True)
+def box_clearance(c, s, cb, sb, ca, sa, base, offsets, centers, radii, box_link, bc, h,
+                  out):  # pragma: no cover - compiled
+    """:meth:`wholearm.planar.PlanarArm.clearance` after its sines and cosines (numpy's):
+    the joint origins, then the signed distance of each sphere to each link's boxes, into
+    ``out`` ``(N, K, L)`` (filled with +inf). c/s ``(N, 3)`` the joints' absolute angles,
+    cb/sb ``(N, B)`` the boxes' joint angles, ca/sa ``(N, B)`` the boxes' own angles,
+    centers ``(N or 1, K, 3)``. The same operations in the same order as the numpy code,
+    element by element: the same result bit for bit (``tests/test_planar.py``)."""
+    N, K, B = out.shape[0], radii.shape[0], box_link.shape[0]
+    one = centers.shape[0] == 1
+    o = np.empty((4, 2))
+    for p in range(N):
+        pc = 0 if one else p
+        o[0, 0], o[0, 1] = base[0], base[1]
+        for j in range(3):  # PlanarArm.joint_origins: each link's step, summed from the base
+            o[j + 1, 0] = (c[p, j] * offsets[j, 0] - s[p, j] * offsets[j, 1]) + o[j, 0]
+            o[j + 1, 1] = (s[p, j] * offsets[j, 0] + c[p, j] * offsets[j, 1]) + o[j, 1]
+        for b in range(B):
+            li = box_link[b]
+            cx = o[li, 0] + (cb[p, b] * bc[b, 0] - sb[p, b] * bc[b, 1])
+            cy = o[li, 1] + (sb[p, b] * bc[b, 0] + cb[p, b] * bc[b, 1])
+            cab, sab = ca[p, b], sa[p, b]
+            for k in range(K):
+                rx = centers[pc, k, 0] - cx
+                ry = centers[pc, k, 1] - cy
+                ax = abs(cab * rx + sab * ry) - h[b, 0]
+                ay = abs(cab * ry - sab * rx) - h[b, 1]
+                az = abs(centers[pc, k, 2] - bc[b, 2]) - h[b, 2]
+                mx, my, mz = max(ax, 0.0), max(ay, 0.0), max(az, 0.0)
+                inside = max(max(ax, ay), az)
+                val = (np.sqrt(mx * mx + my * my + mz * mz) if inside > 0 else inside) \
+                    - radii[k]
+                if val < out[p, k, li]:
+                    out[p, k, li] = val
+
+
+@njit(cache=True)
+def rk4_stage(q, v, vs, a, c, tau, friction, q_out, v_out, tau_out):  # pragma: no cover
+    """One stage of :meth:`wholearm.plant.Plant.step`: ``q_out = q + c vs``,
+    ``v_out = v + c a`` and the torque the next ABA call takes, ``tau - F v_out``
+    (the same operations as the numpy code, element by element)."""
+    for i in range(q.shape[0]):
+        q_out[i] = q[i] + c * vs[i]
+        v_out[i] = v[i] + c * a[i]
+        tau_out[i] = tau[i] - friction[i] * v_out[i]
+
+
+@njit(cache=True)
+def rk4_combine(q, v, v2, v3, v4, a1, a2, a3, a4, c, tau, friction, tau_out):  # pragma: no cover
+    """The end of an RK4 step, in place: ``q += c (v + 2 v2 + 2 v3 + v4)``,
+    ``v += c (a1 + 2 a2 + 2 a3 + a4)``, and ``tau - F v`` for the next step's first call."""
+    for i in range(q.shape[0]):
+        dq = c * (((v[i] + 2.0 * v2[i]) + 2.0 * v3[i]) + v4[i])
+        dv = c * (((a1[i] + 2.0 * a2[i]) + 2.0 * a3[i]) + a4[i])
+        q[i] = q[i] + dq
+        v[i] = v[i] + dv
+        tau_out[i] = tau[i] - friction[i] * v[i]

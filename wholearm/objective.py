@@ -557,7 +557,8 @@ class SelfMotionTerm(Term):
     <wholearm.self_motion.SelfMotionScan.scan>` gives for the inputs of the start, bit for
     bit, measured from the posture of the start. Until then the previous decision holds. A
     scan not finished when the next period starts is finished first. ``chunks = 0``: the
-    whole scan in the step that starts the period, its decision at once.
+    whole scan in the step that starts the period, its decision at once. ``backend`` is
+    the scan's clearance backend (the same values either way; the flow passes its own).
     """
 
     def __init__(self, robot: Robot, weight: float, period: float = 0.1, d0: float = 0.3,
@@ -566,7 +567,8 @@ class SelfMotionTerm(Term):
                  foresight_s: float = 0.0, foresight_slack: float = 0.02,
                  joint_floor: float = 0.0, urgency: float = 0.0,
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
-                 timed: bool = False, foresight_samples: int = 4):
+                 timed: bool = False, foresight_samples: int = 4,
+                 backend: str | None = None):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -593,7 +595,8 @@ class SelfMotionTerm(Term):
                                       foresight_reach=foresight_reach,
                                       foresight_max_s=foresight_max_s,
                                       foresight_samples=foresight_samples,
-                                      arrival_speed=drive_speed if timed else 0.0)
+                                      arrival_speed=drive_speed if timed else 0.0,
+                                      backend=backend)
         if isinstance(chunks, bool) or not isinstance(chunks, int) \
                 or not 0 <= chunks <= self.scanner.P:
             raise ParameterError(f"self-motion chunks must be an integer in [0, "
@@ -601,7 +604,8 @@ class SelfMotionTerm(Term):
         self.chunks = chunks
         self.job: ScanJob | None = None  # the scan under way
         self._job_null = np.zeros(robot.n)  # n(q) at its start
-        self.planner = (SelfMotionPlanner(arm, q_limit=q_limit, **(planner or {}))
+        self.planner = (SelfMotionPlanner(arm, q_limit=q_limit, backend=backend,
+                                          **(planner or {}))
                         if mode == "plan" else None)
         self.plan = None  # the last PlanResult
         self.next_t = -math.inf

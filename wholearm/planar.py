@@ -201,18 +201,24 @@ class PlanarArm:
         return wrap(np.asarray(q)[..., 1] + self.rho[1] + a3 - a2)
 
     # -- clearance ----------------------------------------------------------------------
-    def clearance(self, q: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    def clearance(self, q: np.ndarray, centers: np.ndarray, radii: np.ndarray,
+                  backend: str = "numpy") -> np.ndarray:
         """Signed surface distance from obstacle spheres to each link ``(..., K, 3)`` [m].
 
         Args:
             q: postures ``(..., 3)``.
             centers: sphere centres ``(..., K, 3)``, broadcastable against ``q``'s batch.
             radii: ``(K,)`` [m].
+            backend: "numpy" (the reference) or "numba" (:func:`wholearm._fast.box_clearance`
+                after the same numpy sines and cosines: the same values, bit for bit, without
+                the temporaries of the broadcast).
         """
-        th = self.angles(q)  # (..., 3)
-        o = self.joint_origins(q)  # (..., 4, 2)
         centers = np.asarray(centers, float)
         radii = np.asarray(radii, float)
+        if backend == "numba":
+            return self._clearance_compiled(np.asarray(q, float), centers, radii)
+        th = self.angles(q)  # (..., 3)
+        o = self.joint_origins(q)  # (..., 4, 2)
         # Every box at once (..., B, K): the same arithmetic per element as box by box.
         i = self.box_link
         ang = th[..., i]  # (..., B)
@@ -238,6 +244,33 @@ class PlanarArm:
         for b in range(len(i)):
             out[..., i[b]] = np.minimum(out[..., i[b]], signed[..., b])
         return out
+
+    def _clearance_compiled(self, q: np.ndarray, centers: np.ndarray,
+                            radii: np.ndarray) -> np.ndarray:
+        """:meth:`clearance` with numpy's sines and cosines and the rest compiled
+        (:func:`wholearm._fast.box_clearance`), over the broadcast batch."""
+        from . import _fast
+
+        K, B = len(radii), len(self.box_link)
+        batch = np.broadcast_shapes(q.shape[:-1], centers.shape[:-2])
+        Nb = math.prod(batch)
+        qf = np.ascontiguousarray(np.broadcast_to(q, batch + (3,))).reshape(Nb, 3)
+        th = self.angles(qf)
+        c, s = _rot(th)  # as in joint_origins
+        ang = th[:, self.box_link]
+        cb, sb = (c, s) if self._one_box_per_link else _rot(ang)
+        ca, sa = _rot(ang + self.box_angle)
+        cen = (centers.reshape(1, K, 3) if centers.ndim == 2 else np.ascontiguousarray(
+            np.broadcast_to(centers, batch + (K, 3))).reshape(Nb, K, 3))
+        out = np.full((Nb, K, self.n_links), np.inf)
+        _fast.box_clearance(c, s, cb, sb, ca, sa, np.asarray(self.base, float),
+                            self.offsets, cen, radii, self._box_link64, self.box_center,
+                            self.box_half, out)
+        return out.reshape(batch + (K, self.n_links))
+
+    @property
+    def _box_link64(self) -> np.ndarray:
+        return self.box_link.astype(np.int64, copy=False)
 
 
 def _z_angle(R: np.ndarray, what: str, name: str) -> float:

@@ -18,7 +18,9 @@ from .robot import Robot
 class Plant:
     """Rigid-body plant (1) for a :class:`~wholearm.robot.Robot`."""
 
-    def __init__(self, robot: Robot, substeps: int = 4):
+    def __init__(self, robot: Robot, substeps: int = 4, backend: str | None = None):
+        from . import _fast
+
         if int(substeps) < 1:
             from .exceptions import ParameterError
 
@@ -29,6 +31,12 @@ class Plant:
         self.data = robot.model.createData()
         self.friction = robot.damping
         self.substeps = int(substeps)
+        #: "numba" (the stages' arithmetic in two compiled calls, :func:`wholearm._fast.
+        #: rk4_stage`) or "numpy": the same operations either way, the same states bit for
+        #: bit (``tests/test_plant.py``); the ABA calls are Pinocchio's in both.
+        self.backend = _fast.backend(backend)
+        n = robot.n
+        self._buf = np.zeros((12, n))  # the compiled path's stage states and torques
 
     def acceleration(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """q'' of (1), (12): ABA with the viscous friction F q' moved to the torque side."""
@@ -36,6 +44,8 @@ class Plant:
 
     def step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float):
         """Advance (q, v) over ``dt`` [s] with the torque held; returns the new (q, v)."""
+        if self.backend == "numba":
+            return self._step_compiled(q, v, tau, dt)
         h = dt / self.substeps
         acc = self.acceleration
         for _ in range(self.substeps):
@@ -48,4 +58,27 @@ class Plant:
             a4 = acc(q4, v4, tau)
             q = q + (h / 6.0) * (v + 2 * v2 + 2 * v3 + v4)
             v = v + (h / 6.0) * (a1 + 2 * a2 + 2 * a3 + a4)
+        return q, v
+
+    def _step_compiled(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float):
+        """:meth:`step` with each stage's vector arithmetic in one compiled call."""
+        from . import _fast
+
+        h = dt / self.substeps
+        half, sixth = 0.5 * h, h / 6.0
+        model, data, F = self.model, self.data, self.friction
+        q = np.array(q, float)
+        v = np.array(v, float)
+        tau = np.asarray(tau, float)
+        q2, v2, q3, v3, q4, v4, t1, t2, t3, t4 = self._buf[:10]
+        np.subtract(tau, F * v, out=t1)
+        for _ in range(self.substeps):
+            a1 = pin.aba(model, data, q, v, t1)
+            _fast.rk4_stage(q, v, v, a1, half, tau, F, q2, v2, t2)
+            a2 = pin.aba(model, data, q2, v2, t2)
+            _fast.rk4_stage(q, v, v2, a2, half, tau, F, q3, v3, t3)
+            a3 = pin.aba(model, data, q3, v3, t3)
+            _fast.rk4_stage(q, v, v3, a3, h, tau, F, q4, v4, t4)
+            a4 = pin.aba(model, data, q4, v4, t4)
+            _fast.rk4_combine(q, v, v2, v3, v4, a1, a2, a3, a4, sixth, tau, F, t1)
         return q, v

@@ -107,6 +107,9 @@ class SelfMotionScan:
             instants (the obstacles' clearance before the arm gets there does not count),
             and a path must keep the floor at the instants it passes each posture
             (:meth:`timeline`).
+        backend: the clearance's backend (:meth:`PlanarArm.clearance
+            <wholearm.planar.PlanarArm.clearance>`: the same values either way), None for
+            the default (:func:`wholearm._fast.backend`); the attribute may be set later.
         urgency: [-] u in [0, 1]: ``margin`` and ``per_rad`` are scaled by
             ``max(1 - u, min(1, s / cap))``, s the current posture's score: the nearer the
             arm is to an obstacle, the less a better posture must gain to be worth going to
@@ -122,7 +125,10 @@ class SelfMotionScan:
                  foresight_slack: float = 0.02, foresight_samples: int = 4,
                  joint_floor: float = 0.0, urgency: float = 0.0,
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
-                 arrival_speed: float = 0.0):
+                 arrival_speed: float = 0.0, backend: str | None = None):
+        from . import _fast
+
+        self.backend = _fast.backend(backend)
         if int(samples) < 8:
             raise ParameterError(f"scan samples must be at least 8, got {samples!r}")
         for name, val in (("floor", floor), ("cap", cap), ("rad_to_m", rad_to_m)):
@@ -172,7 +178,8 @@ class SelfMotionScan:
     def _score(self, q: np.ndarray, obstacles: np.ndarray, radii: np.ndarray) -> np.ndarray:
         jm = joint_margin(q, self.lower, self.upper) * self.rad_to_m
         if len(radii):
-            c = self.arm.clearance(q, np.asarray(obstacles, float), radii).min(axis=(-1, -2))
+            c = self.arm.clearance(q, np.asarray(obstacles, float), radii,
+                                   self.backend).min(axis=(-1, -2))
             jm = np.minimum(jm, c)
         return np.minimum(jm, self.cap)
 
@@ -239,7 +246,8 @@ class SelfMotionScan:
             taus = taus * (self.horizons(vel) / self.foresight_s)[None]
         pred = (np.asarray(centers, float)[None] + taus[:, :, None]
                 * vel[None]).reshape(-1, 3)  # (T K, 3)
-        c = self.arm.clearance(Q, pred, np.tile(radii, len(base))).min(axis=-1)  # (..., T K)
+        c = self.arm.clearance(Q, pred, np.tile(radii, len(base)),
+                               self.backend).min(axis=-1)  # (..., T K)
         c += np.repeat(self.foresight_slack * base, K)
         return np.minimum(np.minimum(V, c.min(axis=-1)), self.cap)
 
@@ -273,7 +281,7 @@ class SelfMotionScan:
         K = len(radii)
         pred = (np.asarray(centers, float)[None] + taus[:, None, None]
                 * vel[None]).reshape(-1, 3)  # (T K, 3)
-        c = self.arm.clearance(Q, pred, np.tile(radii, len(taus)))  # (..., T K, 3)
+        c = self.arm.clearance(Q, pred, np.tile(radii, len(taus)), self.backend)  # (..., T K, 3)
         c = c.min(axis=-1).reshape(c.shape[:-2] + (len(taus), K))
         slack = self.foresight_slack * self.foresight_s * taus[:, None] / H[None]
         c = np.where(taus[:, None] <= H[None] * (1 + 1e-12), c + slack, np.inf).min(axis=-1)
@@ -638,13 +646,17 @@ class SelfMotionPlanner:
         rad_to_m: [m/rad].
         per_rad: [1/rad].
         spread: [-] fraction by which an obstacle may be slower than its estimate.
+        backend: the clearance's backend, as :class:`SelfMotionScan`'s.
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 180, q_limit=None, horizon: float = 1.5,
                  layer_dt: float = 0.1, lead: float = 0.5, max_joint_speed: float = 1.5,
                  cap: float = 0.08, floor: float = 0.015, steep: float = 10.0,
                  growth: float = 0.0, rad_to_m: float = 0.25, per_rad: float = 0.05,
-                 spread: float = 0.5):
+                 spread: float = 0.5, backend: str | None = None):
+        from . import _fast
+
+        self.backend = _fast.backend(backend)
         if int(samples) < 8:
             raise ParameterError(f"planner samples must be at least 8, got {samples!r}")
         for name, val in (("horizon", horizon), ("layer_dt", layer_dt),
@@ -681,7 +693,8 @@ class SelfMotionPlanner:
         s = joint_margin(q, self.lower, self.upper) * self.rad_to_m  # (2, P)
         s = np.broadcast_to(s, (self.L,) + s.shape)
         if len(radii):
-            c = self.arm.clearance(q.reshape(1, -1, 3), centers[:, None], radii)  # (L, 2P, K, 3)
+            c = self.arm.clearance(q.reshape(1, -1, 3), centers[:, None], radii,
+                                   self.backend)  # (L, 2P, K, 3)
             c = c.min(axis=(-1, -2))
             c = np.array([c[j:k + 1].min(axis=0) for j, k in self._spread]).reshape(s.shape)
             c = c - (self.growth * self.times)[:, None, None]

@@ -291,7 +291,7 @@ class GradientFlow(Avoidance):
     @property
     def backend(self) -> str:
         """"numba" (compiled kernels) or "numpy" (the reference), for the flow, its closed-
-        loop Jacobians and its sensitivity step."""
+        loop Jacobians, its sensitivity step and the planar self-motion scan's clearances."""
         return self._backend
 
     @backend.setter
@@ -299,6 +299,11 @@ class GradientFlow(Avoidance):
         self._backend = _fast.backend(name)
         if hasattr(self, "loop"):
             self.loop.backend = self.sens.backend = self._backend
+        for term in getattr(self, "extra", ()):
+            if isinstance(term, SelfMotionTerm):
+                term.scanner.backend = self._backend
+                if term.planner is not None:
+                    term.planner.backend = self._backend
 
     # -- the loop's interface ------------------------------------------------------------
     def reset(self, robot: Robot, controller: SlaveController, dt: float) -> None:
@@ -389,7 +394,8 @@ class GradientFlow(Avoidance):
                                                      o["scan_foresight_max_s"]),
                                                  timed=bool(o["scan_timed"]),
                                                  foresight_samples=int(
-                                                     o["scan_foresight_samples"])))
+                                                     o["scan_foresight_samples"]),
+                                                 backend=self._backend))
             except ParameterError as exc:
                 if exc.parameter == "chunks":
                     raise ParameterError(str(exc), parameter="self_motion_chunks") from None
