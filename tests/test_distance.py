@@ -223,6 +223,31 @@ def test_the_metrics_clearance_is_the_obstacle_terms(spec, rng):
     assert np.nanmin(metric) < 0.05  # near the arm, not a trivial comparison
 
 
+@pytest.mark.parametrize("spec", ["planar3r", "erd:panda", "two_objects"])
+def test_clearances_along_a_run_are_the_querys(spec, rng, two_objects):
+    """WholeArmDistance.clearances (the metrics' pass over a run) gives query's clearances
+    bit for bit, with spheres, capsules, no obstacle, and links with two objects; bad
+    input is refused."""
+    robot = two_objects if spec == "two_objects" else load_robot(spec)
+    a, b = WholeArmDistance(robot), WholeArmDistance(robot)
+    N = 15
+    qs = rng.uniform(np.maximum(robot.lower, -2.5), np.minimum(robot.upper, 2.5),
+                     (N, robot.n))
+    for K, seg in ((0, None), (1, None), (3, None), (2, rng.uniform(-0.05, 0.05, (2, 3)))):
+        obs = rng.uniform(-0.4, 0.4, (N, K, 3))
+        radii = rng.uniform(0.01, 0.05, K)
+        want = np.array([a.query(obs[k], radii, q=qs[k], gradient=False,
+                                 segments=seg).clearance for k in range(N)])
+        got = b.clearances(obs, radii, qs, seg)
+        assert got.shape == (N, K, a.L) and np.array_equal(got, want.reshape(got.shape))
+    with pytest.raises(ParameterError, match="obstacles must be finite"):
+        b.clearances(np.zeros((N, 2, 3)), np.array([0.02]), qs)
+    bad = qs.copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(ParameterError, match="q must be finite"):
+        b.clearances(np.zeros((N, 1, 3)), np.array([0.02]), bad)
+
+
 def test_the_result_is_frozen(planar):
     res = WholeArmDistance(planar).query(np.array([[0.05, -0.24, 0.0]]), [0.02],
                                          q=np.zeros(3))

@@ -315,6 +315,52 @@ class WholeArmDistance:
                 best = float(c)
         return best
 
+    def clearances(self, obstacles: np.ndarray, radii: np.ndarray, q: np.ndarray,
+                   segments: np.ndarray | None = None) -> np.ndarray:
+        """The clearances ``(..., K, L)`` [m] at postures q ``(..., nq)`` with obstacles
+        ``(..., K, 3)`` (one set per posture): :meth:`query`'s ``clearance`` (every pair
+        computed by coal, the nearest of a link's objects, the same values), without its
+        witness points, normals and gradient, for the metrics' pass over a run. The inputs
+        are checked once. The broad phases do not act here; the query's own data holds the
+        last posture's kinematics afterwards.
+
+        Raises:
+            ParameterError: q, obstacles, radii and segments do not match, or are not finite.
+        """
+        radii = np.asarray(radii, float)
+        K, nq = len(radii), self.robot.model.nq
+        q = np.asarray(q, float)
+        obstacles = np.asarray(obstacles, float)
+        batch = q.shape[:-1]
+        if q.shape[-1:] != (nq,) or not np.isfinite(q).all():
+            raise ParameterError(f"q must be finite postures (..., {nq}), got shape {q.shape}")
+        if obstacles.shape != batch + (K, 3) or not np.isfinite(obstacles).all():
+            raise ParameterError(f"obstacles must be finite points {batch + (K, 3)} to match "
+                                 f"q and the {K} radii, got shape {obstacles.shape}")
+        self._ensure(radii, segments)
+        N = math.prod(batch)
+        out = np.empty((N, K, self.L))
+        if K == 0 or N == 0:
+            return out.reshape(batch + (K, self.L))
+        if self._far.any():  # every pair, exactly
+            self._deactivate(np.zeros(len(self._far), bool))
+        model, data, gm, gd = self.robot.model, self.data, self.gmodel, self.gdata
+        objs = self.obstacle_objects
+        results = gd.distanceResults
+        cand = self._cand if self._multi else self._cand[..., 0]
+        dist = np.empty(len(self.pair_geom) + 1)
+        dist[-1] = np.inf  # the padding of _cand
+        qf, of = q.reshape(N, nq), obstacles.reshape(N, K, 3)
+        for k in range(N):
+            for o in range(K):
+                objs[o].placement.translation = of[k, o]
+            pin.forwardKinematics(model, data, qf[k])
+            pin.updateGeometryPlacements(model, data, gm, gd)
+            pin.computeDistances(gm, gd)
+            dist[:-1] = [res.min_distance for res in results]
+            out[k] = dist[cand].min(axis=2) if self._multi else dist[cand]
+        return out.reshape(batch + (K, self.L))
+
     def _query_far_field(self, obstacles: np.ndarray, radii: np.ndarray, data: pin.Data,
                          gradient: bool) -> Clearances:
         """:meth:`query` with the ``far_field`` broad phase (placements already updated)."""

@@ -23,9 +23,8 @@ def clearances(robot: Robot, q: np.ndarray, obstacles: np.ndarray, radii: np.nda
     radii = np.asarray(radii, float)
     N, K = len(q), len(radii)
     out = np.full((N, K, query.L), np.nan)
-    for k in range(0, N, every):
-        out[k] = query.query(obstacles[k], radii, q=q[k], gradient=False,
-                             segments=segments).clearance
+    if N:
+        out[::every] = query.clearances(obstacles[::every], radii, q[::every], segments)
     return out
 
 
