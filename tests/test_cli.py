@@ -676,3 +676,35 @@ def test_progress_bar_comes_from_the_command_line_through_the_step_callback(tmp_
     assert main(["simulate", str(sc), "--out", str(tmp_path / "c"), "--duration", "2.5"]) == 0
     assert capsys.readouterr().err == ""  # pytest's stderr is not a terminal
     assert callable(seen[0]) and seen[1:] == [None, None]
+
+
+def test_sigterm_while_the_metrics_are_computed_keeps_a_complete_run(monkeypatch, tmp_path,
+                                                                    capsys):
+    """SIGTERM after the last step (in the metrics): the run folder is complete and says so
+    (completed, not partial, the stop noted), and the command exits 143 on one line."""
+    import wholearm.sim as simmod
+    from wholearm.cli import main
+    from wholearm.exceptions import Terminated
+
+    orig = simmod.compute_metrics
+    calls = {"n": 0}
+
+    def late_sigterm(*args):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise Terminated
+        return orig(*args)
+
+    monkeypatch.setattr(simmod, "compute_metrics", late_sigterm)
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT)
+    out = tmp_path / "run"
+    assert main(["simulate", str(sc), "--out", str(out), "--duration", "3",
+                 "--no-progress"]) == 143
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines == [f"wholearm: terminated (SIGTERM) after the run's last step; complete "
+                     f"results in {out}"]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["completed"] is True and m["partial"] is False
+    assert m["stopped_after_run"] == "terminated" and "error" not in m
+    assert len(np.load(out / "run.npz")["t"]) == 1501  # every step of the 3 s

@@ -163,3 +163,31 @@ def test_wrong_shapes_and_non_numbers_still_raise_parameter_errors():
         ctl.step(q, q, x, ob, stamps=np.zeros(2))
     with pytest.raises(ParameterError, match="fallback_decay_s"):
         Controller(ctl.robot, ControllerConfig(fallback_decay_s=0.0))
+
+
+def test_no_sane_reference_yet_holds_the_tip_where_it_is():
+    """A NaN reference from the first step on: the controller has no sane reference to
+    hold, so it holds the measured tip (the torque of a reference at the tip), not the
+    buffer's zeros; the arm stays put over 0.5 s, and the first sane reference is taken."""
+    sim = build(resolve({"duration": 1.0, "settle_s": 0.5, "robot": {"q0": [0.3, 0.5, 0.4]},
+                         "controller": {"avoidance": "none"}}))
+    ctl = sim.controller
+    q0 = sim.q0.copy()
+    ctl.reset()
+    kin = ctl.robot.kinematics(q0.copy(), np.zeros(ctl.n))
+    tip = np.array(kin.x, float)
+    bad = np.array([np.nan, 0.0])
+    first = ctl.step(q0, np.zeros(ctl.n), bad)
+    ref = Controller(ctl.robot, ControllerConfig(avoidance="none"))
+    want = ref.step(q0, np.zeros(ctl.n), tip)
+    assert first.fallback
+    assert np.allclose(first.tau, want.tau, atol=1e-12)
+    q, v = q0.copy(), np.zeros(ctl.n)
+    ctl.reset()
+    for _ in range(250):  # 0.5 s of NaN references, in closed loop
+        r = ctl.step(q, v, bad)
+        ctl.advance()
+        q, v = sim.plant.step(q, v, r.tau, ctl.dt)
+    assert np.linalg.norm(ctl.robot.kinematics(q, v).x - tip) < 2e-3  # held near the tip
+    moved = ctl.step(q, v, tip + np.array([0.01, 0.0]))
+    assert not moved.fallback and not np.allclose(moved.tau, r.tau)

@@ -68,6 +68,11 @@ def _simulate(args) -> int:
     _print_metrics(res.metrics, args.out)
     if not res.completed:
         return _stopped_early(res.error, res.metrics, sc["duration"], args.out)
+    if res.stopped is not None:  # the signal came after the last step: nothing was lost
+        what = "terminated (SIGTERM)" if res.stopped == "terminated" else "interrupted"
+        print(f"wholearm: {what} after the run's last step; complete results in {args.out}",
+              file=sys.stderr)
+        return 143 if res.stopped == "terminated" else 130
     return 0
 
 

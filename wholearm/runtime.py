@@ -227,6 +227,7 @@ class Controller:
         self._have_obstacles = False
         self._have_stamps = False
         self._ref_held = False
+        self._ref_latched = False  # the held reference is the measured tip (no sane one yet)
         self._mode = 0  # 0: normal; 1: fallback; 2: fallback on a held sample (q_I frozen)
         self._fault_next: tuple[str, str] | None = None
         self.guard.reset()
@@ -303,6 +304,11 @@ class Controller:
                                    f"step needs the {self.n_obstacles} obstacles' centres")
         fault, held = self._screen(t, qa, va, xr, xdr, ob, st)
         kin = self.robot.kinematics(self._q, self._v)
+        if not self._have_ref and self._ref_held and not self._ref_latched and self.guard.have_q:
+            # No sane reference yet: hold the tip where it is measured, not at the
+            # buffer's zeros (which would drive the arm there at full torque).
+            self._x_ref[:] = kin.x
+            self._ref_latched = True
         obst, radii, xr, xdr = self._obstacles, self.radii, self._x_ref, self._xd_ref
         sup = self.supervisor
         if sup is not None:  # estimation, staleness (wholearm.supervisor)

@@ -45,6 +45,10 @@ class RunResult:
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
     #: The traceback of a failure that is not a :class:`WholearmError` (a bug, not an input).
     traceback: str | None = None
+    #: "interrupted" or "terminated" when Ctrl-C or SIGTERM arrived after the last step,
+    #: while the metrics were computed: the run is complete (its metrics too), and the
+    #: command line still exits as a stopped run does.
+    stopped: str | None = None
 
 
 def failure_reason(exc: BaseException) -> str:
@@ -232,12 +236,14 @@ class Simulation:
                   for k, a in rec.items()}
         diagnostics = {k: np.asarray(v) for k, v in diag.items()}
         sim_time = float(arrays["t"][-1]) if done else 0.0
+        stopped = None
         while True:  # a Ctrl-C while the metrics are computed must not lose the run
             try:
                 metrics = compute_metrics(robot, arrays, radii, self.settle_s, sim_time, wall)
                 break
-            except KeyboardInterrupt:
-                error = error or "interrupted"
+            except KeyboardInterrupt as exc:  # Terminated too: the samples are kept
+                stopped = stopped or ("terminated" if isinstance(exc, Terminated)
+                                      else "interrupted")
         metrics.update(fallback_metrics(arrays, ctl.fallbacks))
         metrics.update(stale_metrics(arrays, sup.events if sup is not None else [],
                                      sup.reject_events if sup is not None else []))
@@ -246,4 +252,7 @@ class Simulation:
         metrics["partial"] = error is not None  # stopped early: the samples up to then
         if error:
             metrics["error"] = error
-        return RunResult(arrays, metrics, error is None, error, diagnostics, trace)
+        if error is None and stopped is not None:
+            metrics["stopped_after_run"] = stopped
+        return RunResult(arrays, metrics, error is None, error, diagnostics, trace,
+                         stopped if error is None else None)
