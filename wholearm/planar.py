@@ -20,6 +20,7 @@ z rotation of joint k's placement; the arm hangs along -y at q = 0.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -66,7 +67,7 @@ class PlanarArm:
 
     n_links = 3
 
-    @property
+    @functools.cached_property
     def _one_box_per_link(self) -> bool:
         return len(self.box_link) == self.n_links and bool(
             np.array_equal(self.box_link, np.arange(self.n_links)))
@@ -251,13 +252,17 @@ class PlanarArm:
         (:func:`wholearm._fast.box_clearance`), over the broadcast batch."""
         from . import _fast
 
-        K, B = len(radii), len(self.box_link)
-        batch = np.broadcast_shapes(q.shape[:-1], centers.shape[:-2])
-        Nb = math.prod(batch)
-        qf = np.ascontiguousarray(np.broadcast_to(q, batch + (3,))).reshape(Nb, 3)
+        K = len(radii)
+        if centers.ndim == 2:  # one set of obstacles for every posture (the scan's)
+            batch = q.shape[:-1]
+            qf = q.reshape(-1, 3)
+        else:
+            batch = np.broadcast_shapes(q.shape[:-1], centers.shape[:-2])
+            qf = np.broadcast_to(q, batch + (3,)).reshape(-1, 3)
+        Nb = len(qf)
         th = self.angles(qf)
         c, s = _rot(th)  # as in joint_origins
-        ang = th[:, self.box_link]
+        ang = np.ascontiguousarray(th[:, self.box_link])  # one compiled signature
         cb, sb = (c, s) if self._one_box_per_link else _rot(ang)
         ca, sa = _rot(ang + self.box_angle)
         cen = (centers.reshape(1, K, 3) if centers.ndim == 2 else np.ascontiguousarray(
@@ -268,9 +273,9 @@ class PlanarArm:
                             self.box_half, out)
         return out.reshape(batch + (K, self.n_links))
 
-    @property
+    @functools.cached_property
     def _box_link64(self) -> np.ndarray:
-        return self.box_link.astype(np.int64, copy=False)
+        return np.ascontiguousarray(self.box_link, np.int64)
 
 
 def _z_angle(R: np.ndarray, what: str, name: str) -> float:
