@@ -156,6 +156,49 @@ def test_python_api_errors():
         run("/nonexistent/suite", "/tmp/never", method="none")
 
 
+def _copy_suite(tiny, dest):
+    """A copy of the tiny suite's scenario files and index.csv in ``dest``."""
+    import shutil
+
+    shutil.copytree(tiny[0], dest)
+    return dest
+
+
+@pytest.mark.parametrize("text, needles", [
+    ("", ("lacks the columns scenario, feasible, trivial, counted", "the file is empty")),
+    ("garbage, ,\"unterminated\n", ("lacks the columns scenario, feasible, trivial, counted",)),
+    ("a,b\n", ("lacks the columns scenario, feasible, trivial, counted",)),
+    (None, ("lists no scenario",)),  # the generator's header and no row
+])
+def test_an_index_without_scenario_rows_is_one_line(cli, tiny, tmp_path, text, needles):
+    d = _copy_suite(tiny, tmp_path / "suite")
+    header = (d / "index.csv").read_text().splitlines()[0] + "\n"
+    (d / "index.csv").write_text(header if text is None else text)
+    for args in (("suite", "run", d, "--method", "none", "--all"),
+                 ("compare", "--suite", d, "--methods", "none")):
+        one_line_error(cli(*args, "--out", tmp_path / "o"), "index.csv", *needles)
+        assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("column, value", [("feasible", "maybe"), ("counted", "yes"),
+                                           ("trivial", "1"), ("counted", "")])
+def test_an_index_label_that_is_not_a_boolean_is_one_line(cli, tiny, tmp_path, column, value):
+    from wholearm.suite.table import write_csv
+
+    d = _copy_suite(tiny, tmp_path / "suite")
+    rows = read_csv(d / "index.csv")
+    columns = (d / "index.csv").read_text().splitlines()[0].split(",")
+    rows[-1][column] = value
+    write_csv(d / "index.csv", rows, columns)
+    name = rows[-1]["scenario"]
+    for args in (("suite", "run", d, "--method", "none", "--all"),
+                 ("compare", "--suite", d, "--methods", "none")):
+        one_line_error(cli(*args, "--out", tmp_path / "o"),
+                       f"row {len(rows)} (scenario {name})", f"{column} must be true or false",
+                       f"got '{value}'")
+        assert not (tmp_path / "o").exists()
+
+
 def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(cli, tiny, tmp_path):
     d, index = tiny
     out = tmp_path / "out"

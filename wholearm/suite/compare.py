@@ -30,7 +30,8 @@ from pathlib import Path
 
 from ..exceptions import ScenarioError
 from .report import CAUSES
-from .runner import STEP_TIME_FILE, SUITE_COLUMNS, SuiteInterrupted, _run_one, run
+from .runner import (STEP_TIME_FILE, SUITE_COLUMNS, SuiteInterrupted, _run_one, read_index,
+                     run)
 
 #: compare.csv's columns: the suite's, then the step times.
 COMPARE_COLUMNS = (*SUITE_COLUMNS, "step_mean_us", "step_p99_us")
@@ -113,6 +114,7 @@ def compare(suite_dir: str | Path, out: str | Path, methods: str | Sequence[str]
     items = parse_methods(methods)
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ScenarioError("--jobs", f"must be a positive integer, got {jobs!r}")
+    read_index(suite_dir)  # a bad suite is refused before OUT is made
     out = prepare_out(out)
     t0 = time.perf_counter()
     rows: list[dict] = []

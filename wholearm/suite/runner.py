@@ -38,6 +38,8 @@ _METRIC_COLUMNS = ("completed", "collided", "collision_time_s", "min_clearance_m
                    "tracking_rms_m", "tracking_max_m", "min_joint_margin_rad",
                    "joints_inside_limits", "torques_inside_limits", "saturated_fraction",
                    "wall_time_s")
+#: The label columns of index.csv: booleans, written ``true`` or ``false``.
+_LABELS = ("feasible", "trivial", "counted")
 _KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]*(\.[A-Za-z_][A-Za-z0-9_-]*)*$")
 
 
@@ -55,9 +57,11 @@ def read_index(suite_dir: str | Path) -> list[dict]:
     """The rows of a suite's ``index.csv``.
 
     Raises:
-        SuiteError: not a suite folder, or an index without the columns of one.
+        SuiteError: not a suite folder; an index without the columns of one (an empty
+            file included), without a scenario row, or whose ``feasible``, ``trivial`` or
+            ``counted`` is not ``true`` or ``false``.
     """
-    from .table import read_csv
+    from .table import read_columns, read_csv
 
     d = Path(suite_dir)
     if not d.is_dir():
@@ -68,10 +72,23 @@ def read_index(suite_dir: str | Path) -> list[dict]:
                 if (d / "index.csv.partial").is_file() else "")
         raise SuiteError(f"{d} is not a suite folder: index.csv is missing{hint}; make one "
                          "with `wholearm suite generate --seed S --count N --out DIR`")
-    rows = read_csv(f)
+    columns, rows = read_columns(f), read_csv(f)
     need = ("scenario", "feasible", "trivial", "counted")
-    if rows and any(c not in rows[0] for c in need):
-        raise SuiteError(f"{f} lacks the columns {', '.join(c for c in need if c not in rows[0])}")
+    missing = [c for c in need if c not in columns]
+    if missing:
+        empty = "" if columns else " (the file is empty)"
+        raise SuiteError(f"{f} lacks the columns {', '.join(missing)}{empty}; it is not a "
+                         "suite's index (`wholearm suite generate` writes one)")
+    if not rows:
+        raise SuiteError(f"{f} lists no scenario (a header and no row): there is nothing to "
+                         "run; make a suite with `wholearm suite generate --seed S --count N "
+                         "--out DIR`")
+    for i, r in enumerate(rows, 1):
+        for c in _LABELS:
+            if not isinstance(r[c], bool):
+                got = "" if r[c] is None else r[c]
+                raise SuiteError(f"{f}, row {i} (scenario {r['scenario']}): {c} must be true "
+                                 f"or false, got '{got}'")
     return rows
 
 

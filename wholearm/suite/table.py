@@ -87,6 +87,21 @@ def write_csv(path: str | Path, rows: list[dict], columns: tuple[str, ...] | lis
     return path
 
 
+def read_columns(path: str | Path) -> list[str]:
+    """The header of a CSV file: its column names (none for an empty file).
+
+    Raises:
+        RunFolderError: the file is missing or not readable.
+    """
+    path = Path(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            return next(csv.reader(f), [])
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        msg = getattr(exc, "strerror", None) or exc
+        raise RunFolderError(f"cannot read {path}: {msg}") from None
+
+
 def read_csv(path: str | Path) -> list[dict]:
     """Rows of a CSV file written by this module, values typed back.
 
