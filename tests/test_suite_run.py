@@ -49,6 +49,14 @@ def none_run(cli, tiny, tmp_path_factory):
     return out, r
 
 
+def _copy_suite(tiny, dest):
+    """A copy of the tiny suite's scenario files and index.csv in ``dest``."""
+    import shutil
+
+    shutil.copytree(tiny[0], dest)
+    return dest
+
+
 def test_run_writes_folders_csv_and_md(tiny, none_run):
     d, index = tiny
     out, r = none_run
@@ -134,6 +142,34 @@ def test_bad_set_is_one_line_and_runs_nothing(cli, tiny, tmp_path, args, needles
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("value, needles", [
+    ("controller.kp=[1,2,3,4]", ("controller.kp", "2 values (one per task axis)", "got 4")),
+    ('robot.model="nosuch"', ("robot", "unknown robot 'nosuch'")),
+    ('robot.tip_frame="bogus"', ("robot", "unknown frame 'bogus'")),
+    ("robot.q0=[0.1,0.2]", ("robot.q0", "3 values (one per joint)", "got 2")),
+])
+def test_a_set_that_only_the_build_refuses_is_one_line_and_runs_nothing(cli, tiny, tmp_path,
+                                                                        value, needles):
+    d, index = tiny
+    first = next(r["scenario"] for r in index if r["counted"])
+    r = cli("suite", "run", d, "--method", "none", "--set", value, "--jobs", 1, "--out",
+            tmp_path / "o", "--no-progress")
+    one_line_error(r, f"scenario {first}", *needles)
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_suite_file_that_does_not_build_is_one_line_and_runs_nothing(cli, tiny, tmp_path):
+    d = _copy_suite(tiny, tmp_path / "suite")
+    first = next(r["scenario"] for r in tiny[1] if r["counted"])
+    f = d / f"{first}.toml"
+    f.write_text(f.read_text().replace('model = "planar3r"', 'model = "nosuch"'))
+    for args in (("suite", "run", d, "--method", "none"),
+                 ("compare", "--suite", d, "--methods", "none,gradient-flow:paper")):
+        one_line_error(cli(*args, "--out", tmp_path / "o", "--no-progress"),
+                       f"scenario {first}", "unknown robot 'nosuch'")
+        assert not (tmp_path / "o").exists()
+
+
 def test_bad_method_and_folders_are_one_line(cli, tiny, tmp_path):
     d, _ = tiny
     one_line_error(cli("suite", "run", d, "--method", "nope", "--out", tmp_path / "o"),
@@ -154,14 +190,6 @@ def test_python_api_errors():
         "a.b": 5, "c": "paper", "d": [1, 2], "e": True}
     with pytest.raises(SuiteError, match="not found"):
         run("/nonexistent/suite", "/tmp/never", method="none")
-
-
-def _copy_suite(tiny, dest):
-    """A copy of the tiny suite's scenario files and index.csv in ``dest``."""
-    import shutil
-
-    shutil.copytree(tiny[0], dest)
-    return dest
 
 
 @pytest.mark.parametrize("text, needles", [
@@ -197,6 +225,18 @@ def test_an_index_label_that_is_not_a_boolean_is_one_line(cli, tiny, tmp_path, c
                        f"row {len(rows)} (scenario {name})", f"{column} must be true or false",
                        f"got '{value}'")
         assert not (tmp_path / "o").exists()
+
+
+def test_a_suite_where_no_scenario_counts_is_refused_unless_all(tiny, tmp_path):
+    from wholearm.suite.table import write_csv
+
+    d = _copy_suite(tiny, tmp_path / "suite")
+    rows = read_csv(d / "index.csv")
+    columns = (d / "index.csv").read_text().splitlines()[0].split(",")
+    write_csv(d / "index.csv", [{**r, "counted": False} for r in rows], columns)
+    with pytest.raises(SuiteError, match="nothing to run.*--all"):
+        run(d, tmp_path / "o", method="none", progress=False)
+    assert not (tmp_path / "o").exists()
 
 
 def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(cli, tiny, tmp_path):

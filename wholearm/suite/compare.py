@@ -30,8 +30,8 @@ from pathlib import Path
 
 from ..exceptions import ScenarioError
 from .report import CAUSES
-from .runner import (STEP_TIME_FILE, SUITE_COLUMNS, SuiteInterrupted, _run_one, read_index,
-                     run)
+from .runner import (STEP_TIME_FILE, SUITE_COLUMNS, SuiteInterrupted, _run_one,
+                     check_run, run)
 
 #: compare.csv's columns: the suite's, then the step times.
 COMPARE_COLUMNS = (*SUITE_COLUMNS, "step_mean_us", "step_p99_us")
@@ -105,8 +105,10 @@ def compare(suite_dir: str | Path, out: str | Path, methods: str | Sequence[str]
         the rows of compare.csv (method as given, e.g. ``gradient-flow:paper``).
 
     Raises:
-        ScenarioError: a bad method or ``jobs``.
-        SuiteError: not a suite folder, or an ``OUT/<method>`` of another configuration.
+        ScenarioError: a bad method or ``jobs``, or a scenario that does not resolve or
+            build with a method (every method is checked before anything runs).
+        SuiteError: not a suite folder, a bad index, no counted scenario, or an
+            ``OUT/<method>`` of another configuration.
         SuiteInterrupted: Ctrl-C; the methods finished so far are in compare.csv.
     """
     from ..io import prepare_out
@@ -114,7 +116,9 @@ def compare(suite_dir: str | Path, out: str | Path, methods: str | Sequence[str]
     items = parse_methods(methods)
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ScenarioError("--jobs", f"must be a positive integer, got {jobs!r}")
-    read_index(suite_dir)  # a bad suite is refused before OUT is made
+    for m in items:  # every method's scenarios, before the first method runs
+        name, overrides = parse_method(m)
+        check_run(suite_dir, method=name, overrides=overrides, first=first)
     out = prepare_out(out)
     t0 = time.perf_counter()
     rows: list[dict] = []

@@ -173,6 +173,30 @@ def _load_raw(path: Path) -> dict:
         raise ScenarioError("", f"{path}: not valid TOML: {exc}") from None
 
 
+def build_check(s: dict, where: str) -> None:
+    """Build a resolved scenario as its run will (robot, controller, simulation), then drop it.
+
+    What only the build finds (a per-axis or per-joint list of the wrong length, an unknown
+    robot or frame, a reference out of reach) is refused here, before any run starts,
+    instead of failing every run on the pool. Another kind of exception (a method that
+    breaks) is left to the runs, whose rows say why.
+
+    Raises:
+        ScenarioError: the build's error, its message prefixed with ``where`` (the scenario
+            or the point) and its key kept in ``.key``.
+    """
+    from ..scenario import build
+
+    try:
+        build(s)
+    except WholearmError as exc:
+        err = ScenarioError("", f"{where}: {' '.join(str(exc).split())}")
+        err.key = getattr(exc, "key", "")
+        raise err from None
+    except Exception:  # noqa: BLE001 - a method that breaks fails its runs, as before
+        pass
+
+
 # -- rows ---------------------------------------------------------------------------------
 def row_from_run(run_dir: str | Path, index_row: dict, method: str, ov_text: str) -> dict:
     """The suite.csv row of one run folder (metrics and verdicts from the folder)."""
@@ -292,6 +316,51 @@ def _completed(run_dir: Path) -> bool:
 
 
 # -- the run ------------------------------------------------------------------------------
+def check_run(suite_dir: str | Path, *, method: str,
+              overrides: Sequence[str] | Mapping | None = None, include_all: bool = False,
+              first: int | None = None) -> tuple[list[dict], list[tuple[dict, str, dict]]]:
+    """Check a suite run before anything runs: the index, the method, the overrides.
+
+    Every selected scenario is resolved with ``method`` and the overrides; the first is
+    also built (:func:`build_check`), once per call, that is once per method and set of
+    overrides: building every scenario would load the robot again for each (about 1 s for
+    a spatial arm), while the errors the build alone finds come from the method and the
+    overrides, the same in every scenario (the generator built and ran each file).
+
+    Returns:
+        the index rows, and ``(index row, name, resolved scenario)`` of each selected one.
+
+    Raises:
+        ScenarioError: a bad method or override, or a scenario that does not resolve or (the
+            first) build.
+        SuiteError: not a suite folder, a bad index, or no scenario selected.
+    """
+    from ..scenario import resolve
+
+    if not isinstance(method, str):
+        raise ScenarioError("--method", f"expected a name, got {method!r}")
+    suite_dir = Path(suite_dir)
+    index = read_index(suite_dir)
+    ov = parse_overrides(overrides)
+    resolve(apply_overrides({}, method, ov))  # the method and keys, even with no scenario
+    if first is not None and (isinstance(first, bool) or not isinstance(first, int)
+                              or first < 1):
+        raise ScenarioError("--first", f"must be a positive integer, got {first!r}")
+    selected = index if include_all else [r for r in index if r.get("counted")]
+    if not selected:
+        raise SuiteError(f"none of the {len(index)} scenarios of {suite_dir} counts (feasible "
+                         "and not trivial): nothing to run; `wholearm suite run --all` runs "
+                         "every one")
+    selected = selected[:first]
+    resolved = []
+    for r in selected:  # every scenario is checked before anything runs
+        name = str(r["scenario"])
+        raw = _load_raw(suite_dir / f"{name}.toml")
+        resolved.append((r, name, resolve(apply_overrides(raw, method, ov))))
+    build_check(resolved[0][2], f"scenario {resolved[0][1]}")
+    return index, resolved
+
+
 def run(suite_dir: str | Path, out: str | Path, *, method: str,
         overrides: Sequence[str] | Mapping | None = None, jobs: int = 1,
         include_all: bool = False, force: bool = False,
@@ -315,36 +384,25 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
         first: run only the first ``first`` scenarios of the selection (index order).
 
     Raises:
-        ScenarioError: a bad method or override (checked on every scenario before any run).
-        SuiteError: not a suite folder; ``out`` holds runs of another configuration.
+        ScenarioError: a bad method or override (checked on every scenario before any run,
+            :func:`check_run`).
+        SuiteError: not a suite folder, a bad index or nothing to run; ``out`` holds runs of
+            another configuration.
         SuiteInterrupted: Ctrl-C, after the finished rows and suite.md were written.
     """
     from ..io import prepare_out
-    from ..scenario import resolve
     from .pool import run_pool
     from .report import write_report
     from .table import CsvWriter, read_csv, write_csv
 
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ScenarioError("--jobs", f"must be a positive integer, got {jobs!r}")
-    if not isinstance(method, str):
-        raise ScenarioError("--method", f"expected a name, got {method!r}")
     t_start = time.perf_counter()
     suite_dir = Path(suite_dir)
-    index = read_index(suite_dir)
-    ov = parse_overrides(overrides)
-    ov_text = overrides_text(ov)
-    resolve(apply_overrides({}, method, ov))  # the method and keys, even with no scenario
-    selected = index if include_all else [r for r in index if r.get("counted")]
-    if first is not None:
-        if isinstance(first, bool) or not isinstance(first, int) or first < 1:
-            raise ScenarioError("--first", f"must be a positive integer, got {first!r}")
-        selected = selected[:first]
-    resolved = []
-    for r in selected:  # every scenario is checked before anything runs
-        name = str(r["scenario"])
-        raw = _load_raw(suite_dir / f"{name}.toml")
-        resolved.append((r, name, resolve(apply_overrides(raw, method, ov))))
+    index, resolved = check_run(suite_dir, method=method, overrides=overrides,
+                                include_all=include_all, first=first)
+    selected = [r for r, _, _ in resolved]
+    ov_text = overrides_text(parse_overrides(overrides))
     out = prepare_out(out)
     runs = out / "runs"
     jobs_todo, done_rows = [], []
