@@ -132,3 +132,12 @@ def test_first_takes_the_first_counted_scenarios(cli, mini, compared, tmp_path):
     assert r.returncode == 0, r.stderr
     assert [x["scenario"] for x in read_csv(out / "compare.csv")] == ["link1"]
     one_line_error(cli("compare", "--suite", mini, "--first", 0, "--out", out), "--first")
+
+
+def test_the_report_tables_are_well_formed_without_a_counted_row():
+    md = report([], ["none", "null-space"], "empty", 0.0)
+    tables = [b for b in md.split("\n\n") if b.startswith("|")]
+    assert len(tables) == 4
+    for t in tables:
+        cells = [line.count("|") for line in t.splitlines()]
+        assert len(set(cells)) == 1, t  # header, separator and rows: as many cells each

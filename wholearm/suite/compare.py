@@ -197,6 +197,15 @@ def _rate(rows: list[dict]) -> str:
     return f"{sum(1 for r in rows if r.get('success'))}/{len(rows)}" if rows else "-"
 
 
+def _table(header: list[str], body: list[list[str]]) -> list[str]:
+    """The lines of a Markdown table: the header, its separator, one line per row of cells
+    (as many as the header's, even with no column besides the first)."""
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(cells) + " |"
+
+    return [line(header), "|" + "---|" * len(header), *(line(r) for r in body)]
+
+
 def report(rows: list[dict], items: list[str], suite: str, wall_s: float) -> str:
     """compare.md: the per-method table, the failures by cause, success by condition."""
     S = [summary(rows, m) for m in items]
@@ -238,19 +247,15 @@ def report(rows: list[dict], items: list[str], suite: str, wall_s: float) -> str
             if any(_speed_bin(r.get("max_obstacle_speed_mps")) == i for r in counted)]
     faults = sorted({str(r.get("camera_fault")) for r in counted})
     lines += ["", "## Success by the largest obstacle speed [m/s]", "",
-              "| method | " + " | ".join(_bin_label(i) for i in bins) + " |",
-              "|---|" + "---|" * len(bins)]
-    for m in items:
-        mine = [r for r in counted if r.get("method") == m]
-        lines.append(f"| {m} | " + " | ".join(
-            _rate([r for r in mine if _speed_bin(r.get("max_obstacle_speed_mps")) == i])
-            for i in bins) + " |")
+              *_table(["method", *(_bin_label(i) for i in bins)],
+                      [[m, *(_rate([r for r in counted if r.get("method") == m
+                                    and _speed_bin(r.get("max_obstacle_speed_mps")) == i])
+                             for i in bins)] for m in items])]
     lines += ["", "## Success by camera fault", "",
-              "| method | " + " | ".join(faults) + " |", "|---|" + "---|" * len(faults)]
-    for m in items:
-        mine = [r for r in counted if r.get("method") == m]
-        lines.append(f"| {m} | " + " | ".join(
-            _rate([r for r in mine if str(r.get("camera_fault")) == f]) for f in faults) + " |")
+              *_table(["method", *faults],
+                      [[m, *(_rate([r for r in counted if r.get("method") == m
+                                    and str(r.get("camera_fault")) == f]) for f in faults)]
+                       for m in items])]
     # Where a method beats the paper's printed parameters and the recommended preset.
     by = {s["method"]: s for s in S}
     for ref in ("gradient-flow:recommended", "gradient-flow:paper"):
