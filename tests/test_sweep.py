@@ -136,6 +136,11 @@ def test_a_random_sample_is_drawn_from_its_seed(tmp_path, spec):
     ('scenario = "base.toml"\n[parameters]\n"controller.kp" = 5.0\n', "parameters.controller.kp"),
     ('scenario = "base.toml"\n[parameters]\n"controller.kp" = [-1.0]\n', "controller.kp"),
     ('scenario = "missing.toml"\n', "scenario"),
+    ('scenario = "base.toml"\n[parameters]\n"controller.avoidance" = ["none"]\n',
+     "parameters.controller.avoidance: the method is not a parameter: set it with the "
+     "spec's top-level key `method`"),
+    ('scenario = "base.toml"\n[parameters]\n"controller..kp" = [1.0]\n',
+     "parameters.controller..kp: malformed key"),
 ])
 def test_bad_specs_are_refused_before_anything_runs(spec, tmp_path, text, key):
     s = spec.parent / "bad.toml"
@@ -143,6 +148,7 @@ def test_bad_specs_are_refused_before_anything_runs(spec, tmp_path, text, key):
     with pytest.raises(ScenarioError) as e:
         sweep(s, tmp_path / "o", progress=False)
     assert key in str(e.value)
+    assert "--set" not in str(e.value) and "--method" not in str(e.value)  # sweep has neither
     assert not (tmp_path / "o").exists()
 
 

@@ -55,6 +55,7 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
         ScenarioError: a malformed spec (the message names the key).
     """
     from ..scenario import read_toml
+    from .runner import _KEY
 
     path = Path(path)
     spec = read_toml(path, "SPEC", "sweep file")
@@ -76,6 +77,13 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
     if sample not in ("grid", "random"):
         raise ScenarioError("sample", f"unknown value '{sample}'; choices: grid, random")
     for k, v in params.items():
+        if k == "controller.avoidance":
+            raise ScenarioError("parameters.controller.avoidance", "the method is not a "
+                                "parameter: set it with the spec's top-level key `method`, "
+                                'whose list is an axis (method = ["none", "gradient-flow"])')
+        if not _KEY.match(k):
+            raise ScenarioError(f"parameters.{k}", "malformed key; expected a dotted scenario "
+                                "key such as controller.gradient_flow.gamma")
         if not isinstance(v, list) or not v:
             raise ScenarioError(f"parameters.{k}", "expected a non-empty list")
         if sample == "random" and (len(v) != 2 or not all(
