@@ -152,6 +152,28 @@ def test_bad_specs_are_refused_before_anything_runs(spec, tmp_path, text, key):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("method, parameter, values, needles", [
+    ("none", "controller.kp", "[[1.0, 2.0, 3.0, 4.0]]",
+     ("point 0000 (method=none, controller.kp=[1.0, 2.0, 3.0, 4.0])", "controller.kp",
+      "2 values (one per task axis), got 4")),
+    ("none", "robot.tip_frame", '["tip", "bogus"]',
+     ("point 0001 (method=none, robot.tip_frame=bogus)", "unknown frame 'bogus'")),
+    ("gradient-flow", "controller.gradient_flow.alpha", "[[0.1, 0.2]]",
+     ("point 0000", "controller.gradient_flow.alpha", "3 values (one per link frame)")),
+])
+def test_a_point_that_only_the_build_refuses_is_refused_before_anything_runs(
+        cli, spec, tmp_path, method, parameter, values, needles):
+    s = spec.parent / "unbuildable.toml"
+    s.write_text(f'scenario = "base.toml"\nmethod = "{method}"\n'
+                 f'[parameters]\n"{parameter}" = {values}\n')
+    with pytest.raises(ScenarioError) as e:
+        sweep(s, tmp_path / "o", progress=False)
+    assert all(n in str(e.value) for n in needles), str(e.value)
+    assert not (tmp_path / "o").exists()
+    one_line_error(cli("sweep", s, "--out", tmp_path / "o", "--no-progress"), *needles)
+    assert not (tmp_path / "o").exists()
+
+
 def test_the_command_line_gives_one_line_for_a_bad_spec(cli, spec, tmp_path):
     s = spec.parent / "bad-cli.toml"
     s.write_text('scenario = "base.toml"\nsample = "sobol"\n')

@@ -182,23 +182,27 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
           resume: bool = False, progress: bool | None = None) -> list[dict]:
     """Run a sweep; returns the rows of ``OUT/sweep.csv`` (every finished point).
 
+    Every point to run is resolved and built (:func:`~wholearm.suite.runner.build_check`)
+    before anything runs or ``OUT`` is made.
+
     Raises:
-        ScenarioError: a bad spec, key or value (before anything runs).
+        ScenarioError: a bad spec, key or value, or a point that does not build (before
+            anything runs).
         SuiteError: ``OUT`` holds another sweep's points, or holds points and ``resume``
             is not given; the cluster cannot be reached.
         KeyboardInterrupt: Ctrl-C, after the finished points and sweep.csv were written.
     """
     from ..io import prepare_out
     from .pool import run_pool
+    from .runner import build_check
     from .table import write_csv
 
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ScenarioError("--jobs", f"must be a positive integer, got {jobs!r}")
     base, points = load_spec(spec)
     jobs_all = _jobs(base, points)
-    out = prepare_out(out)
+    out = Path(out)
     pdir = out / "points"
-    pdir.mkdir(exist_ok=True)
     rows: dict[str, dict] = {}
     for pid, _, point in jobs_all:
         f = pdir / f"{pid}.json"
@@ -213,6 +217,10 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
                              "another --out")
         rows[pid] = stored
     todo = [j for j in jobs_all if j[0] not in rows]
+    for pid, scenario, point in todo:  # one build each: a robot load, small beside its run
+        build_check(scenario, f"point {pid} ({', '.join(f'{k}={v}' for k, v in point.items())})")
+    out = prepare_out(out)
+    pdir.mkdir(exist_ok=True)
     keys = list(dict.fromkeys(k for p in points for k in p if k != "method"))
     columns = ["point", "method", *keys, *METRICS]
 
