@@ -178,3 +178,14 @@ def test_the_command_line_gives_one_line_for_a_bad_spec(cli, spec, tmp_path):
     s = spec.parent / "bad-cli.toml"
     s.write_text('scenario = "base.toml"\nsample = "sobol"\n')
     one_line_error(cli("sweep", s, "--out", tmp_path / "o"), "sample", "grid, random")
+
+
+def test_a_cluster_that_is_not_an_address_is_one_line_and_makes_no_out(cli, spec, tmp_path):
+    pytest.importorskip("distributed")
+    with pytest.raises(ScenarioError, match="--cluster: not a scheduler address"):
+        sweep(spec, tmp_path / "o", cluster="notanaddress", progress=False)
+    assert not (tmp_path / "o").exists()
+    one_line_error(cli("sweep", spec, "--out", tmp_path / "o", "--cluster", "notanaddress",
+                       "--no-progress"),
+                   "--cluster", "'notanaddress'", "missing port", "tcp://HOST:PORT")
+    assert not (tmp_path / "o").exists()

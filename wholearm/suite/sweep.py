@@ -152,18 +152,32 @@ def _write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def _on_cluster(address: str, todo: list, done, progress: bool | None) -> None:
+def _connect(address: str) -> Any:
+    """A Dask distributed client of the scheduler at ``address``.
+
+    Raises:
+        ScenarioError: ``--cluster``: not an address (no port, an unknown scheme).
+        SuiteError: Dask distributed is not installed, or the scheduler cannot be reached.
+    """
     try:
-        from distributed import Client, as_completed
+        from distributed import Client
     except ImportError:
         raise SuiteError("--cluster needs Dask distributed: pip install "
                          "'wholearm[cluster]'") from None
-    from .pool import progress_bar
-
     try:
-        client = Client(address, timeout="10s")
+        return Client(address, timeout="10s")
+    except ValueError as exc:  # distributed's parsing of the address
+        raise ScenarioError("--cluster", f"not a scheduler address, {address!r}: {exc}; "
+                            "expected tcp://HOST:PORT (tcp://127.0.0.1:8786)") from None
     except (OSError, TimeoutError) as exc:
         raise SuiteError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+
+
+def _on_cluster(client: Any, todo: list, done, progress: bool | None) -> None:
+    from distributed import as_completed
+
+    from .pool import progress_bar
+
     bar = progress_bar(len(todo), "sweep (cluster)", progress)
     futures = client.map(run_point, todo, pure=False)
     try:
@@ -175,7 +189,6 @@ def _on_cluster(address: str, todo: list, done, progress: bool | None) -> None:
         raise
     finally:
         bar.close()
-        client.close()
 
 
 def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | None = None,
@@ -219,22 +232,27 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
     todo = [j for j in jobs_all if j[0] not in rows]
     for pid, scenario, point in todo:  # one build each: a robot load, small beside its run
         build_check(scenario, f"point {pid} ({', '.join(f'{k}={v}' for k, v in point.items())})")
-    out = prepare_out(out)
-    pdir.mkdir(exist_ok=True)
-    keys = list(dict.fromkeys(k for p in points for k in p if k != "method"))
-    columns = ["point", "method", *keys, *METRICS]
-
-    def done(row: dict) -> None:
-        _write_json(pdir / f"{row['point']}.json", row)
-        rows[row["point"]] = row
-
+    client = _connect(cluster) if cluster else None  # refused before OUT is made
     try:
-        if cluster:
-            _on_cluster(cluster, todo, done, progress)
-        else:
-            run_pool(run_point, todo, jobs, done, progress=progress, label="sweep")
+        out = prepare_out(out)
+        pdir.mkdir(exist_ok=True)
+        keys = list(dict.fromkeys(k for p in points for k in p if k != "method"))
+        columns = ["point", "method", *keys, *METRICS]
+
+        def done(row: dict) -> None:
+            _write_json(pdir / f"{row['point']}.json", row)
+            rows[row["point"]] = row
+
+        try:
+            if client is not None:
+                _on_cluster(client, todo, done, progress)
+            else:
+                run_pool(run_point, todo, jobs, done, progress=progress, label="sweep")
+        finally:
+            write_csv(out / "sweep.csv", [rows[k] for k in sorted(rows)], columns)
     finally:
-        write_csv(out / "sweep.csv", [rows[k] for k in sorted(rows)], columns)
+        if client is not None:
+            client.close()
     return [rows[k] for k in sorted(rows)]
 
 
