@@ -117,6 +117,26 @@ def test_resume_refuses_the_points_of_another_sweep(spec, pool_run, tmp_path):
         sweep(other, out, resume=True, progress=False)
 
 
+@pytest.mark.parametrize("what", ["fewer parameters", "another base scenario"])
+def test_resume_refuses_points_whose_fingerprint_differs(spec, pool_run, tmp_path, what):
+    out = tmp_path / "out"
+    shutil.copytree(pool_run[0], out)
+    other = spec.parent / "other-fp.toml"
+    if what == "fewer parameters":  # point 0000 is {"method": "none"}: a subset of the old
+        other.write_text('scenario = "base.toml"\nmethod = ["none", "null-space"]\n')
+    else:
+        base = spec.parent / "base-longer.toml"
+        base.write_text((spec.parent / "base.toml").read_text().replace(
+            "duration = 1.5", "duration = 1.6"))
+        other.write_text(SPEC.replace('"base.toml"', '"base-longer.toml"'))
+    before = {p.name: p.read_text() for p in (out / "points").glob("*.json")}
+    with pytest.raises(SuiteError, match="another sweep"):
+        sweep(other, out, resume=True, progress=False)
+    assert {p.name: p.read_text() for p in (out / "points").glob("*.json")} == before
+    assert all('"fingerprint": ' in text for text in before.values())
+    assert all("fingerprint" not in r for r in pool_run[1])  # the rows do not carry it
+
+
 def test_a_random_sample_is_drawn_from_its_seed(tmp_path, spec):
     s = tmp_path / "random.toml"
     s.write_text(f'scenario = "{spec.parent / "base.toml"}"\nmethod = "none"\n'

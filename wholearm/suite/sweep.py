@@ -16,9 +16,11 @@ Every point is the base scenario with ``controller.avoidance`` and the point's k
 resolved (so that a bad key or value is refused before anything runs), simulated, and
 reduced to one row of metrics and the suite's verdict (:func:`wholearm.suite.report.verdict`).
 No wall-clock figure enters a row, so the rows are identical whichever backend runs them.
-Each finished point is kept at once as ``OUT/points/<point>.json``; ``OUT/sweep.csv`` holds
-every finished row in point order. A sweep that dies keeps its finished points, and
-``--resume`` runs only the others.
+Each finished point is kept at once as ``OUT/points/<point>.json``, with the
+:func:`fingerprint` of its resolved scenario; ``OUT/sweep.csv`` holds every finished row in
+point order. A sweep that dies keeps its finished points, and ``--resume`` runs only the
+others; a finished point whose fingerprint is not the spec's (another spec, or a base
+scenario edited since) is refused.
 
 By default the points run on a local process pool (:func:`wholearm.suite.pool.run_pool`);
 ``cluster=ADDRESS`` submits them to a running Dask distributed scheduler (the ``cluster``
@@ -126,6 +128,16 @@ def _jobs(base: dict, points: list[dict]) -> list[tuple[str, dict, dict]]:
     return out
 
 
+def fingerprint(scenario: dict) -> str:
+    """The SHA-256 of a point's resolved scenario (canonical JSON): its base scenario, method
+    and parameters, defaults filled. A finished point is kept by ``--resume`` only when its
+    stored fingerprint is this one."""
+    import hashlib
+
+    text = json.dumps(scenario, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 # -- one point ------------------------------------------------------------------------------
 def run_point(job: tuple[str, dict, dict]) -> dict:
     """Simulate one point and return its row (on a pool worker or a Dask worker)."""
@@ -214,6 +226,7 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
         raise ScenarioError("--jobs", f"must be a positive integer, got {jobs!r}")
     base, points = load_spec(spec)
     jobs_all = _jobs(base, points)
+    prints = {pid: fingerprint(scenario) for pid, scenario, _ in jobs_all}
     out = Path(out)
     pdir = out / "points"
     rows: dict[str, dict] = {}
@@ -224,10 +237,15 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
         if not resume:
             raise SuiteError(f"{out} holds the points of a sweep; pass --resume to run the "
                              "rest or choose another --out")
-        stored = json.loads(f.read_text(encoding="utf-8"))
-        if {k: stored.get(k) for k in point} != point:
-            raise SuiteError(f"{f} is a point of another sweep (other parameters); choose "
-                             "another --out")
+        try:
+            stored = json.loads(f.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise SuiteError(f"cannot read the finished point {f}: {exc}; delete it to run "
+                             "the point again") from None
+        if not isinstance(stored, dict) or stored.pop("fingerprint", None) != prints[pid]:
+            raise SuiteError(f"{f} is a point of another sweep (another base scenario, method "
+                             "or parameters, or a point written without a fingerprint); "
+                             "choose another --out")
         rows[pid] = stored
     todo = [j for j in jobs_all if j[0] not in rows]
     for pid, scenario, point in todo:  # one build each: a robot load, small beside its run
@@ -240,7 +258,8 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
         columns = ["point", "method", *keys, *METRICS]
 
         def done(row: dict) -> None:
-            _write_json(pdir / f"{row['point']}.json", row)
+            _write_json(pdir / f"{row['point']}.json",
+                        {**row, "fingerprint": prints[row["point"]]})
             rows[row["point"]] = row
 
         try:
