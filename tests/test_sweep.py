@@ -117,6 +117,26 @@ def test_resume_refuses_the_points_of_another_sweep(spec, pool_run, tmp_path):
         sweep(other, out, resume=True, progress=False)
 
 
+@pytest.mark.parametrize("what", ["fewer parameters", "another base scenario"])
+def test_resume_refuses_points_whose_fingerprint_differs(spec, pool_run, tmp_path, what):
+    out = tmp_path / "out"
+    shutil.copytree(pool_run[0], out)
+    other = spec.parent / "other-fp.toml"
+    if what == "fewer parameters":  # point 0000 is {"method": "none"}: a subset of the old
+        other.write_text('scenario = "base.toml"\nmethod = ["none", "null-space"]\n')
+    else:
+        base = spec.parent / "base-longer.toml"
+        base.write_text((spec.parent / "base.toml").read_text().replace(
+            "duration = 1.5", "duration = 1.6"))
+        other.write_text(SPEC.replace('"base.toml"', '"base-longer.toml"'))
+    before = {p.name: p.read_text() for p in (out / "points").glob("*.json")}
+    with pytest.raises(SuiteError, match="another sweep"):
+        sweep(other, out, resume=True, progress=False)
+    assert {p.name: p.read_text() for p in (out / "points").glob("*.json")} == before
+    assert all('"fingerprint": ' in text for text in before.values())
+    assert all("fingerprint" not in r for r in pool_run[1])  # the rows do not carry it
+
+
 def test_a_random_sample_is_drawn_from_its_seed(tmp_path, spec):
     s = tmp_path / "random.toml"
     s.write_text(f'scenario = "{spec.parent / "base.toml"}"\nmethod = "none"\n'
@@ -136,6 +156,11 @@ def test_a_random_sample_is_drawn_from_its_seed(tmp_path, spec):
     ('scenario = "base.toml"\n[parameters]\n"controller.kp" = 5.0\n', "parameters.controller.kp"),
     ('scenario = "base.toml"\n[parameters]\n"controller.kp" = [-1.0]\n', "controller.kp"),
     ('scenario = "missing.toml"\n', "scenario"),
+    ('scenario = "base.toml"\n[parameters]\n"controller.avoidance" = ["none"]\n',
+     "parameters.controller.avoidance: the method is not a parameter: set it with the "
+     "spec's top-level key `method`"),
+    ('scenario = "base.toml"\n[parameters]\n"controller..kp" = [1.0]\n',
+     "parameters.controller..kp: malformed key"),
 ])
 def test_bad_specs_are_refused_before_anything_runs(spec, tmp_path, text, key):
     s = spec.parent / "bad.toml"
@@ -143,6 +168,29 @@ def test_bad_specs_are_refused_before_anything_runs(spec, tmp_path, text, key):
     with pytest.raises(ScenarioError) as e:
         sweep(s, tmp_path / "o", progress=False)
     assert key in str(e.value)
+    assert "--set" not in str(e.value) and "--method" not in str(e.value)  # sweep has neither
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("method, parameter, values, needles", [
+    ("none", "controller.kp", "[[1.0, 2.0, 3.0, 4.0]]",
+     ("point 0000 (method=none, controller.kp=[1.0, 2.0, 3.0, 4.0])", "controller.kp",
+      "2 values (one per task axis), got 4")),
+    ("none", "robot.tip_frame", '["tip", "bogus"]',
+     ("point 0001 (method=none, robot.tip_frame=bogus)", "unknown frame 'bogus'")),
+    ("gradient-flow", "controller.gradient_flow.alpha", "[[0.1, 0.2]]",
+     ("point 0000", "controller.gradient_flow.alpha", "3 values (one per link frame)")),
+])
+def test_a_point_that_only_the_build_refuses_is_refused_before_anything_runs(
+        cli, spec, tmp_path, method, parameter, values, needles):
+    s = spec.parent / "unbuildable.toml"
+    s.write_text(f'scenario = "base.toml"\nmethod = "{method}"\n'
+                 f'[parameters]\n"{parameter}" = {values}\n')
+    with pytest.raises(ScenarioError) as e:
+        sweep(s, tmp_path / "o", progress=False)
+    assert all(n in str(e.value) for n in needles), str(e.value)
+    assert not (tmp_path / "o").exists()
+    one_line_error(cli("sweep", s, "--out", tmp_path / "o", "--no-progress"), *needles)
     assert not (tmp_path / "o").exists()
 
 
@@ -150,3 +198,14 @@ def test_the_command_line_gives_one_line_for_a_bad_spec(cli, spec, tmp_path):
     s = spec.parent / "bad-cli.toml"
     s.write_text('scenario = "base.toml"\nsample = "sobol"\n')
     one_line_error(cli("sweep", s, "--out", tmp_path / "o"), "sample", "grid, random")
+
+
+def test_a_cluster_that_is_not_an_address_is_one_line_and_makes_no_out(cli, spec, tmp_path):
+    pytest.importorskip("distributed")
+    with pytest.raises(ScenarioError, match="--cluster: not a scheduler address"):
+        sweep(spec, tmp_path / "o", cluster="notanaddress", progress=False)
+    assert not (tmp_path / "o").exists()
+    one_line_error(cli("sweep", spec, "--out", tmp_path / "o", "--cluster", "notanaddress",
+                       "--no-progress"),
+                   "--cluster", "'notanaddress'", "missing port", "tcp://HOST:PORT")
+    assert not (tmp_path / "o").exists()

@@ -30,7 +30,8 @@ from pathlib import Path
 
 from ..exceptions import ScenarioError
 from .report import CAUSES
-from .runner import STEP_TIME_FILE, SUITE_COLUMNS, SuiteInterrupted, _run_one, run
+from .runner import (STEP_TIME_FILE, SUITE_COLUMNS, SuiteInterrupted, _run_one,
+                     check_run, run)
 
 #: compare.csv's columns: the suite's, then the step times.
 COMPARE_COLUMNS = (*SUITE_COLUMNS, "step_mean_us", "step_p99_us")
@@ -104,8 +105,10 @@ def compare(suite_dir: str | Path, out: str | Path, methods: str | Sequence[str]
         the rows of compare.csv (method as given, e.g. ``gradient-flow:paper``).
 
     Raises:
-        ScenarioError: a bad method or ``jobs``.
-        SuiteError: not a suite folder, or an ``OUT/<method>`` of another configuration.
+        ScenarioError: a bad method or ``jobs``, or a scenario that does not resolve or
+            build with a method (every method is checked before anything runs).
+        SuiteError: not a suite folder, a bad index, no counted scenario, or an
+            ``OUT/<method>`` of another configuration.
         SuiteInterrupted: Ctrl-C; the methods finished so far are in compare.csv.
     """
     from ..io import prepare_out
@@ -113,6 +116,9 @@ def compare(suite_dir: str | Path, out: str | Path, methods: str | Sequence[str]
     items = parse_methods(methods)
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ScenarioError("--jobs", f"must be a positive integer, got {jobs!r}")
+    for m in items:  # every method's scenarios, before the first method runs
+        name, overrides = parse_method(m)
+        check_run(suite_dir, method=name, overrides=overrides, first=first)
     out = prepare_out(out)
     t0 = time.perf_counter()
     rows: list[dict] = []
@@ -191,6 +197,15 @@ def _rate(rows: list[dict]) -> str:
     return f"{sum(1 for r in rows if r.get('success'))}/{len(rows)}" if rows else "-"
 
 
+def _table(header: list[str], body: list[list[str]]) -> list[str]:
+    """The lines of a Markdown table: the header, its separator, one line per row of cells
+    (as many as the header's, even with no column besides the first)."""
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(cells) + " |"
+
+    return [line(header), "|" + "---|" * len(header), *(line(r) for r in body)]
+
+
 def report(rows: list[dict], items: list[str], suite: str, wall_s: float) -> str:
     """compare.md: the per-method table, the failures by cause, success by condition."""
     S = [summary(rows, m) for m in items]
@@ -232,19 +247,15 @@ def report(rows: list[dict], items: list[str], suite: str, wall_s: float) -> str
             if any(_speed_bin(r.get("max_obstacle_speed_mps")) == i for r in counted)]
     faults = sorted({str(r.get("camera_fault")) for r in counted})
     lines += ["", "## Success by the largest obstacle speed [m/s]", "",
-              "| method | " + " | ".join(_bin_label(i) for i in bins) + " |",
-              "|---|" + "---|" * len(bins)]
-    for m in items:
-        mine = [r for r in counted if r.get("method") == m]
-        lines.append(f"| {m} | " + " | ".join(
-            _rate([r for r in mine if _speed_bin(r.get("max_obstacle_speed_mps")) == i])
-            for i in bins) + " |")
+              *_table(["method", *(_bin_label(i) for i in bins)],
+                      [[m, *(_rate([r for r in counted if r.get("method") == m
+                                    and _speed_bin(r.get("max_obstacle_speed_mps")) == i])
+                             for i in bins)] for m in items])]
     lines += ["", "## Success by camera fault", "",
-              "| method | " + " | ".join(faults) + " |", "|---|" + "---|" * len(faults)]
-    for m in items:
-        mine = [r for r in counted if r.get("method") == m]
-        lines.append(f"| {m} | " + " | ".join(
-            _rate([r for r in mine if str(r.get("camera_fault")) == f]) for f in faults) + " |")
+              *_table(["method", *faults],
+                      [[m, *(_rate([r for r in counted if r.get("method") == m
+                                    and str(r.get("camera_fault")) == f]) for f in faults)]
+                       for m in items])]
     # Where a method beats the paper's printed parameters and the recommended preset.
     by = {s["method"]: s for s in S}
     for ref in ("gradient-flow:recommended", "gradient-flow:paper"):

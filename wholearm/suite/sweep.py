@@ -16,9 +16,11 @@ Every point is the base scenario with ``controller.avoidance`` and the point's k
 resolved (so that a bad key or value is refused before anything runs), simulated, and
 reduced to one row of metrics and the suite's verdict (:func:`wholearm.suite.report.verdict`).
 No wall-clock figure enters a row, so the rows are identical whichever backend runs them.
-Each finished point is kept at once as ``OUT/points/<point>.json``; ``OUT/sweep.csv`` holds
-every finished row in point order. A sweep that dies keeps its finished points, and
-``--resume`` runs only the others.
+Each finished point is kept at once as ``OUT/points/<point>.json``, with the
+:func:`fingerprint` of its resolved scenario; ``OUT/sweep.csv`` holds every finished row in
+point order. A sweep that dies keeps its finished points, and ``--resume`` runs only the
+others; a finished point whose fingerprint is not the spec's (another spec, or a base
+scenario edited since) is refused.
 
 By default the points run on a local process pool (:func:`wholearm.suite.pool.run_pool`);
 ``cluster=ADDRESS`` submits them to a running Dask distributed scheduler (the ``cluster``
@@ -55,6 +57,7 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
         ScenarioError: a malformed spec (the message names the key).
     """
     from ..scenario import read_toml
+    from .runner import _KEY
 
     path = Path(path)
     spec = read_toml(path, "SPEC", "sweep file")
@@ -76,6 +79,13 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
     if sample not in ("grid", "random"):
         raise ScenarioError("sample", f"unknown value '{sample}'; choices: grid, random")
     for k, v in params.items():
+        if k == "controller.avoidance":
+            raise ScenarioError("parameters.controller.avoidance", "the method is not a "
+                                "parameter: set it with the spec's top-level key `method`, "
+                                'whose list is an axis (method = ["none", "gradient-flow"])')
+        if not _KEY.match(k):
+            raise ScenarioError(f"parameters.{k}", "malformed key; expected a dotted scenario "
+                                "key such as controller.gradient_flow.gamma")
         if not isinstance(v, list) or not v:
             raise ScenarioError(f"parameters.{k}", "expected a non-empty list")
         if sample == "random" and (len(v) != 2 or not all(
@@ -118,6 +128,16 @@ def _jobs(base: dict, points: list[dict]) -> list[tuple[str, dict, dict]]:
     return out
 
 
+def fingerprint(scenario: dict) -> str:
+    """The SHA-256 of a point's resolved scenario (canonical JSON): its base scenario, method
+    and parameters, defaults filled. A finished point is kept by ``--resume`` only when its
+    stored fingerprint is this one."""
+    import hashlib
+
+    text = json.dumps(scenario, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 # -- one point ------------------------------------------------------------------------------
 def run_point(job: tuple[str, dict, dict]) -> dict:
     """Simulate one point and return its row (on a pool worker or a Dask worker)."""
@@ -144,18 +164,32 @@ def _write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def _on_cluster(address: str, todo: list, done, progress: bool | None) -> None:
+def _connect(address: str) -> Any:
+    """A Dask distributed client of the scheduler at ``address``.
+
+    Raises:
+        ScenarioError: ``--cluster``: not an address (no port, an unknown scheme).
+        SuiteError: Dask distributed is not installed, or the scheduler cannot be reached.
+    """
     try:
-        from distributed import Client, as_completed
+        from distributed import Client
     except ImportError:
         raise SuiteError("--cluster needs Dask distributed: pip install "
                          "'wholearm[cluster]'") from None
-    from .pool import progress_bar
-
     try:
-        client = Client(address, timeout="10s")
+        return Client(address, timeout="10s")
+    except ValueError as exc:  # distributed's parsing of the address
+        raise ScenarioError("--cluster", f"not a scheduler address, {address!r}: {exc}; "
+                            "expected tcp://HOST:PORT (tcp://127.0.0.1:8786)") from None
     except (OSError, TimeoutError) as exc:
         raise SuiteError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+
+
+def _on_cluster(client: Any, todo: list, done, progress: bool | None) -> None:
+    from distributed import as_completed
+
+    from .pool import progress_bar
+
     bar = progress_bar(len(todo), "sweep (cluster)", progress)
     futures = client.map(run_point, todo, pure=False)
     try:
@@ -167,30 +201,34 @@ def _on_cluster(address: str, todo: list, done, progress: bool | None) -> None:
         raise
     finally:
         bar.close()
-        client.close()
 
 
 def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | None = None,
           resume: bool = False, progress: bool | None = None) -> list[dict]:
     """Run a sweep; returns the rows of ``OUT/sweep.csv`` (every finished point).
 
+    Every point to run is resolved and built (:func:`~wholearm.suite.runner.build_check`)
+    before anything runs or ``OUT`` is made.
+
     Raises:
-        ScenarioError: a bad spec, key or value (before anything runs).
+        ScenarioError: a bad spec, key or value, or a point that does not build (before
+            anything runs).
         SuiteError: ``OUT`` holds another sweep's points, or holds points and ``resume``
             is not given; the cluster cannot be reached.
         KeyboardInterrupt: Ctrl-C, after the finished points and sweep.csv were written.
     """
     from ..io import prepare_out
     from .pool import run_pool
+    from .runner import build_check
     from .table import write_csv
 
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ScenarioError("--jobs", f"must be a positive integer, got {jobs!r}")
     base, points = load_spec(spec)
     jobs_all = _jobs(base, points)
-    out = prepare_out(out)
+    prints = {pid: fingerprint(scenario) for pid, scenario, _ in jobs_all}
+    out = Path(out)
     pdir = out / "points"
-    pdir.mkdir(exist_ok=True)
     rows: dict[str, dict] = {}
     for pid, _, point in jobs_all:
         f = pdir / f"{pid}.json"
@@ -199,26 +237,41 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
         if not resume:
             raise SuiteError(f"{out} holds the points of a sweep; pass --resume to run the "
                              "rest or choose another --out")
-        stored = json.loads(f.read_text(encoding="utf-8"))
-        if {k: stored.get(k) for k in point} != point:
-            raise SuiteError(f"{f} is a point of another sweep (other parameters); choose "
-                             "another --out")
+        try:
+            stored = json.loads(f.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise SuiteError(f"cannot read the finished point {f}: {exc}; delete it to run "
+                             "the point again") from None
+        if not isinstance(stored, dict) or stored.pop("fingerprint", None) != prints[pid]:
+            raise SuiteError(f"{f} is a point of another sweep (another base scenario, method "
+                             "or parameters, or a point written without a fingerprint); "
+                             "choose another --out")
         rows[pid] = stored
     todo = [j for j in jobs_all if j[0] not in rows]
-    keys = list(dict.fromkeys(k for p in points for k in p if k != "method"))
-    columns = ["point", "method", *keys, *METRICS]
-
-    def done(row: dict) -> None:
-        _write_json(pdir / f"{row['point']}.json", row)
-        rows[row["point"]] = row
-
+    for pid, scenario, point in todo:  # one build each: a robot load, small beside its run
+        build_check(scenario, f"point {pid} ({', '.join(f'{k}={v}' for k, v in point.items())})")
+    client = _connect(cluster) if cluster else None  # refused before OUT is made
     try:
-        if cluster:
-            _on_cluster(cluster, todo, done, progress)
-        else:
-            run_pool(run_point, todo, jobs, done, progress=progress, label="sweep")
+        out = prepare_out(out)
+        pdir.mkdir(exist_ok=True)
+        keys = list(dict.fromkeys(k for p in points for k in p if k != "method"))
+        columns = ["point", "method", *keys, *METRICS]
+
+        def done(row: dict) -> None:
+            _write_json(pdir / f"{row['point']}.json",
+                        {**row, "fingerprint": prints[row["point"]]})
+            rows[row["point"]] = row
+
+        try:
+            if client is not None:
+                _on_cluster(client, todo, done, progress)
+            else:
+                run_pool(run_point, todo, jobs, done, progress=progress, label="sweep")
+        finally:
+            write_csv(out / "sweep.csv", [rows[k] for k in sorted(rows)], columns)
     finally:
-        write_csv(out / "sweep.csv", [rows[k] for k in sorted(rows)], columns)
+        if client is not None:
+            client.close()
     return [rows[k] for k in sorted(rows)]
 
 
