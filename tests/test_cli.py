@@ -136,6 +136,49 @@ def _npz_bad_segments(d):
     np.savez(d / "run.npz", **z)
 
 
+def _npz_edit(d, **arrays):
+    z = dict(np.load(d / "run.npz"))
+    np.savez(d / "run.npz", **{**z, **{k: f(z) for k, f in arrays.items()}})
+
+
+def _npz_q_2_columns(d):
+    _npz_edit(d, q=lambda z: z["q"][:, :2])
+
+
+def _npz_two_obstacles_of_one(d):
+    _npz_edit(d, obstacle_true=lambda z: np.repeat(z["obstacle_true"], 2, axis=1))
+
+
+def _npz_x_master_3_columns(d):
+    _npz_edit(d, x_master=lambda z: np.c_[z["x_master"], np.zeros(len(z["t"]))])
+
+
+def _npz_q_nan_rows(d):
+    _npz_edit(d, q=lambda z: np.where(np.arange(len(z["t"]))[:, None] % 100 == 5, np.nan,
+                                      z["q"]))
+
+
+def _npz_negative_radius(d):
+    _npz_edit(d, obstacle_radius=lambda z: -np.ones_like(z["obstacle_radius"]))
+
+
+def _npz_time_reversed(d):
+    _npz_edit(d, t=lambda z: z["t"][::-1].copy())
+
+
+#: Run folders whose run.npz does not hold a run, and what the refusal names.
+BROKEN_ARRAYS = [
+    (_npz_other_robot, ["7 columns", "3 joints"]),
+    (_npz_q_2_columns, ["run.npz", "'q' has 2 columns", "3 joints"]),
+    (_npz_two_obstacles_of_one, ["run.npz", "'obstacle_true'", "of 1 obstacles"]),
+    (_npz_x_master_3_columns, ["run.npz", "'x_master' has 3 columns", "2 axes"]),
+    (_npz_q_nan_rows, ["run.npz", "'q' is not finite", "the first at t = 0.01 s"]),
+    (_npz_negative_radius, ["run.npz", "'obstacle_radius' must be positive", "[-1.0]"]),
+    (_npz_time_reversed, ["run.npz", "'t' must increase", "t[1] ="]),
+    (_npz_bad_segments, ["run.npz", "obstacle_segment", "half-axes"]),
+]
+
+
 def _bad_metrics(d):
     (d / "metrics.json").write_text('{"collided": fal')
 
@@ -158,8 +201,7 @@ def _no_metrics(d):
     (_garbage_npz, ["run.npz", "not a .npz archive"]),
     (_truncated_npz, ["run.npz"]),
     (_npz_without_q, ["run.npz", "q"]),
-    (_npz_other_robot, ["7 columns", "3 joints"]),
-    (_npz_bad_segments, ["run.npz", "obstacle_segment", "half-axes"]),
+    *BROKEN_ARRAYS,
     (_bad_metrics, ["metrics.json", "not valid JSON"]),
     (_bad_toml, ["scenario.toml", "not valid TOML"]),
     (_unknown_robot, ["scenario.toml", "unknown robot 'nosuchbot'", "planar3r"]),

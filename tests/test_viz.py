@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_line_error
+from test_cli import BROKEN_ARRAYS
 
 pytest.importorskip("meshcat")
 
@@ -338,3 +340,20 @@ def test_empty_time_range_is_a_one_line_error(cli, runs):
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [r.stderr.strip()]
     assert "empty time range" in r.stderr
+
+
+@pytest.mark.parametrize("breaker, needles", BROKEN_ARRAYS)
+def test_arrays_that_are_not_a_run_are_refused_as_plot_refuses_them(cli, runs, tmp_path,
+                                                                     breaker, needles):
+    run = tmp_path / "run"
+    run.mkdir()
+    for f in ("scenario.toml", "run.npz", "metrics.json"):
+        (run / f).write_bytes((runs / "obstacle-no-avoidance" / f).read_bytes())
+    breaker(run)
+    with pytest.raises(io.RunFolderError) as info:
+        viz.Replay(run)
+    for n in needles:
+        assert n in str(info.value), (n, str(info.value))
+    page = tmp_path / "out.html"
+    one_line_error(cli("replay", run, "--html", page, timeout=60), *needles)
+    assert not page.exists()

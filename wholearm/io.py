@@ -38,6 +38,10 @@ RUN_FILES = ("scenario.toml", "run.npz", "metrics.json")
 #: Arrays every run.npz holds, one row per control instant.
 REQUIRED_ARRAYS = ("t", "q", "x_master", "x_slave")
 
+#: Arrays that hold finite values only, where a run.npz holds them (the loop stops before
+#: it records a non-finite state; a measurement, ``obstacle_measured``, may be NaN).
+FINITE_ARRAYS = ("q", "v", "x_master", "x_slave", "obstacle_true")
+
 
 def _clean(obj: Any) -> Any:
     if isinstance(obj, dict):
@@ -217,7 +221,10 @@ def read_run(run_dir: str | Path) -> tuple[dict, dict[str, np.ndarray], dict]:
 
     Raises:
         RunFolderError: not a run folder (the message lists the runs of a folder of runs),
-            or a file that is corrupt or lacks what a run holds.
+            or a file that is corrupt or lacks what a run holds; arrays of another length
+            than ``t``, a ``t`` that does not increase, a non-finite state
+            (:data:`FINITE_ARRAYS`), an obstacle radius that is not positive. Whether the
+            arrays fit the run's robot is :func:`check_arrays`'s concern.
     """
     import tomllib
 
@@ -289,4 +296,57 @@ def _read_arrays(path: Path) -> dict[str, np.ndarray]:
         if a.ndim != 2 or len(a) != len(t) or not np.issubdtype(a.dtype, np.number):
             raise RunFolderError(f"{path}: '{k}' must be numbers with one row per sample "
                                  f"({len(t)}), got shape {a.shape}")
+    back = np.flatnonzero(~(np.diff(t) > 0))
+    if back.size:
+        j = int(back[0]) + 1
+        raise RunFolderError(f"{path}: 't' must increase from sample to sample, but t[{j}] = "
+                             f"{t[j]:g} s follows t[{j - 1}] = {t[j - 1]:g} s")
+    for k in FINITE_ARRAYS:  # a run stops before it records a non-finite state
+        a = arrays.get(k)
+        if a is None:
+            continue
+        if not np.issubdtype(a.dtype, np.number) or a.ndim == 0 or len(a) != len(t):
+            raise RunFolderError(f"{path}: '{k}' must be numbers with one row per sample "
+                                 f"({len(t)}), got shape {a.shape}")
+        bad = ~np.isfinite(a.reshape(len(a), -1)).all(axis=1)
+        if bad.any():
+            j = int(np.argmax(bad))
+            raise RunFolderError(f"{path}: '{k}' is not finite (NaN or inf) in {int(bad.sum())} "
+                                 f"of its {len(a)} rows, the first at t = {t[j]:g} s")
+    rad = arrays.get("obstacle_radius")
+    if rad is not None and (rad.ndim != 1 or not np.issubdtype(rad.dtype, np.number)
+                            or not np.all(np.isfinite(rad)) or np.any(rad <= 0)):
+        raise RunFolderError(f"{path}: 'obstacle_radius' must be positive, finite radii [m], "
+                             f"one per obstacle, got {rad.tolist()}")
     return arrays
+
+
+def check_arrays(run_dir: str | Path, a: dict[str, np.ndarray], robot: Robot) -> None:
+    """Refuse a run's arrays (as :func:`read_run` gives them) that do not belong to
+    ``robot`` (before matplotlib or Pinocchio fail on them).
+
+    A run without obstacle arrays gets empty ones (no obstacle).
+
+    Raises:
+        RunFolderError: q's columns are not the robot's joints, x_master's or x_slave's not
+            its task axes, or the obstacles' arrays do not fit each other.
+    """
+    npz = Path(run_dir) / "run.npz"
+    if a["q"].shape[1] != robot.n:
+        raise RunFolderError(f"{npz}: 'q' has {a['q'].shape[1]} columns but the robot "
+                             f"'{robot.name}' has {robot.n} joints")
+    for k in ("x_master", "x_slave"):
+        if a[k].shape[1] != robot.m:
+            raise RunFolderError(f"{npz}: '{k}' has {a[k].shape[1]} columns but the task "
+                                 f"space has {robot.m} axes")
+    n = len(a["t"])
+    a.setdefault("obstacle_radius", np.zeros(0))
+    a.setdefault("obstacle_true", np.zeros((n, a["obstacle_radius"].size, 3)))
+    ob, rad = a["obstacle_true"], a["obstacle_radius"]
+    if rad.ndim != 1 or ob.shape != (n, rad.size, 3):
+        raise RunFolderError(f"{npz}: 'obstacle_true' {ob.shape} does not fit {n} samples of "
+                             f"{rad.size} obstacles")
+    seg = a.get("obstacle_segment")
+    if seg is not None and (seg.shape != (rad.size, 3) or not np.all(np.isfinite(seg))):
+        raise RunFolderError(f"{npz}: 'obstacle_segment' {seg.shape} is not {rad.size} "
+                             f"finite half-axes")

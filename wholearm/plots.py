@@ -9,7 +9,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .exceptions import WholearmError
-from .io import RunFolderError, is_run_folder, prepare_out, read_run, run_folders, run_robot
+from .io import (
+    RunFolderError,
+    check_arrays,
+    is_run_folder,
+    prepare_out,
+    read_run,
+    run_folders,
+    run_robot,
+)
 
 if TYPE_CHECKING:
     from .mapping import WorkspaceMap
@@ -159,7 +167,7 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None,
         elif sc.get("robot") != first[1]:
             raise RunFolderError(f"{r} and {first[0]} simulate different robots; plot "
                                  "them one at a time")
-        _check_arrays(r, arrays, robot)
+        check_arrays(r, arrays, robot)
         runs[r.name if many else str(sc.get("name", r.name))] = arrays
     assert robot is not None  # dirs is never empty
     out = prepare_out(out if out else d)
@@ -281,26 +289,3 @@ def fig_clearance(robot: Robot, runs: Runs, path: Path, samples: int = 400) -> P
     ax.legend(fontsize=8, loc="best")
     ax.set_title("Clearance: the nearest link to the nearest obstacle")
     return _save(plt, fig, path)
-
-
-def _check_arrays(run: Path, a: dict[str, np.ndarray], robot: Robot) -> None:
-    """Refuse arrays that do not belong to ``robot`` (before matplotlib or Pinocchio fail)."""
-    npz = run / "run.npz"
-    if a["q"].shape[1] != robot.n:
-        raise RunFolderError(f"{npz}: 'q' has {a['q'].shape[1]} columns but the robot "
-                             f"'{robot.name}' has {robot.n} joints")
-    for k in ("x_master", "x_slave"):
-        if a[k].shape[1] != robot.m:
-            raise RunFolderError(f"{npz}: '{k}' has {a[k].shape[1]} columns but the task "
-                                 f"space has {robot.m} axes")
-    n = len(a["t"])
-    a.setdefault("obstacle_radius", np.zeros(0))
-    a.setdefault("obstacle_true", np.zeros((n, a["obstacle_radius"].size, 3)))
-    ob, rad = a["obstacle_true"], a["obstacle_radius"]
-    if rad.ndim != 1 or ob.shape != (n, rad.size, 3):
-        raise RunFolderError(f"{npz}: 'obstacle_true' {ob.shape} does not fit {n} samples of "
-                             f"{rad.size} obstacles")
-    seg = a.get("obstacle_segment")
-    if seg is not None and (seg.shape != (rad.size, 3) or not np.all(np.isfinite(seg))):
-        raise RunFolderError(f"{npz}: 'obstacle_segment' {seg.shape} is not {rad.size} "
-                             f"finite half-axes")

@@ -24,7 +24,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from ..exceptions import ParameterError, WholearmError
-from ..io import read_run, run_robot
+from ..io import check_arrays, read_run, run_robot
 from . import html
 from ._common import (
     ARM_RGBA,
@@ -98,6 +98,7 @@ class Replay:
         self.run_dir = Path(run_dir)
         self.scenario, self.arrays, self.metrics = read_run(self.run_dir)
         self.robot = run_robot(self.run_dir, self.scenario)
+        check_arrays(self.run_dir, self.arrays, self.robot)
         self.speed, self.fps = self._positive("speed", speed), self._positive("fps", fps)
         self.times, self.index = self._frames(start, end)
         self.ghost_dir = None if ghost is None else Path(ghost)
