@@ -326,6 +326,35 @@ def test_read_only_out_is_refused(cli, scenario, tmp_path):
         assert not (ro / "run").exists()
 
 
+@pytest.mark.parametrize("args", [
+    ["simulate", "s.toml", "--no-progress"],
+    ["reproduce-paper", "--only", "no-obstacle", "--no-progress"],
+    ["faults"],
+    ["plot", "run"],
+    ["suite", "generate", "--seed", "1", "--count", "1"],
+    ["suite", "run", "suite", "--method", "none"],
+    ["compare", "--suite", "suite"],
+    ["sweep", "spec.toml"],
+])
+def test_an_empty_out_is_refused_and_nothing_is_written(cli, scenario, tmp_path, args):
+    cwd = tmp_path / "cwd"  # an empty --out would be this folder
+    cwd.mkdir()
+    args = [str(scenario) if a == "s.toml" else a for a in args]
+    r = subprocess.run([*cli.cmd, *args, "--out", ""], capture_output=True, text=True,
+                       timeout=120, cwd=cwd)
+    one_line_error(r, "argument --out: must name a folder, got an empty path")
+    assert not list(cwd.iterdir())
+
+
+def test_prepare_out_refuses_an_empty_path(tmp_path, monkeypatch):
+    from wholearm.io import RunFolderError, prepare_out
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(RunFolderError, match="the output folder is an empty path"):
+        prepare_out("")
+    assert prepare_out(".") == Path(".")  # the current folder named as such is fine
+
+
 def test_unknown_run_name_is_refused_with_the_valid_names(cli, tmp_path):
     from wholearm.paper import paper_runs
 

@@ -259,6 +259,14 @@ def _duration(text: str) -> float:
     return v
 
 
+def _folder(text: str) -> str:
+    """An ``--out`` folder: a path that is not empty (an empty one would write into the
+    current folder)."""
+    if not text:
+        raise argparse.ArgumentTypeError("must name a folder, got an empty path")
+    return text
+
+
 def _int_at_least(lo: int):
     def parse(text: str) -> int:
         try:
@@ -297,13 +305,13 @@ def parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="run a scenario TOML file")
     s.add_argument("scenario")
-    s.add_argument("--out", required=True, help="run folder to write")
+    s.add_argument("--out", type=_folder, required=True, help="run folder to write")
     s.add_argument("--duration", type=_duration, default=None, help="override the duration [s]")
     progress_flags(s)
     s.set_defaults(func=_simulate)
 
     r = sub.add_parser("reproduce-paper", help="run the paper's experiment and its figures")
-    r.add_argument("--out", default="paper-results")
+    r.add_argument("--out", type=_folder, default="paper-results")
     r.add_argument("--only", nargs="+", default=None, metavar="NAME",
                    help="run names to keep (an unknown name is refused with the list)")
     r.add_argument("--duration", type=_duration, default=None, help="override the duration [s]")
@@ -312,7 +320,8 @@ def parser() -> argparse.ArgumentParser:
 
     f = sub.add_parser("faults", help="the fault table: the recommended method under "
                        "camera and measurement faults, with and without estimation")
-    f.add_argument("--out", required=True, help="folder for the runs, faults.md, faults.json")
+    f.add_argument("--out", type=_folder, required=True,
+                   help="folder for the runs, faults.md, faults.json")
     f.add_argument("--only", nargs="+", default=None, metavar="FAULT",
                    help="faults to run (an unknown name is refused with the list)")
     f.add_argument("--duration", type=_duration, default=None,
@@ -326,7 +335,7 @@ def parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plot", help="Fig. 2-4 for a run folder")
     pl.add_argument("run_dir")
-    pl.add_argument("--out", default=None)
+    pl.add_argument("--out", type=_folder, default=None)
     pl.set_defaults(func=_plot)
 
     rp = sub.add_parser("replay", help="play a run in MeshCat (or export HTML)")
@@ -345,7 +354,7 @@ def parser() -> argparse.ArgumentParser:
     g = ss.add_parser("generate", help="write N labelled scenarios and index.csv")
     g.add_argument("--seed", type=_int_at_least(0), required=True)
     g.add_argument("--count", type=_int_at_least(1), required=True)
-    g.add_argument("--out", required=True, help="suite folder to write")
+    g.add_argument("--out", type=_folder, required=True, help="suite folder to write")
     g.add_argument("--speed", type=_speed, default=1.0,
                    help="play the master's path this many times faster (same draws)")
     g.add_argument("--jobs", type=_int_at_least(1), default=1, help="worker processes")
@@ -364,7 +373,8 @@ def parser() -> argparse.ArgumentParser:
                     help="a scenario key for every run, value as TOML "
                     "(controller.gradient_flow.gamma=5); repeatable")
     sr.add_argument("--jobs", type=_int_at_least(1), default=1, help="worker processes")
-    sr.add_argument("--out", required=True, help="folder for runs/, suite.csv, suite.md")
+    sr.add_argument("--out", type=_folder, required=True,
+                    help="folder for runs/, suite.csv, suite.md")
     sr.add_argument("--all", action="store_true",
                     help="run every scenario, not only the counted ones")
     sr.add_argument("--force", action="store_true",
@@ -380,7 +390,7 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--jobs", type=_int_at_least(1), default=1, help="worker processes")
     c.add_argument("--first", type=_int_at_least(1), default=None, metavar="N",
                    help="only the first N counted scenarios of the suite")
-    c.add_argument("--out", required=True,
+    c.add_argument("--out", type=_folder, required=True,
                    help="folder for compare.csv, compare.md, the figures and one run "
                    "folder per method")
     progress_flags(c)
@@ -389,7 +399,7 @@ def parser() -> argparse.ArgumentParser:
     w = sub.add_parser("sweep", help="a grid or random sample over scenario and method "
                        "parameters")
     w.add_argument("spec", help="the sweep's TOML file (README: Sweeps)")
-    w.add_argument("--out", required=True, help="folder for points/ and sweep.csv")
+    w.add_argument("--out", type=_folder, required=True, help="folder for points/ and sweep.csv")
     w.add_argument("--jobs", type=_int_at_least(1), default=1,
                    help="worker processes of the local pool")
     w.add_argument("--cluster", default=None, metavar="ADDRESS",

@@ -107,7 +107,14 @@ def held_sigint(first_raises: bool = False, sigterm: bool = False) -> Iterator[N
 
 
 def prepare_out(out: str | Path) -> Path:
-    """Create the output folder ``out`` (and parents) and check that it can be written to."""
+    """Create the output folder ``out`` (and parents) and check that it can be written to.
+
+    Raises:
+        RunFolderError: an empty path (it would be the current folder), an existing file,
+            or a folder that cannot be made or written to.
+    """
+    if isinstance(out, str) and not out:
+        raise RunFolderError("the output folder is an empty path; name a folder")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise RunFolderError(f"cannot write to {out}: it is an existing file, not a folder")
