@@ -145,6 +145,15 @@ def test_bad_inputs_raise_the_package_errors(planar):
         Controller(planar, ControllerConfig(kp=-1.0))
     with pytest.raises(ParameterError, match="obstacle_radii"):
         Controller(planar, ControllerConfig(), obstacle_radii=[-0.02])
+    with pytest.raises(ParameterError, match="obstacle_radii must be positive, finite radii"):
+        Controller(planar, ControllerConfig(), obstacle_radii=["a"])
+    with pytest.raises(ParameterError, match="kp must be non-negative, scalar or 2 values"):
+        Controller(planar, ControllerConfig(kp="x"))
+    with pytest.raises(ParameterError, match="joint_damping must be non-negative"):
+        Controller(planar, ControllerConfig(joint_damping=[1.0, 2.0]))  # 3 joints
+    with pytest.raises(ParameterError, match="options must be a mapping") as err:
+        ControllerConfig(avoidance="gradient-flow", options=[1, 2])
+    assert err.value.parameter == "options"
     ctl = Controller(planar, ControllerConfig(avoidance="gradient-flow"), obstacle_radii=[0.02])
     q, x = np.zeros(3), np.array([0.0, -0.45])
     with pytest.raises(ParameterError, match=r"q must have shape \(3,\)"):

@@ -109,3 +109,25 @@ def test_unknown_frame_names_valid_frames():
     with pytest.raises(InvalidFrame) as err:
         load_robot("planar3r", tip_frame="hand")
     assert "link3_end" in str(err.value) and "hand" in str(err.value)
+
+
+@pytest.mark.parametrize("kwargs, parameter, text", [
+    ({"task_axes": ("a",)}, "task_axes", "task_axes must be distinct values among 0, 1, 2"),
+    ({"task_axes": (0.5,)}, "task_axes", "task_axes must be distinct values among 0, 1, 2"),
+    ({"task_axes": 5}, "task_axes", "task_axes must be distinct values among 0, 1, 2"),
+    ({"armature": "x"}, "armature", "armature must be a finite scalar or 3 values, got 'x'"),
+    ({"gravity": "x"}, "gravity", "gravity must be 3 finite values, got 'x'"),
+    ({"tip_frame": 5}, "tip_frame", "tip_frame must be a frame name (a string), got 5"),
+    ({"link_frames": [1]}, "link_frames", "link_frames must be frame names (strings), got [1]"),
+])
+def test_parameters_of_the_wrong_type_raise_parameter_error(kwargs, parameter, text):
+    with pytest.raises(ParameterError) as err:
+        load_robot("planar3r", **kwargs)
+    assert text in str(err.value)
+    assert err.value.parameter == parameter
+
+
+def test_a_single_link_frame_name_is_one_frame():
+    assert load_robot("planar3r", link_frames="link2_end").link_frames == ("link2_end",)
+    with pytest.raises(InvalidFrame, match="unknown frame 'hand'"):
+        load_robot("planar3r", link_frames="hand")  # the name, not its letters

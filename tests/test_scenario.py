@@ -240,3 +240,19 @@ def test_every_accepted_option_runs_on_both_paths(options):
         assert np.allclose(res[0][0], res[1][0], rtol=1e-9, atol=1e-12)
         assert np.allclose(res[0][1], res[1][1], rtol=1e-9, atol=1e-12)
         assert np.any(res[0][1] != a["tau_o"][k])  # the step moved tau_o
+
+
+@pytest.mark.parametrize("raw, key, text", [
+    ({"duration": -1}, "duration", "must be positive"),
+    (None, "", "expected a table, got None"),
+    ([], "", "expected a table"),
+])
+def test_build_refuses_an_invalid_table_with_the_key(raw, key, text):
+    with pytest.raises(ScenarioError, match=text) as err:
+        build(raw)
+    assert err.value.key == key
+
+
+def test_build_resolves_a_raw_table_as_resolve_does():
+    sim = build({})  # every key has a default, as `wholearm simulate` of an empty file
+    assert sim.robot.name == "planar3r" and sim.steps == len(sim.t)

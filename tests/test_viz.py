@@ -27,7 +27,7 @@ from test_cli import BROKEN_ARRAYS
 pytest.importorskip("meshcat")
 
 from wholearm import io, paper, viz  # noqa: E402
-from wholearm.exceptions import ScenarioError  # noqa: E402
+from wholearm.exceptions import ParameterError, ScenarioError  # noqa: E402
 
 DURATION = 6.0  # [s] the shortest run the paper scenario allows (3 s + 2 s holds)
 SHOT_T = 4.0  # [s] run time shown in the screenshot: arm and obstacle well apart
@@ -114,6 +114,22 @@ def test_frames_follow_speed_range_and_fps(runs):
         viz.Replay(runs / "obstacle-no-avoidance", start=4.0, end=3.0)
     with pytest.raises(viz.WholearmError, match="speed"):
         viz.Replay(runs / "obstacle-no-avoidance", speed=0.0)
+
+
+@pytest.mark.parametrize("kwargs, text", [
+    ({"speed": "x"}, "speed must be a positive number, got 'x'"),
+    ({"fps": None}, "fps must be a positive number, got None"),
+    ({"start": "a"}, "start must be a finite time [s], got 'a'"),
+    ({"end": math.nan}, "end must be a finite time [s], got nan"),
+    ({"ghost": 5}, "ghost must be the path of a run folder, got 5"),
+])
+def test_parameters_of_the_wrong_type_raise_parameter_error(runs, kwargs, text):
+    with pytest.raises(ParameterError) as err:
+        viz.Replay(runs / "obstacle-no-avoidance", **kwargs)
+    assert text in str(err.value)
+    with pytest.raises(ParameterError, match="run_dir must be the path of a run folder, got "
+                       "None"):
+        viz.Replay(None)  # type: ignore[arg-type]
 
 
 def test_static_page_is_self_contained(runs):

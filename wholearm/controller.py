@@ -17,7 +17,10 @@ from .robot import Kinematics
 
 
 def _gain(value, m: int, what: str) -> np.ndarray:
-    g = np.asarray(value, dtype=float)
+    try:
+        g = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):  # not numbers: refused below
+        g = np.full(0, np.nan)
     if g.ndim == 0:
         g = np.full(m, float(g))
     if g.shape != (m,) or not np.all(np.isfinite(g)) or np.any(g < 0):
@@ -98,7 +101,10 @@ class SlaveController:
                  gravity_compensation: bool = False, robot=None, joint_damping=0.0):
         self.pid = pid
         self.limit = np.asarray(effort_limit, float)
-        jd = np.broadcast_to(np.asarray(joint_damping, float), self.limit.shape).copy()
+        try:
+            jd = np.broadcast_to(np.asarray(joint_damping, float), self.limit.shape).copy()
+        except (TypeError, ValueError):  # not numbers, or not one per joint
+            jd = np.full(self.limit.shape, np.nan)
         if not np.all(np.isfinite(jd)) or np.any(jd < 0):
             raise ParameterError(f"joint_damping must be non-negative, got {joint_damping!r}",
                                  parameter="joint_damping")

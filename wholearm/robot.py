@@ -214,7 +214,11 @@ class Robot:
 
 
 def _as_vector(value: ArrayLike, n: int, what: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{what} must be a finite scalar or {n} values, got {value!r}",
+                             parameter=what) from None
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
@@ -298,17 +302,27 @@ def load_robot(
         )
     if model.nv < 1:
         raise ModelError(f"robot '{name}' has no actuated joint")
+    if tip_frame is not None and not isinstance(tip_frame, str):
+        raise ParameterError(f"tip_frame must be a frame name (a string), got {tip_frame!r}",
+                             parameter="tip_frame")
     tip = tip_frame or tip0
     if links0 is None:
         # End of link j = origin of joint j + 1; the last link ends at the tip.
         links0 = tuple(model.names[j] for j in range(2, model.njoints)) + (tip,)
+    if isinstance(link_frames, str):  # one frame, not its letters
+        link_frames = (link_frames,)
     links = tuple(link_frames) if link_frames else links0
-    axes = tuple(int(a) for a in (task_axes if task_axes is not None else axes0))
-    if not axes or any(a not in (0, 1, 2) for a in axes) or len(set(axes)) != len(axes):
-        raise ParameterError(f"task_axes must be distinct values among 0, 1, 2; got {axes}")
-    g = np.asarray(gravity, dtype=float)
+    if not all(isinstance(f, str) for f in links):
+        raise ParameterError(f"link_frames must be frame names (strings), got {link_frames!r}",
+                             parameter="link_frames")
+    axes = _task_axes(task_axes if task_axes is not None else axes0)
+    try:
+        g = np.asarray(gravity, dtype=float)
+    except (TypeError, ValueError):
+        g = np.full(0, np.nan)
     if g.shape != (3,) or not np.all(np.isfinite(g)):
-        raise ParameterError(f"gravity must be 3 finite values, got {gravity!r}")
+        raise ParameterError(f"gravity must be 3 finite values, got {gravity!r}",
+                             parameter="gravity")
     model.gravity.linear = g
     arm = _as_vector(armature, model.nv, "armature")
     if np.any(arm < 0):
@@ -325,6 +339,21 @@ def load_robot(
         link_frames=links,
         task_axes=axes,
     )
+
+
+def _task_axes(value: Any) -> tuple[int, ...]:
+    """``task_axes`` as a tuple of distinct world axes among 0, 1, 2.
+
+    Raises:
+        ParameterError: anything else (a name, a fraction, a repeated axis, none).
+    """
+    items = [] if isinstance(value, str) or not np.iterable(value) else list(value)
+    if not items or len(set(items)) != len(items) or not all(
+            isinstance(a, int | np.integer) and not isinstance(a, bool) and a in (0, 1, 2)
+            for a in items):
+        raise ParameterError(f"task_axes must be distinct values among 0, 1, 2; got {value!r}",
+                             parameter="task_axes")
+    return tuple(int(a) for a in items)
 
 
 def _build_from_urdf(path: str, package_dirs: list[str]) -> tuple[Any, Any, Any]:

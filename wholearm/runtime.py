@@ -98,6 +98,9 @@ class ControllerConfig:
         if self.avoidance not in REGISTRY:
             raise ParameterError(f"unknown avoidance method '{self.avoidance}'; choices: "
                                  f"{', '.join(choices())}", parameter="avoidance")
+        if not isinstance(self.options, Mapping):
+            raise ParameterError(f"options must be a mapping of option names to values (the "
+                                 f"method's table), got {self.options!r}", parameter="options")
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
     def pid_gains(self, m: int) -> PIDGains:
@@ -174,7 +177,10 @@ class Controller:
         self.avoidance = config.avoidance_method(robot.n)
         self.rate_hz = float(config.rate_hz)
         self.dt = 1.0 / self.rate_hz
-        radii = np.asarray(obstacle_radii, dtype=float)
+        try:
+            radii = np.asarray(obstacle_radii, dtype=float)
+        except (TypeError, ValueError):  # not numbers: refused below
+            radii = np.full((0, 0), np.nan)
         if radii.ndim != 1 or not np.all(np.isfinite(radii)) or np.any(radii <= 0):
             raise ParameterError(f"obstacle_radii must be positive, finite radii [m], one per "
                                  f"obstacle, got {obstacle_radii!r}", parameter="obstacle_radii")

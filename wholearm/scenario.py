@@ -71,7 +71,15 @@ def configure(raw: dict) -> ScenarioConfig:
 
 
 def build(s: dict) -> Simulation:
-    """Assemble a :class:`~wholearm.sim.Simulation` from a resolved scenario."""
+    """Assemble a :class:`~wholearm.sim.Simulation` from a resolved scenario.
+
+    A table that lacks a top-level key of a resolved scenario (a raw one, ``{}``, or not
+    a table) is resolved first (:func:`resolve`): it is refused with the key at fault, or
+    filled with the defaults, instead of failing on the missing key.
+
+    Raises:
+        ScenarioError: an invalid scenario, or one that does not fit its robot.
+    """
     from .camera import CameraConfig
     from .master import ParallelMaster3
     from .obstacle import segments
@@ -81,7 +89,10 @@ def build(s: dict) -> Simulation:
     from .stereo import make_camera
     from .task import waypoint_path, writing_path
 
-    s = copy.deepcopy(s)
+    if not isinstance(s, Mapping) or any(k not in s for k in TOP):
+        s = resolve(s)  # not a table: refused by resolve
+    else:
+        s = copy.deepcopy(s)
     r = s["robot"]
     robot = robot_from_config(r)
     _check_sizes(s, robot)

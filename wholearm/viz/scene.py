@@ -15,6 +15,7 @@ what the run shows. The scene's commands go to a live MeshCat server (:meth:`Rep
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -58,6 +59,16 @@ def _nearest(t: np.ndarray, times: np.ndarray) -> np.ndarray:
     return np.where(left, i - 1, i)
 
 
+def _number(value: Any) -> float:
+    """``value`` as a float; NaN (refused by the caller's range check) for a non-number."""
+    if isinstance(value, bool):
+        return math.nan
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
 class _Recorder:
     """A MeshCat window that keeps the commands instead of sending them."""
 
@@ -84,7 +95,8 @@ class Replay:
     Raises:
         RunFolderError: ``run_dir`` or ``ghost`` is not a readable run folder.
         ScenarioError: the run's scenario names an unknown robot or an invalid one.
-        ParameterError: an empty time range, a speed or fps that is not positive, or too
+        ParameterError: a run_dir or ghost that is not a path, a start or end that is not
+            a finite time, an empty time range, a speed or fps that is not positive, or too
             many frames.
         WholearmError: a ghost run of another robot, or MeshCat missing (the message
             names the extra ``viz``).
@@ -95,6 +107,10 @@ class Replay:
                  speed: float = 1.0, start: float | None = None, end: float | None = None,
                  fps: float = 30.0):
         require_meshcat()
+        for name, d in (("run_dir", run_dir), ("ghost", ghost)):
+            if not isinstance(d, str | os.PathLike) and not (name == "ghost" and d is None):
+                raise ParameterError(f"{name} must be the path of a run folder, got {d!r}",
+                                     parameter=name)
         self.run_dir = Path(run_dir)
         self.scenario, self.arrays, self.metrics = read_run(self.run_dir)
         self.robot = run_robot(self.run_dir, self.scenario)
@@ -117,7 +133,7 @@ class Replay:
     # -- set-up ---------------------------------------------------------------------------
     @staticmethod
     def _positive(name: str, value: float) -> float:
-        v = float(value)
+        v = _number(value)
         if not (math.isfinite(v) and v > 0):
             raise ParameterError(f"{name} must be a positive number, got {value!r}")
         return v
@@ -127,8 +143,12 @@ class Replay:
         if t.ndim != 1 or len(t) < 2:
             raise WholearmError(f"{self.run_dir}: the run has fewer than two samples")
         t0, t1 = float(t[0]), float(t[-1])
-        a = t0 if start is None else float(start)
-        b = t1 if end is None else float(end)
+        for name, value in (("start", start), ("end", end)):
+            if value is not None and not math.isfinite(_number(value)):
+                raise ParameterError(f"{name} must be a finite time [s], got {value!r}",
+                                     parameter=name)
+        a = t0 if start is None else _number(start)
+        b = t1 if end is None else _number(end)
         if not (math.isfinite(a) and math.isfinite(b)) or a >= b or a >= t1 or b <= t0:
             raise ParameterError(
                 f"empty time range: start {a:g} s, end {b:g} s; the run spans {t0:g} .. {t1:g} s"
