@@ -161,5 +161,33 @@ def test_wrong_shapes_and_non_numbers_still_raise_parameter_errors():
         ctl.step(np.array(["a", "b", "c"]), q, x, ob)
     with pytest.raises(ParameterError, match=r"stamps must have shape \(1,\)"):
         ctl.step(q, q, x, ob, stamps=np.zeros(2))
+    assert ctl.k == 0  # nothing was applied
+
+
+@pytest.mark.parametrize("what, bad", [
+    ("q", np.array([0.3, 0.5, 0.4]) + 1j),  # numpy would drop the imaginary part
+    ("v", np.zeros(3, complex)),
+    ("x_ref", np.zeros(2, complex)),
+    ("obstacles", np.zeros((1, 3), complex)),
+    ("q", np.array(["1", "2", "3"])),  # numpy would parse the text
+    ("v", np.array([True, False, True])),
+])
+def test_complex_text_and_booleans_are_refused_not_cast(what, bad):
+    import warnings
+
+    ctl = Controller(build(resolve(SCENE)).robot, ControllerConfig(), obstacle_radii=[0.02])
+    args = {"q": np.zeros(3), "v": np.zeros(3), "x_ref": np.zeros(2),
+            "obstacles": np.zeros((1, 3))}
+    args[what] = bad
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning: refused before any cast
+        with pytest.raises(ParameterError, match=f"{what} must hold numbers \\(real ones: "
+                           "not complex, boolean or text\\)") as err:
+            ctl.step(**args)
+    assert err.value.parameter == what
+    assert ctl.k == 0
+    ctl.step(q=np.array([0, 1, 0]), v=[0.0, 0.0, 0.0], x_ref=np.zeros(2, np.float32),
+             obstacles=np.zeros((1, 3)))  # integers, lists, float32: numbers still
+    assert ctl.k == 1
     with pytest.raises(ParameterError, match="fallback_decay_s"):
         Controller(ctl.robot, ControllerConfig(fallback_decay_s=0.0))

@@ -70,21 +70,29 @@ class GuardEvent:
                 "steps": self.steps}
 
 
+_FLOAT = np.dtype(float)
+
+
 def as_input(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
     """``value`` as a float array of ``shape``.
 
     Raises:
-        ParameterError: another shape, or values that are not numbers.
+        ParameterError: another shape, or values that are not real numbers (complex,
+            booleans, strings, objects that are not numbers).
     """
     if np.shape(value) != shape:
         raise ParameterError(f"{name} must have shape {shape}, got {np.shape(value)}",
                              parameter=name)
+    a = np.asarray(value)
+    if a.dtype is _FLOAT:  # the control loop's case: no cast, no copy
+        return a
     try:
-        a = np.asarray(value, dtype=float)
+        if a.dtype.kind not in "fiuO":  # a cast would drop an imaginary part, or parse text
+            raise TypeError
+        return np.asarray(a, dtype=float)
     except (TypeError, ValueError):
-        raise ParameterError(f"{name} must hold numbers, got {value!r}", parameter=name) \
-            from None
-    return a
+        raise ParameterError(f"{name} must hold numbers (real ones: not complex, boolean or "
+                             f"text), got {value!r}", parameter=name) from None
 
 
 def _bad(a: np.ndarray, bound: float, unit: str) -> str | None:
