@@ -355,6 +355,22 @@ def test_prepare_out_refuses_an_empty_path(tmp_path, monkeypatch):
     assert prepare_out(".") == Path(".")  # the current folder named as such is fine
 
 
+def test_a_urdf_of_negative_mass_is_refused_before_the_run(cli, tmp_path):
+    from wholearm.robot import urdf_dir
+
+    text = (urdf_dir() / "planar3r.urdf").read_text()
+    assert text.count('<mass value="0.6"/>') == 1
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(text.replace('<mass value="0.6"/>', '<mass value="-0.6"/>'))
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT + f'[robot]\nmodel = "{urdf}"\ntip_frame = "tip"\n'
+                  'link_frames = ["link1_end", "link2_end", "link3_end"]\ntask_axes = [0, 1]\n')
+    out = tmp_path / "run"
+    one_line_error(cli("simulate", sc, "--out", out, "--no-progress"),
+                   "robot: robot 'arm': the link 'link2' (joint 'joint2') has mass -0.6 kg")
+    assert not out.exists()
+
+
 def test_unknown_run_name_is_refused_with_the_valid_names(cli, tmp_path):
     from wholearm.paper import paper_runs
 

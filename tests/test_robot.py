@@ -131,3 +131,61 @@ def test_a_single_link_frame_name_is_one_frame():
     assert load_robot("planar3r", link_frames="link2_end").link_frames == ("link2_end",)
     with pytest.raises(InvalidFrame, match="unknown frame 'hand'"):
         load_robot("planar3r", link_frames="hand")  # the name, not its letters
+
+
+LINK2_MASS = '<mass value="0.6"/>'
+LINK2_INERTIA = '<inertia ixx="8.4e-3" ixy="0" ixz="0" iyy="0.084e-3" iyz="0" izz="8.4e-3"/>'
+LINK3_MASS = '<mass value="0.12"/>'
+LINK3_INERTIA = '<inertia ixx="0.25e-3" ixy="0" ixz="0" iyy="0.0025e-3" iyz="0" izz="0.25e-3"/>'
+JOINT2_LIMIT = 'lower="-2.618" upper="2.618" effort="3.5"'
+NO_INERTIA = '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>'
+
+
+def planar_urdf(tmp_path: Path, *edits: tuple[str, str]) -> str:
+    """The packaged planar arm's URDF with each ``(old, new)`` replaced once."""
+    text = (urdf_dir() / "planar3r.urdf").read_text()
+    for old, new in edits:
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    path = tmp_path / "arm.urdf"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize("edits, needles", [
+    ([(LINK2_MASS, '<mass value="-0.6"/>')],
+     ["the link 'link2' (joint 'joint2') has mass -0.6 kg", "must be finite and >= 0"]),
+    ([(LINK2_INERTIA, LINK2_INERTIA.replace('ixx="8.4e-3"', 'ixx="-8.4e-3"'))],
+     ["the link 'link2' (joint 'joint2') has a rotational inertia that is not positive "
+      "semi-definite", "-0.0084"]),
+    ([(JOINT2_LIMIT, 'lower="2.618" upper="-2.618" effort="3.5"')],
+     ["joint 'joint2' has its lower limit 2.618 above its upper limit -2.618"]),
+    ([(LINK3_MASS, '<mass value="0"/>'), (LINK3_INERTIA, NO_INERTIA)],
+     ["mass matrix (armature included) is singular", "joint 'joint3' moves no mass",
+      "or the joint an armature"]),
+])
+def test_impossible_physical_values_are_refused_naming_the_link_or_joint(tmp_path, edits,
+                                                                        needles):
+    with pytest.raises(ModelError) as err:
+        load_robot(planar_urdf(tmp_path, *edits))
+    for n in needles:
+        assert n in str(err.value), (n, str(err.value))
+    assert str(err.value).startswith("robot 'arm': ")
+
+
+def test_a_massless_link_is_refused_only_where_the_dynamics_would_be_singular(tmp_path):
+    # An intermediate massless link: joint 2 still moves link 3's mass.
+    r = load_robot(planar_urdf(tmp_path, (LINK2_MASS, '<mass value="0"/>'),
+                               (LINK2_INERTIA, NO_INERTIA)))
+    assert r.model.inertias[2].mass == 0.0
+    # A massless last link: joint 3 moves nothing, unless it has an armature.
+    last = planar_urdf(tmp_path, (LINK3_MASS, '<mass value="0"/>'), (LINK3_INERTIA, NO_INERTIA))
+    with pytest.raises(ModelError, match="joint 'joint3' moves no mass"):
+        load_robot(last)
+    assert np.allclose(load_robot(last, armature=1e-3).model.armature, 1e-3)
+
+
+def test_the_packaged_and_example_robots_pass_the_physical_checks():
+    for spec in ("planar3r", "erd:panda", "erd:ur5",
+                 *(str(p) for p in sorted(urdf_dir().glob("*.urdf")))):
+        assert load_robot(spec).n >= 3, spec

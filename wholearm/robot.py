@@ -8,6 +8,7 @@ the controller needs (the tip X_s and each link's end point X_s,i of (18)) and t
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from importlib import resources
@@ -328,6 +329,7 @@ def load_robot(
     if np.any(arm < 0):
         raise ParameterError(f"armature must be non-negative, got {armature!r}")
     model.armature = arm
+    _check_physics(model, name)
     return Robot(
         name=name,
         model=model,
@@ -339,6 +341,57 @@ def load_robot(
         link_frames=links,
         task_axes=axes,
     )
+
+
+def _check_physics(model: pin.Model, name: str) -> None:
+    """Refuse physical values of a model that no arm has, before any run integrates them.
+
+    Raises:
+        ModelError: a moving body of negative or non-finite mass, or whose rotational
+            inertia is not positive semi-definite; a joint whose lower position limit is
+            above its upper one; a joint-space mass matrix (armature included) that is not
+            positive definite, where the forward dynamics (ABA) would divide by zero: a
+            joint that moves no mass or inertia. A massless link whose joint moves
+            massive links beyond it is not refused.
+    """
+    def links(j: int) -> str:
+        bodies = [f.name for f in model.frames
+                  if f.parentJoint == j and f.type == pin.FrameType.BODY]
+        return f"link '{bodies[0]}' (joint '{model.names[j]}')" if bodies \
+            else f"joint '{model.names[j]}'"
+
+    for j in range(1, model.njoints):  # 0 is the universe: it does not move
+        body = model.inertias[j]
+        mass, inertia = float(body.mass), np.asarray(body.inertia, dtype=float)
+        if not math.isfinite(mass) or mass < 0:
+            raise ModelError(f"robot '{name}': the {links(j)} has mass {mass:g} kg; a mass "
+                             "must be finite and >= 0")
+        eig = np.linalg.eigvalsh(inertia) if np.all(np.isfinite(inertia)) \
+            else np.full(3, math.nan)
+        if not np.all(eig >= -1e-12 * max(1.0, float(np.max(np.abs(eig))))):  # NaN: refused
+            raise ModelError(f"robot '{name}': the {links(j)} has a rotational inertia that is "
+                             f"not positive semi-definite (eigenvalues "
+                             f"{', '.join(f'{e:.3g}' for e in eig)} kg m^2)")
+    lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
+    for j in range(1, model.njoints):
+        i, nq = model.joints[j].idx_q, model.joints[j].nq
+        if np.any(lo[i:i + nq] > hi[i:i + nq]):
+            raise ModelError(f"robot '{name}': joint '{model.names[j]}' has its lower limit "
+                             f"{lo[i]:g} above its upper limit {hi[i]:g}")
+    q = np.clip(pin.neutral(model), lo, hi)  # a sample posture inside the limits
+    M = pin.crba(model, model.createData(), q)
+    M = 0.5 * (M + M.T)  # crba fills the upper triangle
+    if not np.all(np.isfinite(M)):
+        raise ModelError(f"robot '{name}': the joint-space mass matrix is not finite; check "
+                         "the links' masses and inertias")
+    ev, vec = np.linalg.eigh(M)
+    if not ev[0] > 1e-9 * ev[-1]:
+        k = int(np.argmax(np.abs(vec[:, 0])))  # the joint that moves least
+        j = next(j for j in range(1, model.njoints) if model.joints[j].idx_v <= k
+                 < model.joints[j].idx_v + model.joints[j].nv)
+        raise ModelError(f"robot '{name}': the joint-space mass matrix (armature included) is "
+                         f"singular: joint '{model.names[j]}' moves no mass or inertia; give "
+                         "the links it carries a mass and an inertia, or the joint an armature")
 
 
 def _task_axes(value: Any) -> tuple[int, ...]:
