@@ -371,6 +371,17 @@ def test_a_urdf_of_negative_mass_is_refused_before_the_run(cli, tmp_path):
     assert not out.exists()
 
 
+def test_a_malformed_urdf_is_one_line_with_the_parsers_reason(cli, tmp_path):
+    from test_robot import broken_urdf
+
+    urdf = broken_urdf(tmp_path)
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT + f'[robot]\nmodel = "{urdf}"\n')
+    r = cli("simulate", sc, "--out", tmp_path / "run", "--no-progress")
+    line = one_line_error(r, f"robot: cannot load URDF '{urdf}'")
+    assert line.endswith(": XML_ERROR_PARSING_ATTRIBUTE at line 82, element origin"), line
+
+
 def test_unknown_run_name_is_refused_with_the_valid_names(cli, tmp_path):
     from wholearm.paper import paper_runs
 

@@ -189,3 +189,32 @@ def test_the_packaged_and_example_robots_pass_the_physical_checks():
     for spec in ("planar3r", "erd:panda", "erd:ur5",
                  *(str(p) for p in sorted(urdf_dir().glob("*.urdf")))):
         assert load_robot(spec).n >= 3, spec
+
+
+def broken_urdf(tmp_path: Path) -> Path:
+    """The planar arm's URDF cut inside an attribute of joint 3's origin, on line 82."""
+    lines = (urdf_dir() / "planar3r.urdf").read_text().splitlines()
+    assert lines[81].strip() == '<origin xyz="0 -0.130 0" rpy="0 0 0"/>'
+    path = tmp_path / "broken.urdf"
+    path.write_text("\n".join([*lines[:81], '    <origin xyz="0 -0.130 0" rpy="0 0']))
+    return path
+
+
+@pytest.mark.parametrize("text, reason", [
+    (None, "XML_ERROR_PARSING_ATTRIBUTE at line 82, element origin"),
+    ("", "XML_ERROR_EMPTY_DOCUMENT"),
+    ("<notrobot/>", "Could not find the 'robot' element in the xml file"),
+])
+def test_the_urdf_parsers_reason_is_in_the_error_and_nothing_else_is_printed(
+        tmp_path, capfd, text, reason):
+    path = broken_urdf(tmp_path)
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(ModelError) as err:
+        load_robot(str(path))
+    assert str(err.value) == f"cannot load URDF '{path}': {reason}"
+    assert capfd.readouterr().err == ""  # urdfdom's lines (fd 2) were taken, fd 2 restored
+    import os
+
+    os.write(2, b"fd 2 is back\n")
+    assert capfd.readouterr().err == "fd 2 is back\n"

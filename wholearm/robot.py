@@ -8,8 +8,13 @@ the controller needs (the tip X_s and each link's end point X_s,i of (18)) and t
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import re
+import sys
+import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -409,12 +414,63 @@ def _task_axes(value: Any) -> tuple[int, ...]:
     return tuple(int(a) for a in items)
 
 
-def _build_from_urdf(path: str, package_dirs: list[str]) -> tuple[Any, Any, Any]:
+@contextlib.contextmanager
+def _c_stderr() -> Iterator[list[str]]:
+    """Capture what C and C++ code write to file descriptor 2 inside the block (urdfdom
+    prints its parse errors there, not into the exception); the list gets its lines."""
+    lines: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
     try:
-        model = pin.buildModelFromUrdf(path)
-        cmodel = pin.buildGeomFromUrdf(model, path, pin.COLLISION, package_dirs=package_dirs)
-        vmodel = pin.buildGeomFromUrdf(model, path, pin.VISUAL, package_dirs=package_dirs)
-    except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ModelError(f"cannot load URDF '{path}': {msg}") from None
-    return model, cmodel, vmodel
+        with tempfile.TemporaryFile() as tmp:
+            os.dup2(tmp.fileno(), 2)
+            try:
+                yield lines
+            finally:
+                os.dup2(saved, 2)
+                tmp.seek(0)
+                lines += tmp.read().decode("utf-8", "replace").splitlines()
+    finally:
+        os.close(saved)
+
+
+_TINYXML = re.compile(r"Error=(\w+) ErrorID=\d+ \(0x[0-9a-fA-F]+\) Line number=(\d+)"
+                      r"(?:: XMLElement name=(\S+))?")
+
+
+def _parser_reason(lines: list[str]) -> str:
+    """The parse errors urdfdom printed, as one line ("" if none): its ``Error:`` lines
+    without their source locations, a tinyxml2 error as "KIND at line N, element E"."""
+    reasons = []
+    for line in lines:
+        text = line.strip()
+        if not text.startswith("Error:"):
+            continue
+        text = text[len("Error:"):].strip()
+        m = _TINYXML.search(text)
+        if m:
+            text = m[1] + (f" at line {m[2]}" if m[2] != "0" else "") \
+                + (f", element {m[3]}" if m[3] else "")
+        if text and text not in reasons:
+            reasons.append(text)
+    return "; ".join(reasons)
+
+
+def _build_from_urdf(path: str, package_dirs: list[str]) -> tuple[Any, Any, Any]:
+    with _c_stderr() as printed:
+        try:
+            model = pin.buildModelFromUrdf(path)
+            cmodel = pin.buildGeomFromUrdf(model, path, pin.COLLISION,
+                                           package_dirs=package_dirs)
+            vmodel = pin.buildGeomFromUrdf(model, path, pin.VISUAL, package_dirs=package_dirs)
+            failure = None
+        except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML
+            failure = exc
+    if failure is None:
+        if printed:  # a model that loads: what the parser said (warnings) is shown as before
+            sys.stderr.write("\n".join(printed) + "\n")
+        return model, cmodel, vmodel
+    msg = str(failure).strip().splitlines()[0] if str(failure).strip() \
+        else type(failure).__name__
+    reason = _parser_reason(printed)
+    raise ModelError(f"cannot load URDF '{path}': {reason or msg}")
