@@ -382,6 +382,47 @@ def test_a_malformed_urdf_is_one_line_with_the_parsers_reason(cli, tmp_path):
     assert line.endswith(": XML_ERROR_PARSING_ATTRIBUTE at line 82, element origin"), line
 
 
+LINK2_COLLISION = ('    <collision>\n      <origin xyz="0 -0.065 0" rpy="0 0 0"/>\n'
+                   '      <geometry><box size="0.025 0.130 0.009525"/></geometry>\n'
+                   '    </collision>\n')
+ROBOT_TABLE = ('[robot]\nmodel = "{}"\ntip_frame = "tip"\n'
+               'link_frames = ["link1_end", "link2_end", "link3_end"]\ntask_axes = [0, 1]\n')
+
+
+@pytest.mark.parametrize("avoidance", ["none", "gradient-flow"])
+def test_a_link_without_collision_geometry_names_what_needs_it_before_the_run(
+        cli, tmp_path, avoidance):
+    from wholearm.robot import urdf_dir
+
+    text = (urdf_dir() / "planar3r.urdf").read_text()
+    assert text.count(LINK2_COLLISION) == 1
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(text.replace(LINK2_COLLISION, ""))
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT + ROBOT_TABLE.format(urdf)
+                  + f'[controller]\navoidance = "{avoidance}"\n')
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    one_line_error(cli("simulate", sc, "--out", out, "--no-progress"),
+                   "robot.model: robot 'arm': the link 'link2' (joint 'joint2') has no "
+                   "collision geometry", "the metrics' clearances to the obstacles",
+                   "add a <collision> element to that link in the URDF",
+                   "or simulate without [[obstacle]]")
+    assert time.monotonic() - t0 < 30 and not out.exists()  # refused before the 60 s run
+    from wholearm.exceptions import ModelError
+    from wholearm.metrics import clearances
+    from wholearm.robot import load_robot
+
+    arm = load_robot(str(urdf), tip_frame="tip", task_axes=(0, 1),
+                     link_frames=["link1_end", "link2_end", "link3_end"])
+    with pytest.raises(ModelError, match="add a <collision> element to that link"):
+        clearances(arm, np.zeros((1, 3)), np.zeros((1, 1, 3)), np.array([0.02]))
+    # Without an obstacle no clearance is measured: the same arm runs.
+    sc.write_text('name = "free"\nduration = 3.0\n' + ROBOT_TABLE.format(urdf))
+    r = cli("simulate", sc, "--out", out, "--no-progress")
+    assert r.returncode == 0, r.stderr
+
+
 def test_unknown_run_name_is_refused_with_the_valid_names(cli, tmp_path):
     from wholearm.paper import paper_runs
 

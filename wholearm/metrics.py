@@ -5,9 +5,27 @@ from __future__ import annotations
 import numpy as np
 
 from .distance import WholeArmDistance
+from .exceptions import ModelError
 from .guards import GuardEvent
 from .supervisor import StaleEvent
-from .robot import Robot
+from .robot import Robot, carried_by
+
+
+def check_geometry(robot: Robot) -> None:
+    """Refuse a robot whose clearances the metrics cannot measure (before a run, not after).
+
+    Raises:
+        ModelError: a link without collision geometry; the message says what needs it and
+            what to do.
+    """
+    for j, ids in zip(robot.link_joint, robot.link_geometry_ids(), strict=True):
+        if not ids:
+            raise ModelError(
+                f"robot '{robot.name}': the {carried_by(robot.model, j)} has no collision "
+                "geometry; the metrics' clearances to the obstacles (min_clearance_m, "
+                "collided) are measured on every link's collision geometry: add a "
+                "<collision> element to that link in the URDF (or simulate without "
+                "[[obstacle]])")
 
 
 def clearances(robot: Robot, q: np.ndarray, obstacles: np.ndarray, radii: np.ndarray,
@@ -19,6 +37,7 @@ def clearances(robot: Robot, q: np.ndarray, obstacles: np.ndarray, radii: np.nda
     (:class:`wholearm.distance.WholeArmDistance`, the query of the whole-arm obstacle
     term); negative means penetration.
     """
+    check_geometry(robot)
     query = WholeArmDistance(robot)
     radii = np.asarray(radii, float)
     N, K = len(q), len(radii)

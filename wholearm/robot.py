@@ -348,6 +348,15 @@ def load_robot(
     )
 
 
+def carried_by(model: pin.Model, j: int) -> str:
+    """What joint ``j`` of ``model`` carries, for a message: "link 'link2' (joint 'joint2')",
+    the first URDF link it moves (links on fixed joints are merged into it)."""
+    bodies = [f.name for f in model.frames
+              if f.parentJoint == j and f.type == pin.FrameType.BODY]
+    return f"link '{bodies[0]}' (joint '{model.names[j]}')" if bodies \
+        else f"joint '{model.names[j]}'"
+
+
 def _check_physics(model: pin.Model, name: str) -> None:
     """Refuse physical values of a model that no arm has, before any run integrates them.
 
@@ -360,10 +369,7 @@ def _check_physics(model: pin.Model, name: str) -> None:
             massive links beyond it is not refused.
     """
     def links(j: int) -> str:
-        bodies = [f.name for f in model.frames
-                  if f.parentJoint == j and f.type == pin.FrameType.BODY]
-        return f"link '{bodies[0]}' (joint '{model.names[j]}')" if bodies \
-            else f"joint '{model.names[j]}'"
+        return carried_by(model, j)
 
     for j in range(1, model.njoints):  # 0 is the universe: it does not move
         body = model.inertias[j]

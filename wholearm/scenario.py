@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .config import ControllerSection, RobotConfig, ScenarioConfig, option_table_name
-from .exceptions import ParameterError, ScenarioError, WholearmError
+from .exceptions import ModelError, ParameterError, ScenarioError, WholearmError
 
 if TYPE_CHECKING:
     from .mapping import WorkspaceMap
@@ -82,6 +82,7 @@ def build(s: dict) -> Simulation:
     """
     from .camera import CameraConfig
     from .master import ParallelMaster3
+    from .metrics import check_geometry
     from .obstacle import segments
     from .runtime import Controller, ControllerConfig
     from .supervisor import SUPERVISOR_KEYS, SupervisorConfig
@@ -115,6 +116,11 @@ def build(s: dict) -> Simulation:
         raise _relabel(exc, {}, "master", "master.") from None
     mapping = build_mapping(s, robot)
     obstacles = build_obstacles(s)
+    if obstacles:  # the metrics measure the clearances on the links' collision geometry
+        try:
+            check_geometry(robot)
+        except ModelError as exc:
+            raise ScenarioError("robot.model", str(exc)) from None
     try:
         cam = make_camera(CameraConfig(**s["camera"], seed=s["seed"]))
     except ParameterError as exc:
