@@ -136,6 +136,49 @@ def _npz_bad_segments(d):
     np.savez(d / "run.npz", **z)
 
 
+def _npz_edit(d, **arrays):
+    z = dict(np.load(d / "run.npz"))
+    np.savez(d / "run.npz", **{**z, **{k: f(z) for k, f in arrays.items()}})
+
+
+def _npz_q_2_columns(d):
+    _npz_edit(d, q=lambda z: z["q"][:, :2])
+
+
+def _npz_two_obstacles_of_one(d):
+    _npz_edit(d, obstacle_true=lambda z: np.repeat(z["obstacle_true"], 2, axis=1))
+
+
+def _npz_x_master_3_columns(d):
+    _npz_edit(d, x_master=lambda z: np.c_[z["x_master"], np.zeros(len(z["t"]))])
+
+
+def _npz_q_nan_rows(d):
+    _npz_edit(d, q=lambda z: np.where(np.arange(len(z["t"]))[:, None] % 100 == 5, np.nan,
+                                      z["q"]))
+
+
+def _npz_negative_radius(d):
+    _npz_edit(d, obstacle_radius=lambda z: -np.ones_like(z["obstacle_radius"]))
+
+
+def _npz_time_reversed(d):
+    _npz_edit(d, t=lambda z: z["t"][::-1].copy())
+
+
+#: Run folders whose run.npz does not hold a run, and what the refusal names.
+BROKEN_ARRAYS = [
+    (_npz_other_robot, ["7 columns", "3 joints"]),
+    (_npz_q_2_columns, ["run.npz", "'q' has 2 columns", "3 joints"]),
+    (_npz_two_obstacles_of_one, ["run.npz", "'obstacle_true'", "of 1 obstacles"]),
+    (_npz_x_master_3_columns, ["run.npz", "'x_master' has 3 columns", "2 axes"]),
+    (_npz_q_nan_rows, ["run.npz", "'q' is not finite", "the first at t = 0.01 s"]),
+    (_npz_negative_radius, ["run.npz", "'obstacle_radius' must be positive", "[-1.0]"]),
+    (_npz_time_reversed, ["run.npz", "'t' must increase", "t[1] ="]),
+    (_npz_bad_segments, ["run.npz", "obstacle_segment", "half-axes"]),
+]
+
+
 def _bad_metrics(d):
     (d / "metrics.json").write_text('{"collided": fal')
 
@@ -158,8 +201,7 @@ def _no_metrics(d):
     (_garbage_npz, ["run.npz", "not a .npz archive"]),
     (_truncated_npz, ["run.npz"]),
     (_npz_without_q, ["run.npz", "q"]),
-    (_npz_other_robot, ["7 columns", "3 joints"]),
-    (_npz_bad_segments, ["run.npz", "obstacle_segment", "half-axes"]),
+    *BROKEN_ARRAYS,
     (_bad_metrics, ["metrics.json", "not valid JSON"]),
     (_bad_toml, ["scenario.toml", "not valid TOML"]),
     (_unknown_robot, ["scenario.toml", "unknown robot 'nosuchbot'", "planar3r"]),
@@ -282,6 +324,103 @@ def test_read_only_out_is_refused(cli, scenario, tmp_path):
         one_line_error(cli("simulate", scenario, "--out", ro / "run", "--no-progress"),
                        "cannot write to", why)
         assert not (ro / "run").exists()
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "s.toml", "--no-progress"],
+    ["reproduce-paper", "--only", "no-obstacle", "--no-progress"],
+    ["faults"],
+    ["plot", "run"],
+    ["suite", "generate", "--seed", "1", "--count", "1"],
+    ["suite", "run", "suite", "--method", "none"],
+    ["compare", "--suite", "suite"],
+    ["sweep", "spec.toml"],
+])
+def test_an_empty_out_is_refused_and_nothing_is_written(cli, scenario, tmp_path, args):
+    cwd = tmp_path / "cwd"  # an empty --out would be this folder
+    cwd.mkdir()
+    args = [str(scenario) if a == "s.toml" else a for a in args]
+    r = subprocess.run([*cli.cmd, *args, "--out", ""], capture_output=True, text=True,
+                       timeout=120, cwd=cwd)
+    one_line_error(r, "argument --out: must name a folder, got an empty path")
+    assert not list(cwd.iterdir())
+
+
+def test_prepare_out_refuses_an_empty_path(tmp_path, monkeypatch):
+    from wholearm.io import RunFolderError, prepare_out
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(RunFolderError, match="the output folder is an empty path"):
+        prepare_out("")
+    assert prepare_out(".") == Path(".")  # the current folder named as such is fine
+
+
+def test_a_urdf_of_negative_mass_is_refused_before_the_run(cli, tmp_path):
+    from wholearm.robot import urdf_dir
+
+    text = (urdf_dir() / "planar3r.urdf").read_text()
+    assert text.count('<mass value="0.6"/>') == 1
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(text.replace('<mass value="0.6"/>', '<mass value="-0.6"/>'))
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT + f'[robot]\nmodel = "{urdf}"\ntip_frame = "tip"\n'
+                  'link_frames = ["link1_end", "link2_end", "link3_end"]\ntask_axes = [0, 1]\n')
+    out = tmp_path / "run"
+    one_line_error(cli("simulate", sc, "--out", out, "--no-progress"),
+                   "robot: robot 'arm': the link 'link2' (joint 'joint2') has mass -0.6 kg")
+    assert not out.exists()
+
+
+def test_a_malformed_urdf_is_one_line_with_the_parsers_reason(cli, tmp_path):
+    from test_robot import broken_urdf
+
+    urdf = broken_urdf(tmp_path)
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT + f'[robot]\nmodel = "{urdf}"\n')
+    r = cli("simulate", sc, "--out", tmp_path / "run", "--no-progress")
+    line = one_line_error(r, f"robot: cannot load URDF '{urdf}'")
+    assert line.endswith(": XML_ERROR_PARSING_ATTRIBUTE at line 82, element origin"), line
+
+
+LINK2_COLLISION = ('    <collision>\n      <origin xyz="0 -0.065 0" rpy="0 0 0"/>\n'
+                   '      <geometry><box size="0.025 0.130 0.009525"/></geometry>\n'
+                   '    </collision>\n')
+ROBOT_TABLE = ('[robot]\nmodel = "{}"\ntip_frame = "tip"\n'
+               'link_frames = ["link1_end", "link2_end", "link3_end"]\ntask_axes = [0, 1]\n')
+
+
+@pytest.mark.parametrize("avoidance", ["none", "gradient-flow"])
+def test_a_link_without_collision_geometry_names_what_needs_it_before_the_run(
+        cli, tmp_path, avoidance):
+    from wholearm.robot import urdf_dir
+
+    text = (urdf_dir() / "planar3r.urdf").read_text()
+    assert text.count(LINK2_COLLISION) == 1
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(text.replace(LINK2_COLLISION, ""))
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT + ROBOT_TABLE.format(urdf)
+                  + f'[controller]\navoidance = "{avoidance}"\n')
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    one_line_error(cli("simulate", sc, "--out", out, "--no-progress"),
+                   "robot.model: robot 'arm': the link 'link2' (joint 'joint2') has no "
+                   "collision geometry", "the metrics' clearances to the obstacles",
+                   "add a <collision> element to that link in the URDF",
+                   "or simulate without [[obstacle]]")
+    assert time.monotonic() - t0 < 30 and not out.exists()  # refused before the 60 s run
+    from wholearm.exceptions import ModelError
+    from wholearm.metrics import clearances
+    from wholearm.robot import load_robot
+
+    arm = load_robot(str(urdf), tip_frame="tip", task_axes=(0, 1),
+                     link_frames=["link1_end", "link2_end", "link3_end"])
+    with pytest.raises(ModelError, match="add a <collision> element to that link"):
+        clearances(arm, np.zeros((1, 3)), np.zeros((1, 1, 3)), np.array([0.02]))
+    # Without an obstacle no clearance is measured: the same arm runs.
+    sc.write_text('name = "free"\nduration = 3.0\n' + ROBOT_TABLE.format(urdf))
+    r = cli("simulate", sc, "--out", out, "--no-progress")
+    assert r.returncode == 0, r.stderr
 
 
 def test_unknown_run_name_is_refused_with_the_valid_names(cli, tmp_path):

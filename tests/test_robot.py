@@ -109,3 +109,112 @@ def test_unknown_frame_names_valid_frames():
     with pytest.raises(InvalidFrame) as err:
         load_robot("planar3r", tip_frame="hand")
     assert "link3_end" in str(err.value) and "hand" in str(err.value)
+
+
+@pytest.mark.parametrize("kwargs, parameter, text", [
+    ({"task_axes": ("a",)}, "task_axes", "task_axes must be distinct values among 0, 1, 2"),
+    ({"task_axes": (0.5,)}, "task_axes", "task_axes must be distinct values among 0, 1, 2"),
+    ({"task_axes": 5}, "task_axes", "task_axes must be distinct values among 0, 1, 2"),
+    ({"armature": "x"}, "armature", "armature must be a finite scalar or 3 values, got 'x'"),
+    ({"gravity": "x"}, "gravity", "gravity must be 3 finite values, got 'x'"),
+    ({"tip_frame": 5}, "tip_frame", "tip_frame must be a frame name (a string), got 5"),
+    ({"link_frames": [1]}, "link_frames", "link_frames must be frame names (strings), got [1]"),
+])
+def test_parameters_of_the_wrong_type_raise_parameter_error(kwargs, parameter, text):
+    with pytest.raises(ParameterError) as err:
+        load_robot("planar3r", **kwargs)
+    assert text in str(err.value)
+    assert err.value.parameter == parameter
+
+
+def test_a_single_link_frame_name_is_one_frame():
+    assert load_robot("planar3r", link_frames="link2_end").link_frames == ("link2_end",)
+    with pytest.raises(InvalidFrame, match="unknown frame 'hand'"):
+        load_robot("planar3r", link_frames="hand")  # the name, not its letters
+
+
+LINK2_MASS = '<mass value="0.6"/>'
+LINK2_INERTIA = '<inertia ixx="8.4e-3" ixy="0" ixz="0" iyy="0.084e-3" iyz="0" izz="8.4e-3"/>'
+LINK3_MASS = '<mass value="0.12"/>'
+LINK3_INERTIA = '<inertia ixx="0.25e-3" ixy="0" ixz="0" iyy="0.0025e-3" iyz="0" izz="0.25e-3"/>'
+JOINT2_LIMIT = 'lower="-2.618" upper="2.618" effort="3.5"'
+NO_INERTIA = '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>'
+
+
+def planar_urdf(tmp_path: Path, *edits: tuple[str, str]) -> str:
+    """The packaged planar arm's URDF with each ``(old, new)`` replaced once."""
+    text = (urdf_dir() / "planar3r.urdf").read_text()
+    for old, new in edits:
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    path = tmp_path / "arm.urdf"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize("edits, needles", [
+    ([(LINK2_MASS, '<mass value="-0.6"/>')],
+     ["the link 'link2' (joint 'joint2') has mass -0.6 kg", "must be finite and >= 0"]),
+    ([(LINK2_INERTIA, LINK2_INERTIA.replace('ixx="8.4e-3"', 'ixx="-8.4e-3"'))],
+     ["the link 'link2' (joint 'joint2') has a rotational inertia that is not positive "
+      "semi-definite", "-0.0084"]),
+    ([(JOINT2_LIMIT, 'lower="2.618" upper="-2.618" effort="3.5"')],
+     ["joint 'joint2' has its lower limit 2.618 above its upper limit -2.618"]),
+    ([(LINK3_MASS, '<mass value="0"/>'), (LINK3_INERTIA, NO_INERTIA)],
+     ["mass matrix (armature included) is singular", "joint 'joint3' moves no mass",
+      "or the joint an armature"]),
+])
+def test_impossible_physical_values_are_refused_naming_the_link_or_joint(tmp_path, edits,
+                                                                        needles):
+    with pytest.raises(ModelError) as err:
+        load_robot(planar_urdf(tmp_path, *edits))
+    for n in needles:
+        assert n in str(err.value), (n, str(err.value))
+    assert str(err.value).startswith("robot 'arm': ")
+
+
+def test_a_massless_link_is_refused_only_where_the_dynamics_would_be_singular(tmp_path):
+    # An intermediate massless link: joint 2 still moves link 3's mass.
+    r = load_robot(planar_urdf(tmp_path, (LINK2_MASS, '<mass value="0"/>'),
+                               (LINK2_INERTIA, NO_INERTIA)))
+    assert r.model.inertias[2].mass == 0.0
+    # A massless last link: joint 3 moves nothing, unless it has an armature.
+    last = planar_urdf(tmp_path, (LINK3_MASS, '<mass value="0"/>'), (LINK3_INERTIA, NO_INERTIA))
+    with pytest.raises(ModelError, match="joint 'joint3' moves no mass"):
+        load_robot(last)
+    assert np.allclose(load_robot(last, armature=1e-3).model.armature, 1e-3)
+
+
+def test_the_packaged_and_example_robots_pass_the_physical_checks():
+    for spec in ("planar3r", "erd:panda", "erd:ur5",
+                 *(str(p) for p in sorted(urdf_dir().glob("*.urdf")))):
+        assert load_robot(spec).n >= 3, spec
+
+
+def broken_urdf(tmp_path: Path) -> Path:
+    """The planar arm's URDF cut inside an attribute of joint 3's origin, on line 82."""
+    lines = (urdf_dir() / "planar3r.urdf").read_text().splitlines()
+    assert lines[81].strip() == '<origin xyz="0 -0.130 0" rpy="0 0 0"/>'
+    path = tmp_path / "broken.urdf"
+    path.write_text("\n".join([*lines[:81], '    <origin xyz="0 -0.130 0" rpy="0 0']))
+    return path
+
+
+@pytest.mark.parametrize("text, reason", [
+    (None, "XML_ERROR_PARSING_ATTRIBUTE at line 82, element origin"),
+    ("", "XML_ERROR_EMPTY_DOCUMENT"),
+    ("<notrobot/>", "Could not find the 'robot' element in the xml file"),
+])
+def test_the_urdf_parsers_reason_is_in_the_error_and_nothing_else_is_printed(
+        tmp_path, capfd, text, reason):
+    path = broken_urdf(tmp_path)
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(ModelError) as err:
+        load_robot(str(path))
+    assert str(err.value) == f"cannot load URDF '{path}': {reason}"
+    assert capfd.readouterr().err == ""  # urdfdom's lines (fd 2) were taken, fd 2 restored
+    import os
+
+    os.write(2, b"fd 2 is back\n")
+    assert capfd.readouterr().err == "fd 2 is back\n"

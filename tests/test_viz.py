@@ -21,11 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_line_error
+from test_cli import BROKEN_ARRAYS
 
 pytest.importorskip("meshcat")
 
 from wholearm import io, paper, viz  # noqa: E402
-from wholearm.exceptions import ScenarioError  # noqa: E402
+from wholearm.exceptions import ParameterError, ScenarioError  # noqa: E402
 
 DURATION = 6.0  # [s] the shortest run the paper scenario allows (3 s + 2 s holds)
 SHOT_T = 4.0  # [s] run time shown in the screenshot: arm and obstacle well apart
@@ -112,6 +114,22 @@ def test_frames_follow_speed_range_and_fps(runs):
         viz.Replay(runs / "obstacle-no-avoidance", start=4.0, end=3.0)
     with pytest.raises(viz.WholearmError, match="speed"):
         viz.Replay(runs / "obstacle-no-avoidance", speed=0.0)
+
+
+@pytest.mark.parametrize("kwargs, text", [
+    ({"speed": "x"}, "speed must be a positive number, got 'x'"),
+    ({"fps": None}, "fps must be a positive number, got None"),
+    ({"start": "a"}, "start must be a finite time [s], got 'a'"),
+    ({"end": math.nan}, "end must be a finite time [s], got nan"),
+    ({"ghost": 5}, "ghost must be the path of a run folder, got 5"),
+])
+def test_parameters_of_the_wrong_type_raise_parameter_error(runs, kwargs, text):
+    with pytest.raises(ParameterError) as err:
+        viz.Replay(runs / "obstacle-no-avoidance", **kwargs)
+    assert text in str(err.value)
+    with pytest.raises(ParameterError, match="run_dir must be the path of a run folder, got "
+                       "None"):
+        viz.Replay(None)  # type: ignore[arg-type]
 
 
 def test_static_page_is_self_contained(runs):
@@ -338,3 +356,20 @@ def test_empty_time_range_is_a_one_line_error(cli, runs):
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [r.stderr.strip()]
     assert "empty time range" in r.stderr
+
+
+@pytest.mark.parametrize("breaker, needles", BROKEN_ARRAYS)
+def test_arrays_that_are_not_a_run_are_refused_as_plot_refuses_them(cli, runs, tmp_path,
+                                                                     breaker, needles):
+    run = tmp_path / "run"
+    run.mkdir()
+    for f in ("scenario.toml", "run.npz", "metrics.json"):
+        (run / f).write_bytes((runs / "obstacle-no-avoidance" / f).read_bytes())
+    breaker(run)
+    with pytest.raises(io.RunFolderError) as info:
+        viz.Replay(run)
+    for n in needles:
+        assert n in str(info.value), (n, str(info.value))
+    page = tmp_path / "out.html"
+    one_line_error(cli("replay", run, "--html", page, timeout=60), *needles)
+    assert not page.exists()

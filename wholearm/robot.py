@@ -8,7 +8,13 @@ the controller needs (the tip X_s and each link's end point X_s,i of (18)) and t
 
 from __future__ import annotations
 
+import contextlib
+import math
 import os
+import re
+import sys
+import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -214,7 +220,11 @@ class Robot:
 
 
 def _as_vector(value: ArrayLike, n: int, what: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{what} must be a finite scalar or {n} values, got {value!r}",
+                             parameter=what) from None
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
@@ -298,22 +308,33 @@ def load_robot(
         )
     if model.nv < 1:
         raise ModelError(f"robot '{name}' has no actuated joint")
+    if tip_frame is not None and not isinstance(tip_frame, str):
+        raise ParameterError(f"tip_frame must be a frame name (a string), got {tip_frame!r}",
+                             parameter="tip_frame")
     tip = tip_frame or tip0
     if links0 is None:
         # End of link j = origin of joint j + 1; the last link ends at the tip.
         links0 = tuple(model.names[j] for j in range(2, model.njoints)) + (tip,)
+    if isinstance(link_frames, str):  # one frame, not its letters
+        link_frames = (link_frames,)
     links = tuple(link_frames) if link_frames else links0
-    axes = tuple(int(a) for a in (task_axes if task_axes is not None else axes0))
-    if not axes or any(a not in (0, 1, 2) for a in axes) or len(set(axes)) != len(axes):
-        raise ParameterError(f"task_axes must be distinct values among 0, 1, 2; got {axes}")
-    g = np.asarray(gravity, dtype=float)
+    if not all(isinstance(f, str) for f in links):
+        raise ParameterError(f"link_frames must be frame names (strings), got {link_frames!r}",
+                             parameter="link_frames")
+    axes = _task_axes(task_axes if task_axes is not None else axes0)
+    try:
+        g = np.asarray(gravity, dtype=float)
+    except (TypeError, ValueError):
+        g = np.full(0, np.nan)
     if g.shape != (3,) or not np.all(np.isfinite(g)):
-        raise ParameterError(f"gravity must be 3 finite values, got {gravity!r}")
+        raise ParameterError(f"gravity must be 3 finite values, got {gravity!r}",
+                             parameter="gravity")
     model.gravity.linear = g
     arm = _as_vector(armature, model.nv, "armature")
     if np.any(arm < 0):
         raise ParameterError(f"armature must be non-negative, got {armature!r}")
     model.armature = arm
+    _check_physics(model, name)
     return Robot(
         name=name,
         model=model,
@@ -327,12 +348,135 @@ def load_robot(
     )
 
 
-def _build_from_urdf(path: str, package_dirs: list[str]) -> tuple[Any, Any, Any]:
+def carried_by(model: pin.Model, j: int) -> str:
+    """What joint ``j`` of ``model`` carries, for a message: "link 'link2' (joint 'joint2')",
+    the first URDF link it moves (links on fixed joints are merged into it)."""
+    bodies = [f.name for f in model.frames
+              if f.parentJoint == j and f.type == pin.FrameType.BODY]
+    return f"link '{bodies[0]}' (joint '{model.names[j]}')" if bodies \
+        else f"joint '{model.names[j]}'"
+
+
+def _check_physics(model: pin.Model, name: str) -> None:
+    """Refuse physical values of a model that no arm has, before any run integrates them.
+
+    Raises:
+        ModelError: a moving body of negative or non-finite mass, or whose rotational
+            inertia is not positive semi-definite; a joint whose lower position limit is
+            above its upper one; a joint-space mass matrix (armature included) that is not
+            positive definite, where the forward dynamics (ABA) would divide by zero: a
+            joint that moves no mass or inertia. A massless link whose joint moves
+            massive links beyond it is not refused.
+    """
+    def links(j: int) -> str:
+        return carried_by(model, j)
+
+    for j in range(1, model.njoints):  # 0 is the universe: it does not move
+        body = model.inertias[j]
+        mass, inertia = float(body.mass), np.asarray(body.inertia, dtype=float)
+        if not math.isfinite(mass) or mass < 0:
+            raise ModelError(f"robot '{name}': the {links(j)} has mass {mass:g} kg; a mass "
+                             "must be finite and >= 0")
+        eig = np.linalg.eigvalsh(inertia) if np.all(np.isfinite(inertia)) \
+            else np.full(3, math.nan)
+        if not np.all(eig >= -1e-12 * max(1.0, float(np.max(np.abs(eig))))):  # NaN: refused
+            raise ModelError(f"robot '{name}': the {links(j)} has a rotational inertia that is "
+                             f"not positive semi-definite (eigenvalues "
+                             f"{', '.join(f'{e:.3g}' for e in eig)} kg m^2)")
+    lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
+    for j in range(1, model.njoints):
+        i, nq = model.joints[j].idx_q, model.joints[j].nq
+        if np.any(lo[i:i + nq] > hi[i:i + nq]):
+            raise ModelError(f"robot '{name}': joint '{model.names[j]}' has its lower limit "
+                             f"{lo[i]:g} above its upper limit {hi[i]:g}")
+    q = np.clip(pin.neutral(model), lo, hi)  # a sample posture inside the limits
+    M = pin.crba(model, model.createData(), q)
+    M = 0.5 * (M + M.T)  # crba fills the upper triangle
+    if not np.all(np.isfinite(M)):
+        raise ModelError(f"robot '{name}': the joint-space mass matrix is not finite; check "
+                         "the links' masses and inertias")
+    ev, vec = np.linalg.eigh(M)
+    if not ev[0] > 1e-9 * ev[-1]:
+        k = int(np.argmax(np.abs(vec[:, 0])))  # the joint that moves least
+        j = next(j for j in range(1, model.njoints) if model.joints[j].idx_v <= k
+                 < model.joints[j].idx_v + model.joints[j].nv)
+        raise ModelError(f"robot '{name}': the joint-space mass matrix (armature included) is "
+                         f"singular: joint '{model.names[j]}' moves no mass or inertia; give "
+                         "the links it carries a mass and an inertia, or the joint an armature")
+
+
+def _task_axes(value: Any) -> tuple[int, ...]:
+    """``task_axes`` as a tuple of distinct world axes among 0, 1, 2.
+
+    Raises:
+        ParameterError: anything else (a name, a fraction, a repeated axis, none).
+    """
+    items = [] if isinstance(value, str) or not np.iterable(value) else list(value)
+    if not items or len(set(items)) != len(items) or not all(
+            isinstance(a, int | np.integer) and not isinstance(a, bool) and a in (0, 1, 2)
+            for a in items):
+        raise ParameterError(f"task_axes must be distinct values among 0, 1, 2; got {value!r}",
+                             parameter="task_axes")
+    return tuple(int(a) for a in items)
+
+
+@contextlib.contextmanager
+def _c_stderr() -> Iterator[list[str]]:
+    """Capture what C and C++ code write to file descriptor 2 inside the block (urdfdom
+    prints its parse errors there, not into the exception); the list gets its lines."""
+    lines: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
     try:
-        model = pin.buildModelFromUrdf(path)
-        cmodel = pin.buildGeomFromUrdf(model, path, pin.COLLISION, package_dirs=package_dirs)
-        vmodel = pin.buildGeomFromUrdf(model, path, pin.VISUAL, package_dirs=package_dirs)
-    except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ModelError(f"cannot load URDF '{path}': {msg}") from None
-    return model, cmodel, vmodel
+        with tempfile.TemporaryFile() as tmp:
+            os.dup2(tmp.fileno(), 2)
+            try:
+                yield lines
+            finally:
+                os.dup2(saved, 2)
+                tmp.seek(0)
+                lines += tmp.read().decode("utf-8", "replace").splitlines()
+    finally:
+        os.close(saved)
+
+
+_TINYXML = re.compile(r"Error=(\w+) ErrorID=\d+ \(0x[0-9a-fA-F]+\) Line number=(\d+)"
+                      r"(?:: XMLElement name=(\S+))?")
+
+
+def _parser_reason(lines: list[str]) -> str:
+    """The parse errors urdfdom printed, as one line ("" if none): its ``Error:`` lines
+    without their source locations, a tinyxml2 error as "KIND at line N, element E"."""
+    reasons = []
+    for line in lines:
+        text = line.strip()
+        if not text.startswith("Error:"):
+            continue
+        text = text[len("Error:"):].strip()
+        m = _TINYXML.search(text)
+        if m:
+            text = m[1] + (f" at line {m[2]}" if m[2] != "0" else "") \
+                + (f", element {m[3]}" if m[3] else "")
+        if text and text not in reasons:
+            reasons.append(text)
+    return "; ".join(reasons)
+
+
+def _build_from_urdf(path: str, package_dirs: list[str]) -> tuple[Any, Any, Any]:
+    with _c_stderr() as printed:
+        try:
+            model = pin.buildModelFromUrdf(path)
+            cmodel = pin.buildGeomFromUrdf(model, path, pin.COLLISION,
+                                           package_dirs=package_dirs)
+            vmodel = pin.buildGeomFromUrdf(model, path, pin.VISUAL, package_dirs=package_dirs)
+            failure = None
+        except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML
+            failure = exc
+    if failure is None:
+        if printed:  # a model that loads: what the parser said (warnings) is shown as before
+            sys.stderr.write("\n".join(printed) + "\n")
+        return model, cmodel, vmodel
+    msg = str(failure).strip().splitlines()[0] if str(failure).strip() \
+        else type(failure).__name__
+    reason = _parser_reason(printed)
+    raise ModelError(f"cannot load URDF '{path}': {reason or msg}")

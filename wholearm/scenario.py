@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .config import ControllerSection, RobotConfig, ScenarioConfig, option_table_name
-from .exceptions import ParameterError, ScenarioError, WholearmError
+from .exceptions import ModelError, ParameterError, ScenarioError, WholearmError
 
 if TYPE_CHECKING:
     from .mapping import WorkspaceMap
@@ -71,9 +71,18 @@ def configure(raw: dict) -> ScenarioConfig:
 
 
 def build(s: dict) -> Simulation:
-    """Assemble a :class:`~wholearm.sim.Simulation` from a resolved scenario."""
+    """Assemble a :class:`~wholearm.sim.Simulation` from a resolved scenario.
+
+    A table that lacks a top-level key of a resolved scenario (a raw one, ``{}``, or not
+    a table) is resolved first (:func:`resolve`): it is refused with the key at fault, or
+    filled with the defaults, instead of failing on the missing key.
+
+    Raises:
+        ScenarioError: an invalid scenario, or one that does not fit its robot.
+    """
     from .camera import CameraConfig
     from .master import ParallelMaster3
+    from .metrics import check_geometry
     from .obstacle import segments
     from .runtime import Controller, ControllerConfig
     from .supervisor import SUPERVISOR_KEYS, SupervisorConfig
@@ -81,7 +90,10 @@ def build(s: dict) -> Simulation:
     from .stereo import make_camera
     from .task import waypoint_path, writing_path
 
-    s = copy.deepcopy(s)
+    if not isinstance(s, Mapping) or any(k not in s for k in TOP):
+        s = resolve(s)  # not a table: refused by resolve
+    else:
+        s = copy.deepcopy(s)
     r = s["robot"]
     robot = robot_from_config(r)
     _check_sizes(s, robot)
@@ -104,6 +116,11 @@ def build(s: dict) -> Simulation:
         raise _relabel(exc, {}, "master", "master.") from None
     mapping = build_mapping(s, robot)
     obstacles = build_obstacles(s)
+    if obstacles:  # the metrics measure the clearances on the links' collision geometry
+        try:
+            check_geometry(robot)
+        except ModelError as exc:
+            raise ScenarioError("robot.model", str(exc)) from None
     try:
         cam = make_camera(CameraConfig(**s["camera"], seed=s["seed"]))
     except ParameterError as exc:
