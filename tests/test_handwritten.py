@@ -6,9 +6,11 @@ at once, a pinch from both sides, circling both ways, a faulty camera and a wors
 arm starting on the mirrored elbow). Every one collides without avoidance, and the
 feasibility oracle finds a way round each. The recommended preset was not tuned on them: it
 must clear fifteen by the suite's success rule (README, "Running a suite"). The sixteenth,
-fast-040, is lost: the obstacle rests for 10 s, then dashes at 0.4 m/s, and the causal
-oracle (the arm held until 0.3 s after the obstacle sets off) finds no way round, so no
-controller that sees only the present can clear it; the test checks that label.
+fast-040, is lost: the obstacle rests for 10 s, 0.4 m from the arm, then dashes at 0.4 m/s.
+The causal oracle (the arm held at its PID-only posture until 0.3 s after the obstacle sets
+off) finds no way round, so it takes a posture chosen before the dash; the test checks
+that label. (The null-space baseline clears it, from the posture its potential had
+already moved the arm to: benchmarks/handwritten.py.)
 """
 
 from __future__ import annotations
@@ -53,7 +55,8 @@ def test_the_recommended_preset_clears_the_handwritten_set(name):
 
 
 def test_the_lost_one_needs_foresight():
-    """fast-040: feasible for the oracle that knows the future, not for the causal one."""
+    """fast-040: feasible for the oracle that knows the future, not for the causal one
+    (which holds the PID-only posture until 0.3 s after the dash starts)."""
     from wholearm.suite import check
 
     raw = _raw(LOST, "none")
