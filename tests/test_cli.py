@@ -597,6 +597,17 @@ def test_write_run_writes_strict_json_and_read_run_checks_shapes(tmp_path):
         read_run(d)
 
 
+def _simulate_short(tmp_path):
+    """``wholearm simulate`` of SHORT for 3 s in this process: (exit code, run folder)."""
+    from wholearm.cli import main
+
+    sc = tmp_path / "s.toml"
+    sc.write_text(SHORT)
+    out = tmp_path / "run"
+    return main(["simulate", str(sc), "--out", str(out), "--duration", "3",
+                 "--no-progress"]), out
+
+
 def test_a_run_that_fails_half_way_says_so_and_keeps_its_data(tmp_path, monkeypatch, capsys):
     # (A non-finite measurement no longer stops a run, the guards take it; a plant whose
     # state becomes non-finite still does.)
@@ -612,11 +623,8 @@ def test_a_run_that_fails_half_way_says_so_and_keeps_its_data(tmp_path, monkeypa
         return (q * np.nan, v) if calls["n"] >= 500 else (q, v)
 
     monkeypatch.setattr(simmod.Plant, "step", diverges_at_1s)
-    sc = tmp_path / "s.toml"
-    sc.write_text(SHORT)
-    out = tmp_path / "run"
-    assert main(["simulate", str(sc), "--out", str(out), "--duration", "3",
-                 "--no-progress"]) == 1
+    code, out = _simulate_short(tmp_path)
+    assert code == 1
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("wholearm: error: "), lines
     assert "non-finite at t = 1.000 s" in lines[0] and str(out) in lines[0]
@@ -835,11 +843,8 @@ def test_sigterm_while_the_metrics_are_computed_keeps_a_complete_run(monkeypatch
         return orig(*args)
 
     monkeypatch.setattr(simmod, "compute_metrics", late_sigterm)
-    sc = tmp_path / "s.toml"
-    sc.write_text(SHORT)
-    out = tmp_path / "run"
-    assert main(["simulate", str(sc), "--out", str(out), "--duration", "3",
-                 "--no-progress"]) == 143
+    code, out = _simulate_short(tmp_path)
+    assert code == 143
     lines = capsys.readouterr().err.strip().splitlines()
     assert lines == [f"wholearm: terminated (SIGTERM) after the run's last step; complete "
                      f"results in {out}"]
