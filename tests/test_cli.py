@@ -612,7 +612,6 @@ def test_a_run_that_fails_half_way_says_so_and_keeps_its_data(tmp_path, monkeypa
     # (A non-finite measurement no longer stops a run, the guards take it; a plant whose
     # state becomes non-finite still does.)
     import wholearm.sim as simmod
-    from wholearm.cli import main
 
     orig = simmod.Plant.step
     calls = {"n": 0}
@@ -830,7 +829,6 @@ def test_sigterm_while_the_metrics_are_computed_keeps_a_complete_run(monkeypatch
     """SIGTERM after the last step (in the metrics): the run folder is complete and says so
     (completed, not partial, the stop noted), and the command exits 143 on one line."""
     import wholearm.sim as simmod
-    from wholearm.cli import main
     from wholearm.exceptions import Terminated
 
     orig = simmod.compute_metrics
