@@ -71,6 +71,7 @@ RECOMMENDED = {
     **GRADIENT, "flow": "levenberg-marquardt", "gamma": 40.0, "tau_o_leak": 0.0,
     "null_space_damping": 20.0, "relative_leak": 0.5, "lm_mu": 0.05, "lm_step_max": 0.3,
     "self_motion": 0.5, "self_motion_drive": "damping", "scan_foresight_s": 1.0,
+    "scan_urgency": 0.75,
 }
 
 #: The recommended flow for arms other than the planar 3R (the Panda, the UR5): the sampled
@@ -80,7 +81,7 @@ RECOMMENDED = {
 SPATIAL = {
     **RECOMMENDED, "self_motion_space": "sampled",
     "joint_limits": "model", "relative_leak": 2.0, "posture": 0.1, "sampled_per_step": 2,
-    "far_field": 0.1,
+    "far_field": 0.1, "scan_urgency": 0.0,  # the planar curve's scan only
 }
 
 PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED,
