@@ -206,6 +206,10 @@ class WholeArmDistance:
             pk = np.take_along_axis(cand, dist[cand].argmin(axis=2)[..., None], axis=2)[..., 0]
         else:
             pk = cand[..., 0]
+        if far is None and K:  # every chosen pair from coal (the control step's case)
+            A, g6 = self._rows(results, pk.ravel().tolist())
+            return self._result(A.reshape(K, L, 7), g6.reshape(K, L, 6) if gradient else None,
+                                pk, data)
         A = np.empty((K, L, 7))  # per obstacle and link: c, the link's witness w, normal n
         g6 = np.zeros((K, L, 6))  # and the 6-vector of dc/dq
         skipped = np.zeros((K, L), dtype=bool) if far is None else far[pk]
@@ -216,10 +220,19 @@ class WholeArmDistance:
             nv = nv / np.maximum(np.linalg.norm(nv, axis=1), 1e-12)[:, None]
             A[skipped] = np.column_stack([lb[pf], w + self._bs_r[self._pair_gi[pf]][:, None] * nv,
                                           nv])
+        where = np.nonzero(~skipped)
+        todo = pk[where].tolist()
+        if todo:
+            A[where], g6[where] = self._rows(results, todo)
+        return self._result(A, g6 if gradient else None, pk, data)
+
+    @staticmethod
+    def _rows(results, pairs: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """coal's results of ``pairs``: rows (c, the link's witness w, normal n) ``(M, 7)``
+        and the 6-vectors of dc/dq ``(M, 6)``."""
         rows = []
         grads = []
-        where = np.nonzero(~skipped)
-        for p_ in pk[where].tolist():
+        for p_ in pairs:
             res = results[p_]
             wx, wy, wz = res.getNearestPoint1().tolist()  # witness point on the link
             nx, ny, nz = res.normal.tolist()  # unit normal, link -> obstacle
@@ -227,10 +240,7 @@ class WholeArmDistance:
             # dc/dq = -n^T J_p(w), J_p = J_v - [w]x J_w, so n^T J_p = [n, w x n] . J
             grads.append((-nx, -ny, -nz, wz * ny - wy * nz, wx * nz - wz * nx,
                           wy * nx - wx * ny))
-        if rows:
-            A[where] = rows
-            g6[where] = grads
-        return self._result(A, g6 if gradient else None, pk, data)
+        return np.array(rows, float), np.array(grads, float)
 
     def _result(self, A: np.ndarray, g6: np.ndarray | None, pk: np.ndarray,
                 data: pin.Data) -> Clearances:
