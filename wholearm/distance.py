@@ -206,13 +206,14 @@ class WholeArmDistance:
             pk = np.take_along_axis(cand, dist[cand].argmin(axis=2)[..., None], axis=2)[..., 0]
         else:
             pk = cand[..., 0]
-        if far is None and K:  # every chosen pair from coal (the control step's case)
+        if far is None:  # every chosen pair from coal (the control step's case)
             A, g6 = self._rows(results, pk.ravel().tolist())
             return self._result(A.reshape(K, L, 7), g6.reshape(K, L, 6) if gradient else None,
                                 pk, data)
+        # the influence broad phase: the pairs beyond it are not computed by coal
         A = np.empty((K, L, 7))  # per obstacle and link: c, the link's witness w, normal n
         g6 = np.zeros((K, L, 6))  # and the 6-vector of dc/dq
-        skipped = np.zeros((K, L), dtype=bool) if far is None else far[pk]
+        skipped = far[pk]
         if skipped.any():  # not computed by coal: the bounding spheres, a zero gradient
             pf = pk[skipped]
             w = centre[pf]

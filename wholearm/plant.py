@@ -33,10 +33,9 @@ class Plant:
         self.substeps = int(substeps)
         #: "numba" (the stages' arithmetic in two compiled calls, :func:`wholearm._fast.
         #: rk4_stage`) or "numpy": the same operations either way, the same states bit for
-        #: bit (``tests/test_plant.py``); the ABA calls are Pinocchio's in both.
+        #: bit (``tests/test_fast.py``); the ABA calls are Pinocchio's in both.
         self.backend = _fast.backend(backend)
-        n = robot.n
-        self._buf = np.zeros((12, n))  # the compiled path's stage states and torques
+        self._buf = np.zeros((10, robot.n))  # the compiled path's stage states and torques
 
     def acceleration(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """q'' of (1), (12): ABA with the viscous friction F q' moved to the torque side."""

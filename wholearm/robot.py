@@ -368,19 +368,16 @@ def _check_physics(model: pin.Model, name: str) -> None:
             joint that moves no mass or inertia. A massless link whose joint moves
             massive links beyond it is not refused.
     """
-    def links(j: int) -> str:
-        return carried_by(model, j)
-
     for j in range(1, model.njoints):  # 0 is the universe: it does not move
         body = model.inertias[j]
         mass, inertia = float(body.mass), np.asarray(body.inertia, dtype=float)
         if not math.isfinite(mass) or mass < 0:
-            raise ModelError(f"robot '{name}': the {links(j)} has mass {mass:g} kg; a mass "
+            raise ModelError(f"robot '{name}': the {carried_by(model, j)} has mass {mass:g} kg; a mass "
                              "must be finite and >= 0")
         eig = np.linalg.eigvalsh(inertia) if np.all(np.isfinite(inertia)) \
             else np.full(3, math.nan)
         if not np.all(eig >= -1e-12 * max(1.0, float(np.max(np.abs(eig))))):  # NaN: refused
-            raise ModelError(f"robot '{name}': the {links(j)} has a rotational inertia that is "
+            raise ModelError(f"robot '{name}': the {carried_by(model, j)} has a rotational inertia that is "
                              f"not positive semi-definite (eigenvalues "
                              f"{', '.join(f'{e:.3g}' for e in eig)} kg m^2)")
     lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
