@@ -100,6 +100,26 @@ def test_an_obstacle_sweeping_between_base_and_tip_is_infeasible_from_any_start(
         assert not f.feasible and f.blocked_at_s > 3.0, (start, f.reason)
 
 
+def test_an_obstacle_at_the_start_posture_before_settling_is_infeasible(planar, meca20):
+    # It passes through the elbow of the start posture at 0.5 s and is far away by settling
+    # (2 s), so the search from settling alone would call the scenario feasible; the arm,
+    # at rest at its start until the avoidance begins, is struck.
+    arm = PlanarArm.from_robot(planar)
+    k = int(np.searchsorted(meca20.t, 0.5))
+    elbow = arm.joint_origins(meca20.q[k])[2]
+    v = np.array([0.0, 0.4])  # [m/s] gone 0.6 m by settling
+    start = (elbow - 0.5 * v).tolist()
+    sc = _meca(20.0, [{"radius": 0.015, "start": start, "velocity": v.tolist(), "t0": 0.0}])
+    f = check(sc, meca20)
+    assert not f.feasible and "before settling" in f.reason, f.reason
+    assert f.blocked_at_s <= 0.5 + 1e-9 and f.min_clearance_m < 0.01
+    assert check(sc, meca20, start="causal").feasible is False
+    # Sent one metre to the side it never comes near the start, and the search decides.
+    far = _meca(20.0, [{"radius": 0.015, "start": [start[0] + 1.0, start[1]],
+                        "velocity": v.tolist(), "t0": 0.0}])
+    assert "before settling" not in check(far, meca20).reason
+
+
 @pytest.mark.parametrize("path", ["tests/scenarios/stop.toml",
                                   "wholearm/scenarios/paper-meca.toml"])
 def test_the_repos_stop_and_paper_scenarios_are_feasible(planar, path):

@@ -28,7 +28,9 @@ samples of the first layer nearest to it (within one step of the nearest): the p
 itself when it is admissible, else the nearest ones inside the limits, where a joint-limit
 barrier would hold the arm (the PID alone may leave +-q* in a saturated start).
 ``start="any"`` lets the path start from any admissible sample instead (an upper bound on
-feasibility).
+feasibility). Before ``settle_s`` the arm is the PID-only run's, which every method shares
+through the saturated start-up: a scenario whose obstacle comes within ``clearance_m`` of
+that arm before settling is infeasible, whatever follows (except with ``start="any"``).
 
 Where it can be wrong (README, "Generated scenario suites"): it is optimistic in ignoring
 the arm's dynamics and torque limits, the camera (it knows the future) and what happens
@@ -301,12 +303,42 @@ def check(scenario: dict, nominal: Nominal | None = None,
     radii = np.array([ob.radius for ob in obstacles])
     centers = centers.reshape(len(t), len(radii), 3)
     q0 = None if start == "any" else nominal.q_at(s["settle_s"])
+    if start != "any" and len(radii):
+        early = _before_settling(arm, nominal, obstacles, radii, o.clearance_m)
+        if early is not None:
+            t_e, c_e = early
+            reason = (f"blocked at t = {t_e:.2f} s, before settling ({s['settle_s']:g} s): "
+                      f"the arm at its start comes within {c_e * 1e3:.1f} mm of an "
+                      f"obstacle (< {o.clearance_m * 1e3:g} mm)")
+            return Feasibility(False, c_e, t_e, reason, t, None, None, q0.copy())
     pinned = None
     if start == "causal" and len(radii):
         moved = np.any(np.linalg.norm(centers - centers[:1], axis=-1) > 1e-3, axis=1)
         t_move = float(t[int(np.argmax(moved))]) if moved.any() else math.inf
         pinned = nominal.q[k[t < t_move + reaction_s]]
     return feasibility(arm, t, nominal.x_ref[k], centers, radii, q0, o, pinned)
+
+
+def _before_settling(arm: PlanarArm, nominal: Nominal, obstacles, radii: np.ndarray,
+                     clearance_m: float, every: int = 5) -> tuple[float, float] | None:
+    """The first instant before ``settle_s`` at which the PID-only arm comes within
+    ``clearance_m`` of an obstacle, and its clearance then; None if it never does.
+
+    The search starts at settling from the PID-only posture, which every method shares
+    until then (the avoidance starts after the saturated start-up), so an obstacle that
+    reaches that arm earlier makes the scenario infeasible: no posture path can start.
+    Every ``every``-th control instant is checked (10 ms at 500 Hz).
+    """
+    k = np.nonzero(nominal.t < nominal.settle_s)[0][::every]
+    if not len(k):
+        return None
+    tk = nominal.t[k]
+    centers = np.stack([ob.motion.positions(tk) for ob in obstacles], axis=1)
+    c = arm.clearance(nominal.q[k], centers, radii).min(axis=(1, 2))  # (len(k),)
+    bad = np.nonzero(c < clearance_m)[0]
+    if not len(bad):
+        return None
+    return float(tk[bad[0]]), float(c[bad[0]])
 
 
 def layer_times(t0: float, t1: float, rate_hz: float) -> np.ndarray:
