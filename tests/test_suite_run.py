@@ -10,6 +10,7 @@ import os
 import signal
 import time
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -263,6 +264,87 @@ def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(cli, tiny, tmp_pat
     again = read_csv(out / "suite.csv")
     assert len(again) == len(index)
     assert f"{len(rows)} of them read from earlier complete runs" in (out / "suite.md").read_text()
+
+
+def _running(pid: int) -> bool:
+    """Process ``pid`` exists and has not exited (a zombie has: its parent may not reap
+    it); Linux /proc."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2:].split()[0] != "Z"
+
+
+def _children(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(d.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_sigterm_stops_the_workers_keeps_the_finished_rows_and_exits_143(cli, tiny, tmp_path):
+    """SIGTERM to the parent (a service manager, ``kill``) is taken like Ctrl-C: the
+    running jobs stop, the finished rows are kept, one line says so, the exit code is 143,
+    and no worker runs on after the parent."""
+    d, index = tiny
+    out = tmp_path / "out"
+    p = cli.popen("suite", "run", d, "--method", "gradient-flow", "--all", "--jobs", 2,
+                  "--out", out, "--no-progress")
+    t0 = time.time()
+    while time.time() - t0 < 120 and not list((out / "runs").glob("*/metrics.json")):
+        time.sleep(0.1)
+    workers = _children(p.pid)
+    assert workers, "the pool's workers should be running"
+    os.kill(p.pid, signal.SIGTERM)
+    err = p.communicate(timeout=120)[1]
+    assert p.returncode == 143, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("wholearm: terminated (SIGTERM); "), err
+    rows = read_csv(out / "suite.csv")
+    assert rows and f"{len(rows)} of {len(index)} scenarios finished" in lines[0]
+    assert all(x["completed"] for x in rows)
+    t0 = time.time()
+    while time.time() - t0 < 10 and any(_running(w) for w in workers):
+        time.sleep(0.1)
+    assert not [w for w in workers if _running(w)], "workers left running"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_a_worker_whose_parent_dies_exits():
+    """A pool worker adopted by another process (its parent killed outright) exits."""
+    import subprocess
+    import sys
+
+    code = ("import os, sys, time\n"
+            "from wholearm.suite import pool\n"
+            "pool.ORPHAN_POLL_S = 0.05\n"
+            "parent = os.getpid()\n"
+            "pid = os.fork()\n"
+            "if pid == 0:\n"
+            "    os.close(1); os.close(2)\n"  # the test reads the parent's output only
+            "    pool._exit_when_orphaned(parent)\n"
+            "    os._exit(0)\n"  # not reached: _exit_when_orphaned exits with 1
+            "print(pid, flush=True)\n"
+            "os._exit(0)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=60)
+    child = int(r.stdout.split()[0])
+    t0 = time.time()
+    while time.time() - t0 < 10 and _running(child):
+        time.sleep(0.05)
+    assert not _running(child)
 
 
 # -- classification on synthetic runs ------------------------------------------------------

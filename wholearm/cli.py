@@ -10,7 +10,7 @@ import math
 import sys
 from pathlib import Path
 
-from .exceptions import ScenarioError, WholearmError
+from .exceptions import ScenarioError, Terminated, WholearmError
 from .io import to_json
 
 
@@ -188,7 +188,7 @@ def _suite_generate(args) -> int:
                            path_time_s=tuple(args.path_time))
     except SuiteInterrupted as exc:
         print(f"wholearm: {exc.message}", file=sys.stderr)
-        return 130
+        return 143 if exc.terminated else 130
     counted = sum(1 for r in rows if r["counted"])
     trivial = sum(1 for r in rows if r["trivial"])
     infeasible = sum(1 for r in rows if not r["feasible"])
@@ -206,7 +206,7 @@ def _suite_run(args) -> int:
                    progress=args.progress)
     except SuiteInterrupted as exc:
         print(f"wholearm: {exc.message}", file=sys.stderr)
-        return 130
+        return 143 if exc.terminated else 130
     counted = [r for r in rows if r.get("counted")]
     ok = sum(1 for r in counted if r.get("success"))
     rate = f" ({100.0 * ok / len(counted):.1f} %)" if counted else ""
@@ -224,7 +224,7 @@ def _compare(args) -> int:
                        progress=args.progress, first=args.first)
     except SuiteInterrupted as exc:
         print(f"wholearm: {exc.message}", file=sys.stderr)
-        return 130
+        return 143 if exc.terminated else 130
     for m in dict.fromkeys(r["method"] for r in rows):
         s = summary(rows, m)
         print(f"{m}: {s['success']} of {s['n']} counted scenarios")
@@ -425,6 +425,9 @@ def main(argv: list[str] | None = None) -> int:
         msg = " ".join(str(exc).split())
         print(f"wholearm: error: {msg}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("wholearm: terminated (SIGTERM)", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("wholearm: interrupted", file=sys.stderr)
         return 130

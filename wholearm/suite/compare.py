@@ -133,7 +133,7 @@ def compare(suite_dir: str | Path, out: str | Path, methods: str | Sequence[str]
         except SuiteInterrupted as exc:
             _write(out, rows, items[:i], suite_dir, time.perf_counter() - t0)
             raise SuiteInterrupted(f"{exc.message}; compare.csv holds the methods before "
-                                   f"{m}", rows) from None
+                                   f"{m}", rows, exc.terminated) from None
         for r in got:
             r["method"] = m
             r.update({k: _step_times(d / "runs" / str(r["scenario"])).get(k)

@@ -255,8 +255,10 @@ def nominal_run(scenario: dict) -> Nominal:
     raw["controller"] = {**ctl, "avoidance": "none"}
     s = resolve(raw)
     res = build(s).run()
-    if res.error == "interrupted":
-        raise KeyboardInterrupt
+    if res.error in ("interrupted", "terminated"):
+        from ..exceptions import Terminated
+
+        raise Terminated if res.error == "terminated" else KeyboardInterrupt
     if not res.completed:
         raise SimulationError(f"the PID-only run of '{s['name']}' stopped: {res.error}")
     a = res.arrays

@@ -5,7 +5,10 @@ them (spawned, not forked: the parent may hold threads and Pinocchio state). Wor
 Ctrl-C while idle; while a job runs, the first Ctrl-C raises :class:`KeyboardInterrupt`
 inside it (a simulation keeps its samples, as in ``wholearm simulate``). On Ctrl-C in the
 parent, no further job starts, the running ones are interrupted, their results are still
-handed to ``done``, and :class:`KeyboardInterrupt` is raised again.
+handed to ``done``, and :class:`KeyboardInterrupt` is raised again. SIGTERM in the parent
+does the same, raising :class:`~wholearm.exceptions.Terminated` (a KeyboardInterrupt). A
+worker whose parent is gone without stopping it (SIGKILL) exits within a second instead of
+running on as an orphan.
 """
 
 from __future__ import annotations
@@ -20,10 +23,27 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 _STOP = None  # the pool's stop event, in each worker
 
 
+#: [s] how often a worker checks that its parent is still there
+ORPHAN_POLL_S = 0.5
+
+
 def _init_worker(stop) -> None:
     global _STOP
     _STOP = stop
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import threading
+
+    threading.Thread(target=_exit_when_orphaned, args=(os.getppid(),), daemon=True,
+                     name="wholearm-orphan-watch").start()
+
+
+def _exit_when_orphaned(parent: int) -> None:
+    """Exit this worker once its parent process is gone (it is adopted: another ppid)."""
+    import time
+
+    while os.getppid() == parent:
+        time.sleep(ORPHAN_POLL_S)
+    os._exit(1)
 
 
 def _call(fn, item):
@@ -82,15 +102,16 @@ def run_pool(fn: Callable, items: Iterable, jobs: int, done: Callable,
     Returns:
         the number of results handed to ``done``.
     """
+    from ..io import held_sigint
+
     items = list(items)
     bar = progress_bar(len(items), label, progress)
     n = 0
     try:
         if jobs == 1 or len(items) <= 1:
-            from ..io import held_sigint
-
             for it in items:
-                with held_sigint(first_raises=True):  # a second Ctrl-C waits for the first
+                # a second Ctrl-C waits for the first; SIGTERM stops as Ctrl-C does
+                with held_sigint(first_raises=True, sigterm=True):
                     res = fn(it)
                 n += 1
                 bar.update(1)
@@ -103,16 +124,18 @@ def run_pool(fn: Callable, items: Iterable, jobs: int, done: Callable,
         futures = [ex.submit(_call, fn, it) for it in items]
         handed: set = set()
         try:
-            pending = set(futures)
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    handed.add(f)
-                    res = f.result()
-                    bar.update(1)
-                    if res is not _Skipped:
-                        n += 1
-                        done(res)
+            # SIGTERM stops the pool as Ctrl-C does (Terminated is a KeyboardInterrupt)
+            with held_sigint(first_raises=True, sigterm=True):
+                pending = set(futures)
+                while pending:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in finished:
+                        handed.add(f)
+                        res = f.result()
+                        bar.update(1)
+                        if res is not _Skipped:
+                            n += 1
+                            done(res)
         except KeyboardInterrupt:
             n += _stop(ex, stop, futures, handed, done)
             raise

@@ -44,12 +44,21 @@ _KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]*(\.[A-Za-z_][A-Za-z0-9_-]*)*$")
 
 
 class SuiteInterrupted(KeyboardInterrupt):
-    """Ctrl-C during a suite run, after its finished rows were written."""
+    """Ctrl-C (or SIGTERM: ``terminated``) during a suite run, after its finished rows were
+    written."""
 
-    def __init__(self, message: str, rows: list[dict]):
+    def __init__(self, message: str, rows: list[dict], terminated: bool = False):
         super().__init__(message)
         self.message = message
         self.rows = rows
+        self.terminated = terminated
+
+
+def stop_word(exc: BaseException) -> str:
+    """How a stopped suite command says why: SIGTERM or Ctrl-C."""
+    from ..exceptions import Terminated
+
+    return "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
 
 
 # -- inputs -------------------------------------------------------------------------------
@@ -269,8 +278,8 @@ def _run_one(job, step_times: bool = False) -> dict:
         sim = build(s)
         times = _timed(sim.controller) if step_times else None
         res = sim.run()
-    except KeyboardInterrupt:
-        return {"scenario": name, "_interrupted": True}
+    except KeyboardInterrupt as exc:
+        return {"scenario": name, "_interrupted": stop_word(exc)}
     except WholearmError as exc:
         return _error_row(index_row, method, ov_text, exc)
     except Exception as exc:  # noqa: BLE001 - a method that breaks fails its scenario only
@@ -279,8 +288,8 @@ def _run_one(job, step_times: bool = False) -> dict:
 
     with deferred_sigint() as stop:  # once the run is done, its folder and row are kept
         write_run(run_dir, s, res)
-        if res.error == "interrupted":
-            return {"scenario": name, "_interrupted": True}
+        if res.error in ("interrupted", "terminated"):  # Ctrl-C or SIGTERM in the run
+            return {"scenario": name, "_interrupted": res.error}
         row = row_from_run(run_dir, index_row, method, ov_text)
         if times is not None:
             import json
@@ -438,7 +447,10 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
         def done(row: dict) -> None:
             if row.get("_interrupted"):
                 interrupted.append(row["scenario"])
-                raise KeyboardInterrupt
+                from ..exceptions import Terminated
+
+                raise Terminated if str(row["_interrupted"]).startswith("terminated") \
+                    else KeyboardInterrupt
             stop = row.pop("_stop", False)
             rows[str(row["scenario"])] = row
             w.write(row)
@@ -448,12 +460,13 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
         try:
             run_pool(job or _run_one, jobs_todo, jobs, done, progress=progress,
                      label=label or f"suite {method}")
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             missing = len(selected) - len(rows)
             ordered = finish(missing)
             raise SuiteInterrupted(
-                f"interrupted; {len(rows)} of {len(selected)} scenarios finished, their rows "
-                f"in {out / 'suite.csv'}", ordered) from None
+                f"{stop_word(exc)}; {len(rows)} of {len(selected)} scenarios finished, their "
+                f"rows in {out / 'suite.csv'}", ordered,
+                stop_word(exc).startswith("terminated")) from None
     return finish(0)
 
 
