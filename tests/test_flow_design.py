@@ -243,6 +243,47 @@ def test_estimator_recovers_a_constant_velocity_and_compensates_latency():
     assert err < 0.3 * latency * np.linalg.norm(vel)
 
 
+def _alpha_beta_velocity_std(sigma_m: float, sigma_a: float, T: float) -> float:
+    """The steady velocity error of the constant-velocity Kalman filter on a target of
+    truly constant velocity: the filter's steady gains (Riccati recursion) as an alpha-beta
+    filter, whose noise-only velocity variance is sigma_m^2 2 beta^2 / (T^2 alpha
+    (4 - 2 alpha - beta)) (Kalata 1984)."""
+    P = np.diag([sigma_m**2, 1.0])
+    F = np.array([[1.0, T], [0.0, 1.0]])
+    Q = sigma_a**2 * np.array([[T**4 / 4, T**3 / 2], [T**3 / 2, T**2]])
+    for _ in range(2000):
+        P = F @ P @ F.T + Q
+        K = P[:, 0] / (P[0, 0] + sigma_m**2)
+        P = P - np.outer(K, P[0])
+    alpha, beta = K[0], K[1] * T
+    return math.sqrt(sigma_m**2 * 2 * beta**2 / (T**2 * alpha * (4 - 2 * alpha - beta)))
+
+
+def test_a_smaller_estimate_acceleration_smooths_the_velocity_as_the_filter_says():
+    """``estimate_sigma_a``: on 3 mm centroid noise at 10 Hz (the filter's sigma_m) the
+    velocity error of an obstacle at constant velocity is the alpha-beta filter's, about
+    40 mm/s at sigma_a = 1 m/s^2 and 17 mm/s at 0.3; the option reaches the flow."""
+    rng = np.random.default_rng(11)
+    vel = np.array([0.05, 0.02, 0.0])
+    for sa in (1.0, 0.3):
+        e = []
+        for _ in range(100):
+            est = ObstacleEstimator(np.zeros((1, 3)), sigma_a=sa)
+            for k in range(60):
+                t = 0.1 * k
+                est.step(np.array([t]), (vel * t + rng.normal(0, 0.003, 3))[None])
+            e.append(est.v[0, :2] - vel[:2])
+        measured = float(np.sqrt(np.mean(np.square(e))))  # per axis [m/s]
+        assert measured == pytest.approx(_alpha_beta_velocity_std(0.003, sa, 0.1), rel=0.15)
+    assert _alpha_beta_velocity_std(0.003, 0.3, 0.1) < 0.5 * _alpha_beta_velocity_std(
+        0.003, 1.0, 0.1)
+    from wholearm.avoidance.gradient_flow import GradientFlow
+
+    assert GradientFlow(3, estimate_sigma_a=0.3).options["estimate_sigma_a"] == 0.3
+    with pytest.raises(ParameterError):
+        GradientFlow(3, estimate_sigma_a=0.0)
+
+
 def test_estimator_ignores_old_and_non_finite_frames():
     est = ObstacleEstimator(np.zeros((1, 3)))
     est.update(0, 1.0, np.array([0.1, 0.0, 0.0]))

@@ -225,6 +225,10 @@ class GradientFlowOptions(Options):
                                 "(wholearm.estimation)")
     lookahead_s: float = option_key(0.0, "[s] with 'kalman': obstacles predicted this far "
                                     "ahead", when=("obstacles", "kalman"))
+    estimate_sigma_a: float = option_key(1.0, "[m/s^2] the flow's obstacle estimate "
+                                         "(foresight, plan, 'kalman'): its white-noise "
+                                         "acceleration; smaller is a smoother velocity, "
+                                         "slower to follow a stop or a turn", pos=True)
     backend: str = choice_key(("auto",) + _fast.BACKENDS, "auto",
                               "the compiled kernels (numba, the extra 'fast'), the numpy "
                               "reference, or numba when installed (auto)")
@@ -416,6 +420,7 @@ class GradientFlow(Avoidance):
             o["self_motion_mode"] == "plan" or o["scan_foresight_s"] > 0))
         self._estimate: tuple[np.ndarray, np.ndarray] | None = None
         self.lookahead = float(o["lookahead_s"])
+        self.sigma_a = float(o["estimate_sigma_a"])
         self.estimator: ObstacleEstimator | None = None
         self._g_x = np.zeros(robot.n)
         self._H_x = np.zeros((robot.n, robot.n))
@@ -542,7 +547,7 @@ class GradientFlow(Avoidance):
         if not self.estimate or u.stamps is None or not len(u.radii):
             return u.obstacles
         if self.estimator is None:
-            self.estimator = ObstacleEstimator(u.obstacles)
+            self.estimator = ObstacleEstimator(u.obstacles, sigma_a=self.sigma_a)
         self.estimator.step(u.stamps, u.obstacles)
         now = self.estimator.predict(u.t)
         self._estimate = (now, self.estimator.v)
