@@ -267,3 +267,29 @@ def test_the_timed_scan_ignores_an_obstacle_gone_before_the_arm_arrives(planar):
         assert np.all(T[..., -1] >= G - 1e-12)
         higher += int(np.count_nonzero(T[..., -1] > G + 1e-3) > 10)
     assert higher > 20
+
+
+def test_a_fixed_reverse_margin_keeps_the_way_against_a_slightly_better_other():
+    """``scan_reverse_margin``: near an obstacle the urgency shrinks the margin the other way
+    must beat the current one by (here to a quarter of 10 mm); a fixed margin for turning
+    back keeps the arm going unless the other way is better by that much."""
+    from wholearm.self_motion import ScanResult
+
+    def result(other: float) -> ScanResult:
+        return ScanResult(-1, 1.0, other, 0.040, np.array([1.0, 0.0, 0.0]),
+                          ((1, 0.050, 1.2), (-1, other, 1.0)), bias=0.25)
+
+    assert result(0.055).choose(1, 0.01) == (-1, 1.0)  # 55 > 50 + 2.5 mm: it turns back
+    assert result(0.055).choose(1, 0.01, 0.02) == (1, 1.2)  # 55 <= 50 + 20 mm: it goes on
+    assert result(0.075).choose(1, 0.01, 0.02) == (-1, 1.0)  # better by 25 mm: it turns
+    # staying is not a way: a way no better than the current posture is left as before
+    stale = ScanResult(0, 0.0, 0.040, 0.060, np.array([1.0, 0.0, 0.0]),
+                       ((1, 0.050, 1.2), (-1, 0.045, 1.0)), bias=0.25)
+    assert stale.choose(1, 0.01, 0.02) == (0, 0.0)
+
+
+def test_a_negative_reverse_margin_is_refused():
+    from wholearm.avoidance.gradient_flow import GradientFlow
+
+    with pytest.raises(ParameterError, match="scan_reverse_margin"):
+        GradientFlow(3, scan_reverse_margin=-0.01)

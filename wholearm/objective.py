@@ -568,7 +568,7 @@ class SelfMotionTerm(Term):
                  joint_floor: float = 0.0, urgency: float = 0.0,
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
                  timed: bool = False, foresight_samples: int = 4,
-                 backend: str | None = None):
+                 backend: str | None = None, reverse_margin: float = 0.0):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -589,6 +589,10 @@ class SelfMotionTerm(Term):
                 and drive_lead > 0):
             raise ParameterError("self-motion drive_speed and drive_lead must be positive")
         self.drive_speed, self.drive_lead = float(drive_speed), float(drive_lead)
+        if not (math.isfinite(reverse_margin) and reverse_margin >= 0):
+            raise ParameterError("self-motion reverse_margin must be non-negative, got "
+                                 f"{reverse_margin!r}", parameter="reverse_margin")
+        self.reverse_margin = float(reverse_margin)
         self.scanner = SelfMotionScan(arm, q_limit=q_limit, foresight_s=foresight_s,
                                       foresight_slack=foresight_slack,
                                       joint_floor=joint_floor, urgency=urgency,
@@ -650,7 +654,8 @@ class SelfMotionTerm(Term):
         """Take the direction and distance of scan ``r`` made from posture q, where the
         null vector was n."""
         align = float(np.sign(n @ r.tangent))  # the scan's +1 direction against n(q)
-        direction, self.dist = r.choose(int(self.sign * align), self.scanner.margin)
+        direction, self.dist = r.choose(int(self.sign * align), self.scanner.margin,
+                                        self.reverse_margin)
         self.sign = direction * align
         self.q_scan = q.copy()
 

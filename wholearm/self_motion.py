@@ -67,14 +67,17 @@ class ScanResult:
     options: tuple = ()
     bias: float = 1.0  # the scale of margin and per_rad in this scan (``urgency``)
 
-    def choose(self, previous: int, margin: float) -> tuple[int, float]:
+    def choose(self, previous: int, margin: float,
+               reverse_margin: float = 0.0) -> tuple[int, float]:
         """Direction and distance with hysteresis: keep ``previous`` while it still leads
         to a posture at least as good as this one, unless the other way is better by
-        ``margin`` (times :attr:`bias`)."""
+        ``margin`` (times :attr:`bias`), or by ``reverse_margin`` [m] when that is
+        positive (a fixed margin for turning back, which the urgency does not scale)."""
         best = {s: (v, d) for s, v, d in self.options}
         if previous in best and best[previous][0] >= self.current - 1e-9:
             other = best.get(-previous)
-            if other is None or other[0] <= best[previous][0] + margin * self.bias:
+            switch = reverse_margin if reverse_margin > 0 else margin * self.bias
+            if other is None or other[0] <= best[previous][0] + switch:
                 return previous, best[previous][1]
         return self.direction, self.distance
 

@@ -199,6 +199,10 @@ class GradientFlowOptions(Options):
                                      "cost) is scaled by max(1 - u, score / cap): the nearer "
                                      "an obstacle, the readier the arm is to move",
                                      hi=1.0, when=("self_motion", ">0"))
+    scan_reverse_margin: float = option_key(0.0, "[m] 0, or the other way must beat the "
+                                            "way the arm is going by this much for the scan "
+                                            "to turn back (0: the stay margin, scaled by "
+                                            "the urgency)", when=("self_motion", ">0"))
     self_motion_space: str = choice_key(
         ("curve", "sampled"), "curve", "the planar 3R arm's self-motion curve in closed form, "
         "or the sampled self-motion manifold of any redundant arm "
@@ -400,7 +404,9 @@ class GradientFlow(Avoidance):
                                                  timed=bool(o["scan_timed"]),
                                                  foresight_samples=int(
                                                      o["scan_foresight_samples"]),
-                                                 backend=self._backend))
+                                                 backend=self._backend,
+                                                 reverse_margin=float(
+                                                     o["scan_reverse_margin"])))
             except ParameterError as exc:
                 if exc.parameter == "chunks":
                     raise ParameterError(str(exc), parameter="self_motion_chunks") from None

@@ -305,7 +305,7 @@ def check(scenario: dict, nominal: Nominal | None = None,
     radii = np.array([ob.radius for ob in obstacles])
     centers = centers.reshape(len(t), len(radii), 3)
     q0 = None if start == "any" else nominal.q_at(s["settle_s"])
-    if start != "any" and len(radii):
+    if q0 is not None and len(radii):
         early = _before_settling(arm, nominal, obstacles, radii, o.clearance_m)
         if early is not None:
             t_e, c_e = early
