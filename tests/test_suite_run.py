@@ -240,14 +240,20 @@ def test_a_suite_where_no_scenario_counts_is_refused_unless_all(tiny, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(cli, tiny, tmp_path):
-    d, index = tiny
-    out = tmp_path / "out"
+def _started_run(cli, d, out):
+    """``suite run --jobs 2`` on suite d, once its first run folder is complete."""
     p = cli.popen("suite", "run", d, "--method", "gradient-flow", "--all", "--jobs", 2,
                   "--out", out, "--no-progress")
     t0 = time.time()
     while time.time() - t0 < 120 and not list((out / "runs").glob("*/metrics.json")):
         time.sleep(0.1)
+    return p
+
+
+def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(cli, tiny, tmp_path):
+    d, index = tiny
+    out = tmp_path / "out"
+    p = _started_run(cli, d, out)
     os.kill(p.pid, signal.SIGINT)  # the parent only: it stops its workers itself
     err = p.communicate(timeout=120)[1]
     assert p.returncode == 130, err
@@ -299,11 +305,7 @@ def test_sigterm_stops_the_workers_keeps_the_finished_rows_and_exits_143(cli, ti
     and no worker runs on after the parent."""
     d, index = tiny
     out = tmp_path / "out"
-    p = cli.popen("suite", "run", d, "--method", "gradient-flow", "--all", "--jobs", 2,
-                  "--out", out, "--no-progress")
-    t0 = time.time()
-    while time.time() - t0 < 120 and not list((out / "runs").glob("*/metrics.json")):
-        time.sleep(0.1)
+    p = _started_run(cli, d, out)
     workers = _children(p.pid)
     assert workers, "the pool's workers should be running"
     os.kill(p.pid, signal.SIGTERM)
