@@ -144,15 +144,16 @@ def _meca(duration, obstacles):
 
 
 def test_the_causal_oracle_needs_the_arm_to_wait_for_the_obstacle_to_move():
-    """An obstacle at rest 25 cm below link 1 that sets off at 0.4 m/s and stops across
+    """An obstacle at rest 30 cm below link 1 that sets off at 0.4 m/s and stops across
     the link's PID-only posture: the plain oracle moves the arm out of the way beforehand
     (it knows the future) and clears it; the causal one holds the PID-only posture until
-    the obstacle has moved for reaction_s, and cannot."""
+    the obstacle has moved for reaction_s, and cannot. (At 25 cm the obstacle at rest is
+    within 10 mm of the arm's start posture before settling, which the oracle refuses.)"""
     nom = nominal_run(resolve(_meca(12.0, [])))
     arm = PlanarArm.from_robot(load_robot("planar3r"))
     o = arm.joint_origins(nom.q[int(np.searchsorted(nom.t, 8.0))])
     mid = 0.5 * (o[1] + o[2])
-    speed, dist = 0.4, 0.25
+    speed, dist = 0.4, 0.30
     t0 = 8.0 - dist / speed
     sc = _meca(12.0, [{"radius": 0.02, "start": [mid[0], mid[1] - dist],
                        "velocity": [0.0, speed], "t0": t0, "t1": t0 + (dist - 0.03) / speed}])
