@@ -272,28 +272,30 @@ def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(cli, tiny, tmp_pat
     assert f"{len(rows)} of them read from earlier complete runs" in (out / "suite.md").read_text()
 
 
-def _running(pid: int) -> bool:
-    """Process ``pid`` exists and has not exited (a zombie has: its parent may not reap
-    it); Linux /proc."""
+def _proc_stat(pid: int) -> tuple[str, int] | None:
+    """The state letter and the parent pid of process ``pid`` (Linux /proc), or None when
+    there is no such process."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
-        return False
-    return stat[stat.rindex(")") + 2:].split()[0] != "Z"
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()
+    return fields[0], int(fields[1])
+
+
+def _running(pid: int) -> bool:
+    """Process ``pid`` exists and has not exited (a zombie has: its parent may not reap
+    it)."""
+    st = _proc_stat(pid)
+    return st is not None and st[0] != "Z"
 
 
 def _children(pid: int) -> list[int]:
-    """The live processes whose parent is ``pid`` (Linux /proc)."""
+    """The running processes whose parent is ``pid``."""
     out = []
     for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2:].split()
-        if int(fields[1]) == pid and fields[0] != "Z":
+        st = _proc_stat(int(d.name)) if d.name.isdigit() else None
+        if st is not None and st[1] == pid and st[0] != "Z":
             out.append(int(d.name))
     return out
 

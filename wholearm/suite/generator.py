@@ -780,13 +780,12 @@ def write_suite(out: str | Path, work, items: list, jobs: int,
         try:
             run_pool(work, items, jobs, done, progress=progress, label="generate")
         except KeyboardInterrupt as exc:
-            from .runner import SuiteInterrupted, stop_word
+            from .runner import SuiteInterrupted
 
-            raise SuiteInterrupted(
-                f"{stop_word(exc)}; {len(rows)} of {len(items)} scenarios written to {out} "
+            raise SuiteInterrupted.after(
+                exc, f"{len(rows)} of {len(items)} scenarios written to {out} "
                 f"(index.csv.partial lists them; generate again for a complete suite)",
-                [rows[i] for i in sorted(rows)],
-                stop_word(exc).startswith("terminated")) from None
+                [rows[i] for i in sorted(rows)]) from None
     ordered = [rows[i] for i in sorted(rows)]
     from .table import read_csv, write_csv
 

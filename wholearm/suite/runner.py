@@ -19,7 +19,7 @@ import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from ..exceptions import ScenarioError, SuiteError, WholearmError
+from ..exceptions import ScenarioError, SuiteError, Terminated, WholearmError
 from .generator import INDEX_COLUMNS
 from .report import VERDICT_COLUMNS, classify
 
@@ -53,12 +53,12 @@ class SuiteInterrupted(KeyboardInterrupt):
         self.rows = rows
         self.terminated = terminated
 
-
-def stop_word(exc: BaseException) -> str:
-    """How a stopped suite command says why: SIGTERM or Ctrl-C."""
-    from ..exceptions import Terminated
-
-    return "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+    @classmethod
+    def after(cls, exc: BaseException, what: str, rows: list[dict]) -> SuiteInterrupted:
+        """The stop that ``exc`` (Ctrl-C, or SIGTERM as :class:`Terminated`) caused:
+        ``interrupted; WHAT`` or ``terminated (SIGTERM); WHAT``."""
+        term = isinstance(exc, Terminated)
+        return cls(f"{'terminated (SIGTERM)' if term else 'interrupted'}; {what}", rows, term)
 
 
 # -- inputs -------------------------------------------------------------------------------
@@ -278,8 +278,9 @@ def _run_one(job, step_times: bool = False) -> dict:
         sim = build(s)
         times = _timed(sim.controller) if step_times else None
         res = sim.run()
-    except KeyboardInterrupt as exc:
-        return {"scenario": name, "_interrupted": stop_word(exc)}
+    except KeyboardInterrupt as exc:  # the words of RunResult.error, as below
+        return {"scenario": name,
+                "_interrupted": "terminated" if isinstance(exc, Terminated) else "interrupted"}
     except WholearmError as exc:
         return _error_row(index_row, method, ov_text, exc)
     except Exception as exc:  # noqa: BLE001 - a method that breaks fails its scenario only
@@ -447,10 +448,7 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
         def done(row: dict) -> None:
             if row.get("_interrupted"):
                 interrupted.append(row["scenario"])
-                from ..exceptions import Terminated
-
-                raise Terminated if str(row["_interrupted"]).startswith("terminated") \
-                    else KeyboardInterrupt
+                raise Terminated if row["_interrupted"] == "terminated" else KeyboardInterrupt
             stop = row.pop("_stop", False)
             rows[str(row["scenario"])] = row
             w.write(row)
@@ -463,10 +461,9 @@ def run(suite_dir: str | Path, out: str | Path, *, method: str,
         except KeyboardInterrupt as exc:
             missing = len(selected) - len(rows)
             ordered = finish(missing)
-            raise SuiteInterrupted(
-                f"{stop_word(exc)}; {len(rows)} of {len(selected)} scenarios finished, their "
-                f"rows in {out / 'suite.csv'}", ordered,
-                stop_word(exc).startswith("terminated")) from None
+            raise SuiteInterrupted.after(
+                exc, f"{len(rows)} of {len(selected)} scenarios finished, their rows in "
+                f"{out / 'suite.csv'}", ordered) from None
     return finish(0)
 
 
