@@ -293,3 +293,54 @@ def test_a_negative_reverse_margin_is_refused():
 
     with pytest.raises(ParameterError, match="scan_reverse_margin"):
         GradientFlow(3, scan_reverse_margin=-0.01)
+
+
+def path_scores(sc: SelfMotionScan, q, x, o, r, direction: int, distance: float):
+    """The present scores [m] of the grid postures the scan's path passes (the walk of the
+    scan, rebuilt)."""
+    Q, reached, V = sc.scores(x, o, r)
+    dq = Q - q
+    dq -= 2 * math.pi * np.rint(dq / (2 * math.pi))
+    dist = np.where(reached, np.abs(dq).max(axis=-1), np.inf)
+    b0, i0 = np.unravel_index(int(np.argmin(dist)), dist.shape)
+    nodes = sc._walk(int(b0), int(i0), direction, reached)
+    bb, ii = nodes.T
+    steps = np.diff(Q[np.r_[b0, bb], np.r_[i0, ii]], axis=0)
+    steps -= 2 * math.pi * np.rint(steps / (2 * math.pi))
+    arc = np.cumsum(np.linalg.norm(steps, axis=1))
+    return V[bb, ii][arc <= distance + 1e-12]
+
+
+def test_the_escape_floor_opens_a_dipping_way_only_when_staying_is_worse(planar):
+    """``escape_floor`` (``scan_escape_floor``): a way that dips below the floor is open
+    when the foresight ranks staying below the floor, and then only down to the larger of
+    the escape floor and staying's rank; otherwise the choice is the plain scan's."""
+    arm = PlanarArm.from_robot(planar)
+    opts = {"q_limit": 2.618, "foresight_s": 1.0}
+    plain = SelfMotionScan(arm, **opts)
+    escape = SelfMotionScan(arm, escape_floor=0.005, **opts)
+    rng = np.random.default_rng(11)
+    opened = 0
+    for q, x, o, r in near_states(planar, 400, seed=7):
+        pts = planar.link_points(q)
+        toward = pts[rng.integers(1, 4)] - o[0]  # the obstacle heads for a link
+        vel = (rng.uniform(0.05, 0.3) * toward / max(np.linalg.norm(toward), 1e-9))[None]
+        a, b = plain.scan(q, x, o, r, vel), escape.scan(q, x, o, r, vel)
+        now = float(escape._score(q[None], o, r)[0])
+        floor = min(now, escape.floor)
+        if b.current >= floor:  # staying is not predicted worse: the plain choice
+            assert (b.direction, b.distance) == (a.direction, a.distance)
+            continue
+        if b.direction != 0 and (b.direction, b.distance) != (a.direction, a.distance):
+            s = path_scores(escape, q, x, o, r, b.direction, b.distance)
+            # every posture on the way keeps the lowered floor (the scan's own check)
+            assert s.min() >= max(0.005, b.current) - 1e-12
+            opened += s.min() < floor  # a way the plain floor had closed
+    assert opened > 3
+
+
+def test_the_escape_floor_is_checked(planar):
+    arm = PlanarArm.from_robot(planar)
+    for bad in (-0.001, 0.03, math.nan):
+        with pytest.raises(ParameterError, match="escape_floor"):
+            SelfMotionScan(arm, escape_floor=bad)
