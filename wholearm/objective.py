@@ -568,8 +568,7 @@ class SelfMotionTerm(Term):
                  joint_floor: float = 0.0, urgency: float = 0.0,
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
                  timed: bool = False, foresight_samples: int = 4,
-                 backend: str | None = None, reverse_margin: float = 0.0,
-                 escape_floor: float = 0.0):
+                 backend: str | None = None, reverse_margin: float = 0.0):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -599,7 +598,6 @@ class SelfMotionTerm(Term):
                                       joint_floor=joint_floor, urgency=urgency,
                                       foresight_reach=foresight_reach,
                                       foresight_max_s=foresight_max_s,
-                                      escape_floor=escape_floor,
                                       foresight_samples=foresight_samples,
                                       arrival_speed=drive_speed if timed else 0.0,
                                       backend=backend)

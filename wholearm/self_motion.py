@@ -120,10 +120,6 @@ class SelfMotionScan:
         joint_floor: [rad] a path may pass no nearer a joint limit than
             min(current joint margin, joint_floor) (0: only the score's floor, which lets
             a path pass ``floor / rad_to_m`` from a limit).
-        escape_floor: [m] 0, or when staying is ranked below the path's floor (the
-            foresight predicts the obstacle closer than that), a path may pass as close as
-            the larger of this and staying's rank: a way out that dips is taken rather
-            than a posture that is predicted to be struck.
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 360, q_limit=None, floor: float = 0.02,
@@ -132,8 +128,7 @@ class SelfMotionScan:
                  foresight_slack: float = 0.02, foresight_samples: int = 4,
                  joint_floor: float = 0.0, urgency: float = 0.0,
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
-                 arrival_speed: float = 0.0, backend: str | None = None,
-                 escape_floor: float = 0.0):
+                 arrival_speed: float = 0.0, backend: str | None = None):
         from . import _fast
 
         self.backend = _fast.backend(backend)
@@ -176,10 +171,6 @@ class SelfMotionScan:
         if not (math.isfinite(urgency) and 0 <= urgency <= 1):
             raise ParameterError(f"scan urgency must lie in [0, 1], got {urgency!r}")
         self.urgency = float(urgency)
-        if not (math.isfinite(escape_floor) and 0 <= escape_floor <= floor):
-            raise ParameterError(f"scan escape_floor must lie in [0, floor = {floor}], got "
-                                 f"{escape_floor!r}", parameter="escape_floor")
-        self.escape_floor = float(escape_floor)
 
     def scores(self, x_ref: np.ndarray, obstacles: np.ndarray, radii: np.ndarray):
         """Postures ``(2, P, 3)``, reached ``(2, P)`` and scores ``(2, P)`` [m] at x_ref."""
@@ -356,8 +347,6 @@ class SelfMotionScan:
         if not np.isfinite(dist[b0, i0]) or now_goal >= self.cap:
             return ScanResult(0, 0.0, now_goal, now_goal, tangent)
         floor = min(now, self.floor)
-        if self.escape_floor > 0 and now_goal < floor:  # staying is predicted worse
-            floor = max(self.escape_floor, now_goal)
         bias = 1.0
         if self.urgency > 0:
             bias = max(1.0 - self.urgency, min(1.0, now_goal / self.cap))

@@ -52,7 +52,6 @@ from ..robot import Robot
 from ..sensitivity import SensitivitySystem
 from . import register
 from .base import Avoidance
-from .safety import NullSpaceSafetyFilter
 
 #: The paper's printed parameters (Sec. VI) with the project's defaults for the rest.
 PAPER = {
@@ -204,10 +203,6 @@ class GradientFlowOptions(Options):
                                             "way the arm is going by this much for the scan "
                                             "to turn back (0: the stay margin, scaled by "
                                             "the urgency)", when=("self_motion", ">0"))
-    scan_escape_floor: float = option_key(0.0, "[m] 0, or when staying ranks below the "
-                                          "path's floor, a path may pass as close as the "
-                                          "larger of this and staying's rank",
-                                          when=("self_motion", ">0"))
     self_motion_space: str = choice_key(
         ("curve", "sampled"), "curve", "the planar 3R arm's self-motion curve in closed form, "
         "or the sampled self-motion manifold of any redundant arm "
@@ -238,24 +233,6 @@ class GradientFlowOptions(Options):
                                          "(foresight, plan, 'kalman'): its white-noise "
                                          "acceleration; smaller is a smoother velocity, "
                                          "slower to follow a stop or a turn", pos=True)
-    safety_rate: float = option_key(0.0, "[1/s] a of the null-space safety filter (SF) "
-                                    "(wholearm.avoidance.safety; 0: off)")
-    safety_margin: float = option_key(0.01, "[m] clearance the safety filter keeps",
-                                      when=("safety_rate", ">0"))
-    safety_influence: float = option_key(0.1, "[m] a link-obstacle pair enters the safety "
-                                         "filter below this clearance", pos=True,
-                                         when=("safety_rate", ">0"))
-    safety_obstacles: bool = key("bool", True, "the safety filter keeps the link-obstacle "
-                                 "clearances", when=("safety_rate", ">0"))
-    safety_joints: bool = key("bool", True, "the safety filter keeps each joint 0.05 rad "
-                              "inside the barrier's limit (q_star or the model's)",
-                              when=("safety_rate", ">0"))
-    safety_accel_max: float = option_key(30.0, "[rad/s^2] the safety filter's largest "
-                                         "self-motion acceleration", pos=True,
-                                         when=("safety_rate", ">0"))
-    safety_speed_max: float = option_key(2.0, "[rad/s] the safety filter pushes the "
-                                         "self-motion no faster than this", pos=True,
-                                         when=("safety_rate", ">0"))
     backend: str = choice_key(("auto",) + _fast.BACKENDS, "auto",
                               "the compiled kernels (numba, the extra 'fast'), the numpy "
                               "reference, or numba when installed (auto)")
@@ -429,14 +406,10 @@ class GradientFlow(Avoidance):
                                                      o["scan_foresight_samples"]),
                                                  backend=self._backend,
                                                  reverse_margin=float(
-                                                     o["scan_reverse_margin"]),
-                                                 escape_floor=float(
-                                                     o["scan_escape_floor"])))
+                                                     o["scan_reverse_margin"])))
             except ParameterError as exc:
-                if exc.parameter in ("chunks", "escape_floor"):
-                    raise ParameterError(str(exc), parameter={
-                        "chunks": "self_motion_chunks",
-                        "escape_floor": "scan_escape_floor"}[exc.parameter]) from None
+                if exc.parameter == "chunks":
+                    raise ParameterError(str(exc), parameter="self_motion_chunks") from None
                 raise ParameterError(f"{exc}; use preset = 'spatial' (or set self_motion = 0)"
                                      " for this robot", parameter="self_motion") from None
         self.drive = None  # the self-motion term whose velocity the damping tracks
@@ -447,24 +420,6 @@ class GradientFlow(Avoidance):
             self.drive = self.extra[-1]
         if o["posture"] > 0:  # after the drive's term: the drive follows the scan alone
             self.extra.append(PostureTerm(robot.n, float(o["posture"])))
-        self.safety: NullSpaceSafetyFilter | None = None
-        if o["safety_rate"] > 0:
-            if o["safety_joints"]:
-                qlim = (np.minimum(-robot.lower, robot.upper) if o["joint_limits"] == "model"
-                        else o["q_star"])
-            else:
-                qlim = None
-            with _option_error({"rate": "safety_rate", "margin": "safety_margin",
-                                "influence": "safety_influence",
-                                "accel_max": "safety_accel_max",
-                                "speed_max": "safety_speed_max"}):
-                self.safety = NullSpaceSafetyFilter(
-                    robot, ctl.limit, float(o["safety_rate"]), float(o["safety_margin"]),
-                    float(o["safety_influence"]), qlim,
-                    accel_max=float(o["safety_accel_max"]),
-                    speed_max=float(o["safety_speed_max"]),
-                    obstacles=bool(o["safety_obstacles"]))
-        self.controller = ctl
         self.kalman = o["obstacles"] == "kalman"
         # the planner predicts with the estimator's velocities, whatever the objective sees
         self.estimate = self.kalman or (o["self_motion"] > 0 and (
@@ -505,25 +460,14 @@ class GradientFlow(Avoidance):
                 term.job = None
 
     def command(self, u) -> np.ndarray:
-        """The flow's current tau_o, plus the null-space damping ``-b M N v`` if set, and
-        the safety filter's correction (SF) if set."""
+        """The flow's current tau_o, plus the null-space damping ``-b M N v`` if set."""
         if self.nsd <= 0.0:
-            if self.safety is None:
-                return self.tau_o
-            self._cmd[:] = self.tau_o
-        else:
-            self._D = self.null_space_damping_matrix(u.kin)
-            v = u.kin.v
-            if self.drive is not None:  # track the planner's self-motion velocity
-                v = v - self.drive.velocity_reference(u.kin)
-            np.subtract(self.tau_o, self._D @ v, out=self._cmd)
-        if self.safety is not None:
-            tau = self.controller.compute(u, self._cmd).tau_cmd
-            if self._estimate is not None and len(u.radii):
-                obs, v_obs = self._estimate
-            else:
-                obs, v_obs = u.obstacles, None
-            self._cmd += self.safety.correct(u.kin, tau, obs, u.radii, v_obs, u.segments)
+            return self.tau_o
+        self._D = self.null_space_damping_matrix(u.kin)
+        v = u.kin.v
+        if self.drive is not None:  # track the planner's self-motion velocity
+            v = v - self.drive.velocity_reference(u.kin)
+        np.subtract(self.tau_o, self._D @ v, out=self._cmd)
         return self._cmd
 
     def null_space_damping_matrix(self, kin) -> np.ndarray:
