@@ -367,7 +367,7 @@ def test_a_urdf_of_negative_mass_is_refused_before_the_run(cli, tmp_path):
                   'link_frames = ["link1_end", "link2_end", "link3_end"]\ntask_axes = [0, 1]\n')
     out = tmp_path / "run"
     one_line_error(cli("simulate", sc, "--out", out, "--no-progress"),
-                   "robot: robot 'arm': the link 'link2' (joint 'joint2') has mass -0.6 kg")
+                   "robot.model: robot 'arm': the link 'link2' (joint 'joint2') has mass -0.6 kg")
     assert not out.exists()
 
 
@@ -378,7 +378,7 @@ def test_a_malformed_urdf_is_one_line_with_the_parsers_reason(cli, tmp_path):
     sc = tmp_path / "s.toml"
     sc.write_text(SHORT + f'[robot]\nmodel = "{urdf}"\n')
     r = cli("simulate", sc, "--out", tmp_path / "run", "--no-progress")
-    line = one_line_error(r, f"robot: cannot load URDF '{urdf}'")
+    line = one_line_error(r, f"robot.model: cannot load URDF '{urdf}'")
     assert line.endswith(": XML_ERROR_PARSING_ATTRIBUTE at line 82, element origin"), line
 
 

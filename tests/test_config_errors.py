@@ -343,3 +343,4 @@ def test_self_motion_chunks_refused_at_reset_is_its_own_key(planar):
         resolve({"controller": {**GF, "gradient_flow": {"self_motion_chunks": 2.5}}})
     assert str(e.value) == ("controller.gradient_flow.self_motion_chunks: expected an "
                             "integer, got 2.5")
+

@@ -173,6 +173,28 @@ def test_impossible_physical_values_are_refused_naming_the_link_or_joint(tmp_pat
     assert str(err.value).startswith("robot 'arm': ")
 
 
+@pytest.mark.parametrize("inertial, needle", [
+    ('<mass value="-0.3"/><inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/>',
+     "the link 'link1_end' has mass -0.3 kg; a mass must be finite and >= 0"),
+    ('<mass value="0.05"/><inertia ixx="-1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/>',
+     "the link 'link1_end' has a rotational inertia that is not positive semi-definite"),
+])
+def test_a_bad_link_on_a_fixed_joint_is_refused(tmp_path, inertial, needle):
+    """Pinocchio merges a link on a fixed joint into its parent's body: link 1 (0.7 kg)
+    with a -0.3 kg end link would load as one 0.4 kg body. The file's own links are read."""
+    path = planar_urdf(tmp_path, ('<link name="link1_end"/>',
+                                  f'<link name="link1_end"><inertial><origin xyz="0 0 0"/>'
+                                  f'{inertial}</inertial></link>'))
+    import pinocchio as pin
+
+    merged = pin.buildModelFromUrdf(path)
+    assert float(merged.inertias[1].mass) >= 0  # the sum alone would pass
+    with pytest.raises(ModelError) as err:
+        load_robot(path)
+    assert str(err.value) == f"robot 'arm': {needle}" or str(err.value).startswith(
+        f"robot 'arm': {needle}")
+
+
 def test_a_massless_link_is_refused_only_where_the_dynamics_would_be_singular(tmp_path):
     # An intermediate massless link: joint 2 still moves link 3's mass.
     r = load_robot(planar_urdf(tmp_path, (LINK2_MASS, '<mass value="0"/>'),

@@ -43,11 +43,14 @@ def test_the_simulation_builds_the_same_robot():
 
 @pytest.mark.parametrize("table, key, needle", [
     ({"model": 3}, "robot.model", "expected a string"),
-    ({"model": "nosuchbot"}, "robot", "unknown robot 'nosuchbot'; choices: planar3r"),
+    ({"model": "nosuchbot"}, "robot.model", "unknown robot 'nosuchbot'; choices: planar3r"),
     ({"armature": -1.0}, "robot.armature", "non-negative"),
     ({"armature": [0.0, 1e-3]}, "robot.armature", "3 values"),
     ({"gravity": [0.0, -9.81]}, "robot.gravity", "expected 3 numbers"),
-    ({"tip_frame": "hand"}, "robot", "unknown frame 'hand'"),
+    ({"tip_frame": "hand"}, "robot.tip_frame", "unknown frame 'hand'"),
+    ({"link_frames": ["link1_end", "hand", "tip"]}, "robot.link_frames[1]",
+     "unknown frame 'hand'"),
+    ({"model": "/no/such/arm.urdf"}, "robot.model", "URDF file not found"),
     ({"task_axes": [0, 0]}, "robot.task_axes", "distinct"),
     ({"wheels": 4}, "robot.wheels", "unknown key"),
 ])

@@ -145,8 +145,8 @@ def test_bad_set_is_one_line_and_runs_nothing(cli, tiny, tmp_path, args, needles
 
 @pytest.mark.parametrize("value, needles", [
     ("controller.kp=[1,2,3,4]", ("controller.kp", "2 values (one per task axis)", "got 4")),
-    ('robot.model="nosuch"', ("robot", "unknown robot 'nosuch'")),
-    ('robot.tip_frame="bogus"', ("robot", "unknown frame 'bogus'")),
+    ('robot.model="nosuch"', ("robot.model: unknown robot 'nosuch'",)),
+    ('robot.tip_frame="bogus"', ("robot.tip_frame: unknown frame 'bogus'",)),
     ("robot.q0=[0.1,0.2]", ("robot.q0", "3 values (one per joint)", "got 2")),
 ])
 def test_a_set_that_only_the_build_refuses_is_one_line_and_runs_nothing(cli, tiny, tmp_path,

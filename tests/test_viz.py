@@ -100,7 +100,7 @@ def test_a_run_of_an_unknown_robot_names_the_file_and_key(runs, tmp_path):
     (run / "scenario.toml").write_text(text.replace('model = "planar3r"', 'model = "nosuchbot"'))
     with pytest.raises(ScenarioError, match="unknown robot 'nosuchbot'") as info:
         viz.Replay(run)
-    assert info.value.key == "robot"
+    assert info.value.key == "robot.model"
     assert str(run / "scenario.toml") in str(info.value)
 
 

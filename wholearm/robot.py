@@ -335,6 +335,8 @@ def load_robot(
         raise ParameterError(f"armature must be non-negative, got {armature!r}")
     model.armature = arm
     _check_physics(model, name)
+    if path and os.path.isfile(path):  # the links as written, before any merge
+        _check_link_inertials(path, name)
     return Robot(
         name=name,
         model=model,
@@ -355,6 +357,47 @@ def carried_by(model: pin.Model, j: int) -> str:
               if f.parentJoint == j and f.type == pin.FrameType.BODY]
     return f"link '{bodies[0]}' (joint '{model.names[j]}')" if bodies \
         else f"joint '{model.names[j]}'"
+
+
+def _check_link_inertials(path: str, name: str) -> None:
+    """Refuse a URDF link of negative or non-finite mass, or whose rotational inertia is not
+    positive semi-definite, read from the file itself: Pinocchio merges a link on a fixed
+    joint into its parent's body, where a negative mass can hide in a positive sum
+    (:func:`_check_physics` sees only the sums).
+
+    Raises:
+        ModelError: naming the link.
+    """
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(path).getroot()  # Pinocchio has parsed it: the XML is well formed
+    for link in root.iter("link"):
+        inertial = link.find("inertial")
+        if inertial is None:
+            continue
+        where = f"robot '{name}': the link '{link.get('name')}'"
+        m = inertial.find("mass")
+        try:
+            mass = float(m.get("value", "0")) if m is not None else 0.0
+        except ValueError:
+            mass = math.nan
+        if not math.isfinite(mass) or mass < 0:
+            raise ModelError(f"{where} has mass {mass:g} kg; a mass must be finite and >= 0")
+        i = inertial.find("inertia")
+        if i is None:
+            continue
+        try:
+            v = {k: float(i.get(k, "0")) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+        except ValueError:
+            v = dict.fromkeys(("ixx", "ixy", "ixz", "iyy", "iyz", "izz"), math.nan)
+        inertia = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]],
+                            [v["ixz"], v["iyz"], v["izz"]]])
+        eig = np.linalg.eigvalsh(inertia) if np.all(np.isfinite(inertia)) \
+            else np.full(3, math.nan)
+        if not np.all(eig >= -1e-12 * max(1.0, float(np.max(np.abs(eig))))):  # NaN: refused
+            raise ModelError(f"{where} has a rotational inertia that is not positive "
+                             f"semi-definite (eigenvalues "
+                             f"{', '.join(f'{e:.3g}' for e in eig)} kg m^2)")
 
 
 def _check_physics(model: pin.Model, name: str) -> None:

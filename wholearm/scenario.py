@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .config import ControllerSection, RobotConfig, ScenarioConfig, option_table_name
-from .exceptions import ModelError, ParameterError, ScenarioError, WholearmError
+from .exceptions import InvalidFrame, ModelError, ParameterError, ScenarioError, WholearmError
 
 if TYPE_CHECKING:
     from .mapping import WorkspaceMap
@@ -214,6 +214,13 @@ def robot_from_config(table: Mapping[str, Any]) -> Robot:
             tip_frame=r.get("tip_frame"), link_frames=r.get("link_frames"),
             task_axes=r.get("task_axes"),
         )
+    except InvalidFrame as exc:  # the key that names the frame
+        links = list(r.get("link_frames") or ())
+        key = ("robot.tip_frame" if exc.name == r.get("tip_frame") else
+               f"robot.link_frames[{links.index(exc.name)}]" if exc.name in links else "robot")
+        raise ScenarioError(key, str(exc)) from None
+    except ModelError as exc:  # an unknown robot, or a URDF that does not load
+        raise ScenarioError("robot.model", str(exc)) from None
     except WholearmError as exc:
         msg = str(exc)
         key = next((f"robot.{k}" for k in ("armature", "gravity", "task_axes")
