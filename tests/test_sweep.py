@@ -209,3 +209,36 @@ def test_a_cluster_that_is_not_an_address_is_one_line_and_makes_no_out(cli, spec
                        "--no-progress"),
                    "--cluster", "'notanaddress'", "missing port", "tcp://HOST:PORT")
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="signals a subprocess")
+def test_sigterm_to_a_cluster_sweep_keeps_its_points_and_exits_143(cli, spec, pool_run,
+                                                                  tmp_path):
+    """SIGTERM to ``wholearm sweep --cluster`` is taken like Ctrl-C: the points not finished
+    are cancelled on the cluster, the finished ones are kept (sweep.csv too), one line says
+    so, the exit code is 143, and --resume runs the rest to the same rows."""
+    import os
+    import signal
+    import time
+
+    distributed = pytest.importorskip("distributed")
+    out = tmp_path / "out"
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        addr = cluster.scheduler_address
+        p = cli.popen("sweep", spec, "--out", out, "--cluster", addr, "--no-progress")
+        t0 = time.time()
+        while time.time() - t0 < 120 and not list((out / "points").glob("*.json")):
+            time.sleep(0.05)
+        os.kill(p.pid, signal.SIGTERM)
+        err = p.communicate(timeout=120)[1]
+        assert p.returncode == 143, err
+        assert "Traceback" not in err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("wholearm: terminated (SIGTERM); "), err
+        kept = sorted(q.stem for q in (out / "points").glob("*.json"))
+        assert 1 <= len(kept) < 16
+        assert f"{len(kept)} of 16 points finished" in lines[0] and "--resume" in lines[0]
+        assert [int(r["point"]) for r in read_csv(out / "sweep.csv")] == [int(k) for k in kept]
+        rows = sweep(spec, out, cluster=addr, resume=True, progress=False)
+    same_rows(rows, pool_run[1])

@@ -234,10 +234,15 @@ def _compare(args) -> int:
 
 
 def _sweep(args) -> int:
+    from .suite.runner import SuiteInterrupted
     from .suite.sweep import sweep
 
-    rows = sweep(args.spec, args.out, jobs=args.jobs, cluster=args.cluster,
-                 resume=args.resume, progress=args.progress)
+    try:
+        rows = sweep(args.spec, args.out, jobs=args.jobs, cluster=args.cluster,
+                     resume=args.resume, progress=args.progress)
+    except SuiteInterrupted as exc:
+        print(f"wholearm: {exc.message}", file=sys.stderr)
+        return 143 if exc.terminated else 130
     ok = sum(1 for r in rows if r.get("success"))
     print(f"{len(rows)} points, {ok} successes; results in {Path(args.out) / 'sweep.csv'}")
     return 0

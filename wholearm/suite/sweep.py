@@ -186,18 +186,23 @@ def _connect(address: str) -> Any:
 
 
 def _on_cluster(client: Any, todo: list, done, progress: bool | None) -> None:
+    """Run the points on the cluster; Ctrl-C or SIGTERM cancels those not finished."""
     from distributed import as_completed
 
+    from ..io import held_sigint
     from .pool import progress_bar
 
     bar = progress_bar(len(todo), "sweep (cluster)", progress)
     futures = client.map(run_point, todo, pure=False)
     try:
-        for f in as_completed(futures):
-            bar.update(1)
-            done(f.result())
+        # SIGTERM stops the sweep as Ctrl-C does (Terminated is a KeyboardInterrupt)
+        with held_sigint(first_raises=True, sigterm=True):
+            for f in as_completed(futures):
+                bar.update(1)
+                done(f.result())
     except KeyboardInterrupt:
-        client.cancel(futures)
+        with held_sigint():  # the finished points are on disk; cancel the rest once
+            client.cancel(futures)
         raise
     finally:
         bar.close()
@@ -215,11 +220,13 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
             anything runs).
         SuiteError: ``OUT`` holds another sweep's points, or holds points and ``resume``
             is not given; the cluster cannot be reached.
-        KeyboardInterrupt: Ctrl-C, after the finished points and sweep.csv were written.
+        SuiteInterrupted: Ctrl-C or SIGTERM (``terminated``), on the local pool or the
+            cluster, after the finished points and sweep.csv were written (the points not
+            finished are cancelled on the cluster).
     """
     from ..io import prepare_out
     from .pool import run_pool
-    from .runner import build_check
+    from .runner import SuiteInterrupted, build_check
     from .table import write_csv
 
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
@@ -262,13 +269,21 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
                         {**row, "fingerprint": prints[row["point"]]})
             rows[row["point"]] = row
 
+        stop: KeyboardInterrupt | None = None
         try:
             if client is not None:
                 _on_cluster(client, todo, done, progress)
             else:
                 run_pool(run_point, todo, jobs, done, progress=progress, label="sweep")
+        except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated)
+            stop = exc
         finally:
             write_csv(out / "sweep.csv", [rows[k] for k in sorted(rows)], columns)
+        if stop is not None:
+            raise SuiteInterrupted.after(
+                stop, f"{len(rows)} of {len(jobs_all)} points finished, in "
+                f"{out / 'sweep.csv'}; --resume runs the rest", [rows[k] for k in sorted(rows)])
+
     finally:
         if client is not None:
             client.close()
