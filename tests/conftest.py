@@ -69,6 +69,17 @@ def one_line_error(r: subprocess.CompletedProcess, *needles) -> str:
     return lines[0]
 
 
+def terminated_line(p: subprocess.Popen) -> str:
+    """Wait for ``p`` (sent SIGTERM); assert exit code 143 and a single
+    ``wholearm: terminated (SIGTERM); ...`` line, and return it."""
+    err = p.communicate(timeout=120)[1]
+    assert p.returncode == 143, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("wholearm: terminated (SIGTERM); "), err
+    return lines[0]
+
+
 @pytest.fixture(scope="session")
 def cli(tmp_path_factory) -> Cli:
     """The installed command line, run from an empty folder outside the checkout."""

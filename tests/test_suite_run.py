@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import one_line_error
+from conftest import one_line_error, terminated_line
 
 from wholearm.exceptions import ScenarioError, SuiteError
 from wholearm.suite import SUITE_COLUMNS, generate, run
@@ -311,13 +311,9 @@ def test_sigterm_stops_the_workers_keeps_the_finished_rows_and_exits_143(cli, ti
     workers = _children(p.pid)
     assert workers, "the pool's workers should be running"
     os.kill(p.pid, signal.SIGTERM)
-    err = p.communicate(timeout=120)[1]
-    assert p.returncode == 143, err
-    assert "Traceback" not in err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("wholearm: terminated (SIGTERM); "), err
+    line = terminated_line(p)
     rows = read_csv(out / "suite.csv")
-    assert rows and f"{len(rows)} of {len(index)} scenarios finished" in lines[0]
+    assert rows and f"{len(rows)} of {len(index)} scenarios finished" in line
     assert all(x["completed"] for x in rows)
     t0 = time.time()
     while time.time() - t0 < 10 and any(_running(w) for w in workers):

@@ -8,7 +8,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from conftest import one_line_error
+from conftest import one_line_error, terminated_line
 
 from wholearm.exceptions import ScenarioError, SuiteError
 from wholearm.suite import sweep as sweep_mod
@@ -231,14 +231,10 @@ def test_sigterm_to_a_cluster_sweep_keeps_its_points_and_exits_143(cli, spec, po
         while time.time() - t0 < 120 and not list((out / "points").glob("*.json")):
             time.sleep(0.05)
         os.kill(p.pid, signal.SIGTERM)
-        err = p.communicate(timeout=120)[1]
-        assert p.returncode == 143, err
-        assert "Traceback" not in err
-        lines = err.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("wholearm: terminated (SIGTERM); "), err
+        line = terminated_line(p)
         kept = sorted(q.stem for q in (out / "points").glob("*.json"))
         assert 1 <= len(kept) < 16
-        assert f"{len(kept)} of 16 points finished" in lines[0] and "--resume" in lines[0]
+        assert f"{len(kept)} of 16 points finished" in line and "--resume" in line
         assert [int(r["point"]) for r in read_csv(out / "sweep.csv")] == [int(k) for k in kept]
         rows = sweep(spec, out, cluster=addr, resume=True, progress=False)
     same_rows(rows, pool_run[1])

@@ -381,23 +381,29 @@ def _check_link_inertials(path: str, name: str) -> None:
             mass = float(m.get("value", "0")) if m is not None else 0.0
         except ValueError:
             mass = math.nan
-        if not math.isfinite(mass) or mass < 0:
-            raise ModelError(f"{where} has mass {mass:g} kg; a mass must be finite and >= 0")
         i = inertial.find("inertia")
-        if i is None:
-            continue
         try:
-            v = {k: float(i.get(k, "0")) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+            v = {k: float(i.get(k, "0")) if i is not None else 0.0
+                 for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
         except ValueError:
             v = dict.fromkeys(("ixx", "ixy", "ixz", "iyy", "iyz", "izz"), math.nan)
         inertia = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]],
                             [v["ixz"], v["iyz"], v["izz"]]])
-        eig = np.linalg.eigvalsh(inertia) if np.all(np.isfinite(inertia)) \
-            else np.full(3, math.nan)
-        if not np.all(eig >= -1e-12 * max(1.0, float(np.max(np.abs(eig))))):  # NaN: refused
-            raise ModelError(f"{where} has a rotational inertia that is not positive "
-                             f"semi-definite (eigenvalues "
-                             f"{', '.join(f'{e:.3g}' for e in eig)} kg m^2)")
+        why = _body_refusal(mass, inertia)
+        if why:
+            raise ModelError(f"{where} {why}")
+
+
+def _body_refusal(mass: float, inertia: np.ndarray) -> str:
+    """Why a body's mass [kg] and rotational inertia ``(3, 3)`` [kg m^2] are impossible
+    (negative or non-finite mass, inertia not positive semi-definite), or ""."""
+    if not math.isfinite(mass) or mass < 0:
+        return f"has mass {mass:g} kg; a mass must be finite and >= 0"
+    eig = np.linalg.eigvalsh(inertia) if np.all(np.isfinite(inertia)) else np.full(3, math.nan)
+    if not np.all(eig >= -1e-12 * max(1.0, float(np.max(np.abs(eig))))):  # NaN: refused
+        return (f"has a rotational inertia that is not positive semi-definite (eigenvalues "
+                f"{', '.join(f'{e:.3g}' for e in eig)} kg m^2)")
+    return ""
 
 
 def _check_physics(model: pin.Model, name: str) -> None:
@@ -413,16 +419,9 @@ def _check_physics(model: pin.Model, name: str) -> None:
     """
     for j in range(1, model.njoints):  # 0 is the universe: it does not move
         body = model.inertias[j]
-        mass, inertia = float(body.mass), np.asarray(body.inertia, dtype=float)
-        if not math.isfinite(mass) or mass < 0:
-            raise ModelError(f"robot '{name}': the {carried_by(model, j)} has mass {mass:g} kg; a mass "
-                             "must be finite and >= 0")
-        eig = np.linalg.eigvalsh(inertia) if np.all(np.isfinite(inertia)) \
-            else np.full(3, math.nan)
-        if not np.all(eig >= -1e-12 * max(1.0, float(np.max(np.abs(eig))))):  # NaN: refused
-            raise ModelError(f"robot '{name}': the {carried_by(model, j)} has a rotational inertia that is "
-                             f"not positive semi-definite (eigenvalues "
-                             f"{', '.join(f'{e:.3g}' for e in eig)} kg m^2)")
+        why = _body_refusal(float(body.mass), np.asarray(body.inertia, dtype=float))
+        if why:
+            raise ModelError(f"robot '{name}': the {carried_by(model, j)} {why}")
     lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
     for j in range(1, model.njoints):
         i, nq = model.joints[j].idx_q, model.joints[j].nq
