@@ -170,25 +170,20 @@ def _suite_generate(args) -> int:
     import time
 
     from .suite.generator import generate
-    from .suite.runner import SuiteInterrupted
 
     t0 = time.perf_counter()
-    try:
-        if args.arm == "planar":
-            rows = generate(args.out, seed=args.seed, count=args.count, speed=args.speed,
-                            jobs=args.jobs, progress=args.progress,
-                            path_time_s=tuple(args.path_time))
-        else:
-            if args.speed != 1.0:
-                raise ScenarioError("--speed", "a spatial suite is drawn at speed 1 only")
-            from .suite.spatial import generate as spatial
+    if args.arm == "planar":
+        rows = generate(args.out, seed=args.seed, count=args.count, speed=args.speed,
+                        jobs=args.jobs, progress=args.progress,
+                        path_time_s=tuple(args.path_time))
+    else:
+        if args.speed != 1.0:
+            raise ScenarioError("--speed", "a spatial suite is drawn at speed 1 only")
+        from .suite.spatial import generate as spatial
 
-            rows = spatial(args.out, seed=args.seed, count=args.count, arm=args.arm,
-                           jobs=args.jobs, progress=args.progress,
-                           path_time_s=tuple(args.path_time))
-    except SuiteInterrupted as exc:
-        print(f"wholearm: {exc.message}", file=sys.stderr)
-        return 143 if exc.terminated else 130
+        rows = spatial(args.out, seed=args.seed, count=args.count, arm=args.arm,
+                       jobs=args.jobs, progress=args.progress,
+                       path_time_s=tuple(args.path_time))
     counted = sum(1 for r in rows if r["counted"])
     trivial = sum(1 for r in rows if r["trivial"])
     infeasible = sum(1 for r in rows if not r["feasible"])
@@ -198,15 +193,10 @@ def _suite_generate(args) -> int:
 
 
 def _suite_run(args) -> int:
-    from .suite.runner import SuiteInterrupted, run
+    from .suite.runner import run
 
-    try:
-        rows = run(args.suite_dir, args.out, method=args.method, overrides=args.set,
-                   jobs=args.jobs, include_all=args.all, force=args.force,
-                   progress=args.progress)
-    except SuiteInterrupted as exc:
-        print(f"wholearm: {exc.message}", file=sys.stderr)
-        return 143 if exc.terminated else 130
+    rows = run(args.suite_dir, args.out, method=args.method, overrides=args.set,
+               jobs=args.jobs, include_all=args.all, force=args.force, progress=args.progress)
     counted = [r for r in rows if r.get("counted")]
     ok = sum(1 for r in counted if r.get("success"))
     rate = f" ({100.0 * ok / len(counted):.1f} %)" if counted else ""
@@ -217,14 +207,9 @@ def _suite_run(args) -> int:
 
 def _compare(args) -> int:
     from .suite.compare import compare, summary
-    from .suite.runner import SuiteInterrupted
 
-    try:
-        rows = compare(args.suite, args.out, args.methods, jobs=args.jobs,
-                       progress=args.progress, first=args.first)
-    except SuiteInterrupted as exc:
-        print(f"wholearm: {exc.message}", file=sys.stderr)
-        return 143 if exc.terminated else 130
+    rows = compare(args.suite, args.out, args.methods, jobs=args.jobs,
+                   progress=args.progress, first=args.first)
     for m in dict.fromkeys(r["method"] for r in rows):
         s = summary(rows, m)
         print(f"{m}: {s['success']} of {s['n']} counted scenarios")
@@ -234,15 +219,10 @@ def _compare(args) -> int:
 
 
 def _sweep(args) -> int:
-    from .suite.runner import SuiteInterrupted
     from .suite.sweep import sweep
 
-    try:
-        rows = sweep(args.spec, args.out, jobs=args.jobs, cluster=args.cluster,
-                     resume=args.resume, progress=args.progress)
-    except SuiteInterrupted as exc:
-        print(f"wholearm: {exc.message}", file=sys.stderr)
-        return 143 if exc.terminated else 130
+    rows = sweep(args.spec, args.out, jobs=args.jobs, cluster=args.cluster,
+                 resume=args.resume, progress=args.progress)
     ok = sum(1 for r in rows if r.get("success"))
     print(f"{len(rows)} points, {ok} successes; results in {Path(args.out) / 'sweep.csv'}")
     return 0
@@ -430,10 +410,15 @@ def main(argv: list[str] | None = None) -> int:
         msg = " ".join(str(exc).split())
         print(f"wholearm: error: {msg}", file=sys.stderr)
         return 2
-    except Terminated:
-        print("wholearm: terminated (SIGTERM)", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        from .suite.runner import SuiteInterrupted
+
+        if isinstance(exc, SuiteInterrupted):  # a pooled command: what it kept, in its words
+            print(f"wholearm: {exc.message}", file=sys.stderr)
+            return 143 if exc.terminated else 130
+        if isinstance(exc, Terminated):
+            print("wholearm: terminated (SIGTERM)", file=sys.stderr)
+            return 143
         print("wholearm: interrupted", file=sys.stderr)
         return 130
     except MemoryError:

@@ -375,23 +375,21 @@ def _check_link_inertials(path: str, name: str) -> None:
         inertial = link.find("inertial")
         if inertial is None:
             continue
-        where = f"robot '{name}': the link '{link.get('name')}'"
         m = inertial.find("mass")
         try:
             mass = float(m.get("value", "0")) if m is not None else 0.0
         except ValueError:
             mass = math.nan
         i = inertial.find("inertia")
-        try:
-            v = {k: float(i.get(k, "0")) if i is not None else 0.0
-                 for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+        try:  # the URDF's six entries of the symmetric 3 x 3 inertia, absent ones 0
+            v = [float(i.get(k, "0")) if i is not None else 0.0
+                 for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")]
         except ValueError:
-            v = dict.fromkeys(("ixx", "ixy", "ixz", "iyy", "iyz", "izz"), math.nan)
-        inertia = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]],
-                            [v["ixz"], v["iyz"], v["izz"]]])
+            v = [math.nan] * 6
+        inertia = np.array([[v[0], v[1], v[2]], [v[1], v[3], v[4]], [v[2], v[4], v[5]]])
         why = _body_refusal(mass, inertia)
         if why:
-            raise ModelError(f"{where} {why}")
+            raise ModelError(f"robot '{name}': the link '{link.get('name')}' {why}")
 
 
 def _body_refusal(mass: float, inertia: np.ndarray) -> str:

@@ -278,16 +278,16 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
         except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated)
             stop = exc
         finally:
-            write_csv(out / "sweep.csv", [rows[k] for k in sorted(rows)], columns)
+            ordered = [rows[k] for k in sorted(rows)]
+            write_csv(out / "sweep.csv", ordered, columns)
         if stop is not None:
             raise SuiteInterrupted.after(
                 stop, f"{len(rows)} of {len(jobs_all)} points finished, in "
-                f"{out / 'sweep.csv'}; --resume runs the rest", [rows[k] for k in sorted(rows)])
-
+                f"{out / 'sweep.csv'}; --resume runs the rest", ordered)
     finally:
         if client is not None:
             client.close()
-    return [rows[k] for k in sorted(rows)]
+    return ordered
 
 
 def nan_equal(a: Any, b: Any) -> bool:
