@@ -240,3 +240,18 @@ def test_the_urdf_parsers_reason_is_in_the_error_and_nothing_else_is_printed(
 
     os.write(2, b"fd 2 is back\n")
     assert capfd.readouterr().err == "fd 2 is back\n"
+
+
+@pytest.mark.parametrize("kwargs, parameter", [
+    ({"armature": -1.0}, "armature"),
+    ({"armature": [0.0, 1e-3]}, "armature"),
+    ({"armature": "x"}, "armature"),
+    ({"gravity": [0.0, float("nan"), 0.0]}, "gravity"),
+    ({"task_axes": (0, 0)}, "task_axes"),
+])
+def test_load_robot_errors_name_their_parameter(kwargs, parameter):
+    """The scenario layer maps ParameterError.parameter to the key (robot.armature, ...):
+    every parameter error of load_robot names its parameter, not only its message."""
+    with pytest.raises(ParameterError) as info:
+        load_robot("planar3r", **kwargs)
+    assert info.value.parameter == parameter

@@ -228,7 +228,8 @@ def _as_vector(value: ArrayLike, n: int, what: str) -> np.ndarray:
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise ParameterError(f"{what} must be a finite scalar or {n} values, got {value!r}")
+        raise ParameterError(f"{what} must be a finite scalar or {n} values, got {value!r}",
+                             parameter=what)
     return arr
 
 
@@ -332,7 +333,8 @@ def load_robot(
     model.gravity.linear = g
     arm = _as_vector(armature, model.nv, "armature")
     if np.any(arm < 0):
-        raise ParameterError(f"armature must be non-negative, got {armature!r}")
+        raise ParameterError(f"armature must be non-negative, got {armature!r}",
+                             parameter="armature")
     model.armature = arm
     _check_physics(model, name)
     if path and os.path.isfile(path):  # the links as written, before any merge

@@ -221,11 +221,10 @@ def robot_from_config(table: Mapping[str, Any]) -> Robot:
         raise ScenarioError(key, str(exc)) from None
     except ModelError as exc:  # an unknown robot, or a URDF that does not load
         raise ScenarioError("robot.model", str(exc)) from None
+    except ParameterError as exc:  # armature, gravity, task_axes: the parameter's key
+        raise _relabel(exc, {}, "robot", "robot.") from None
     except WholearmError as exc:
-        msg = str(exc)
-        key = next((f"robot.{k}" for k in ("armature", "gravity", "task_axes")
-                    if msg.startswith(k)), "robot")
-        raise ScenarioError(key, msg) from None
+        raise ScenarioError("robot", str(exc)) from None
 
 
 def build_mapping(s: dict, robot: Robot) -> WorkspaceMap:
