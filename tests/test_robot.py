@@ -255,3 +255,41 @@ def test_load_robot_errors_name_their_parameter(kwargs, parameter):
     with pytest.raises(ParameterError) as info:
         load_robot("planar3r", **kwargs)
     assert info.value.parameter == parameter
+
+
+def _first_joint(tmp_path: Path, old: str, new: str) -> str:
+    """The planar arm's URDF with ``old`` replaced by ``new`` in joint1 only."""
+    text = (urdf_dir() / "planar3r.urdf").read_text()
+    i = text.index('<joint name="joint1"')
+    j = text.index("</joint>", i)
+    assert text[i:j].count(old) == 1
+    path = tmp_path / "arm.urdf"
+    path.write_text(text[:i] + text[i:j].replace(old, new) + text[j:])
+    return str(path)
+
+
+@pytest.mark.parametrize("old, new, needle", [
+    ('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>',
+     "the joint 'joint1' has a zero axis"),
+    ('damping="0.1"', 'damping="-50"', "the joint 'joint1' has a negative damping (-50)"),
+])
+def test_a_joint_that_moves_nothing_or_feeds_energy_is_refused(tmp_path, old, new, needle):
+    """Pinocchio loads a zero axis as a joint about no axis (the armature keeps the mass
+    matrix regular, so the physics check passes) and a negative damping as it is."""
+    path = _first_joint(tmp_path, old, new)
+    pin.buildModelFromUrdf(path)  # Pinocchio alone accepts it
+    with pytest.raises(ModelError) as err:
+        load_robot(path)
+    assert str(err.value).startswith(f"robot 'arm': {needle}"), str(err.value)
+
+
+@pytest.mark.parametrize("mangle", [
+    lambda t: t + "\n<junk/>\n",  # after </robot>
+    lambda t: t.replace("<robot", "<!-- caf\xe9 -->\n<robot", 1),  # Latin-1, undeclared
+])
+def test_a_urdf_that_only_a_lenient_parser_reads_is_refused(tmp_path, mangle):
+    path = tmp_path / "arm.urdf"
+    path.write_bytes(mangle((urdf_dir() / "planar3r.urdf").read_text()).encode("latin-1"))
+    pin.buildModelFromUrdf(str(path))  # Pinocchio's parser takes it
+    with pytest.raises(ModelError, match=r"^robot 'arm': .*arm.urdf is not well-formed XML"):
+        load_robot(str(path))

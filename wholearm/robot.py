@@ -336,9 +336,10 @@ def load_robot(
         raise ParameterError(f"armature must be non-negative, got {armature!r}",
                              parameter="armature")
     model.armature = arm
-    _check_physics(model, name)
-    if path and os.path.isfile(path):  # the links as written, before any merge
-        _check_link_inertials(path, name)
+    if path and os.path.isfile(path):  # the joints and links as written, before any merge
+        _check_urdf_file(path, name, model)
+    else:
+        _check_physics(model, name)
     return Robot(
         name=name,
         model=model,
@@ -361,18 +362,31 @@ def carried_by(model: pin.Model, j: int) -> str:
         else f"joint '{model.names[j]}'"
 
 
-def _check_link_inertials(path: str, name: str) -> None:
-    """Refuse a URDF link of negative or non-finite mass, or whose rotational inertia is not
-    positive semi-definite, read from the file itself: Pinocchio merges a link on a fixed
-    joint into its parent's body, where a negative mass can hide in a positive sum
-    (:func:`_check_physics` sees only the sums).
+def _check_urdf_file(path: str, name: str, model: pin.Model) -> None:
+    """Refuse what the URDF itself says and Pinocchio's model no longer shows: a link of
+    negative or non-finite mass, or whose rotational inertia is not positive semi-definite
+    (Pinocchio merges a link on a fixed joint into its parent's body, where a negative mass
+    can hide in a positive sum; :func:`_check_physics` sees only the sums); a moving joint
+    with a zero axis, or a negative damping (:func:`_joint_refusal`); a file
+    that is not well-formed XML, which Pinocchio's lenient parser may still load. Between
+    the joints and the links, :func:`_check_physics` checks the model built from the file,
+    so that a moving link's fault is named with its joint.
 
     Raises:
-        ModelError: naming the link.
+        ModelError: naming the link or the joint.
     """
     import xml.etree.ElementTree as ET
 
-    root = ET.parse(path).getroot()  # Pinocchio has parsed it: the XML is well formed
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, UnicodeDecodeError, ValueError) as exc:
+        # Pinocchio's parser is lenient (junk after </robot>, undeclared Latin-1 bytes)
+        raise ModelError(f"robot '{name}': {path} is not well-formed XML ({exc})") from None
+    for joint in root.iter("joint"):
+        why = _joint_refusal(joint)
+        if why:
+            raise ModelError(f"robot '{name}': the joint '{joint.get('name')}' {why}")
+    _check_physics(model, name)
     for link in root.iter("link"):
         inertial = link.find("inertial")
         if inertial is None:
@@ -392,6 +406,30 @@ def _check_link_inertials(path: str, name: str) -> None:
         why = _body_refusal(mass, inertia)
         if why:
             raise ModelError(f"robot '{name}': the link '{link.get('name')}' {why}")
+
+
+def _joint_refusal(joint) -> str:
+    """Why a URDF ``<joint>`` element is impossible (a moving joint about or along a zero
+    axis, which Pinocchio loads as a joint that moves nothing; a negative damping, which
+    feeds energy in), or ""."""
+    if joint.get("type") in ("revolute", "continuous", "prismatic"):
+        axis = joint.find("axis")
+        if axis is not None:
+            try:
+                xyz = [float(a) for a in axis.get("xyz", "1 0 0").split()]
+            except ValueError:
+                xyz = [math.nan]
+            if len(xyz) == 3 and all(math.isfinite(a) for a in xyz) and not any(xyz):
+                return "has a zero axis (xyz = \"0 0 0\"): it would move nothing"
+    dyn = joint.find("dynamics")
+    if dyn is not None:
+        try:
+            val = float(dyn.get("damping", "0"))
+        except ValueError:
+            val = 0.0  # Pinocchio's own parser reports it
+        if val < 0:
+            return f"has a negative damping ({val:g}): it would feed energy into the arm"
+    return ""
 
 
 def _body_refusal(mass: float, inertia: np.ndarray) -> str:
