@@ -344,3 +344,59 @@ def test_self_motion_chunks_refused_at_reset_is_its_own_key(planar):
     assert str(e.value) == ("controller.gradient_flow.self_motion_chunks: expected an "
                             "integer, got 2.5")
 
+
+
+# -- values the schema let through, or named by another key (a fuzzing review) --------------
+@pytest.mark.parametrize(("table", "key", "needle"), [
+    # the run's arrays grow with duration x rate: 1e9 Hz took the machine's memory
+    ({"controller": {"rate_hz": 1e9}}, "controller.rate_hz", "[1.0, 100000.0]"),
+    # a control period longer than any run: one step, no tracking, "completed"
+    ({"controller": {"rate_hz": 1e-3}}, "controller.rate_hz", "[1.0, 100000.0]"),
+    # sigma_m ** 2 underflowed to 0: a NaN estimate for the whole run, exit 0
+    ({"controller": {"estimation": "kalman", "estimation_sigma_m": 1e-170}},
+     "controller.estimation_sigma_m", "[1e-06, 10.0]"),
+    # the text's resampling overflowed (height 1e200) or filled the memory (1e8)
+    ({"master": {"height": 20.0}}, "master.height", "at most 10.0"),
+    ({"obstacle": [{"radius": 0.02, "start": [0.0, -0.3], "velocity": [0.01, 0.0],
+                    "t0": 5.0, "t1": 1.0}]}, "obstacle[0].t1", "before t0 (5 s)"),
+    ({"controller": {"avoidance": "gradient-flow",
+                     "gradient_flow": {"drive_lead_s": 0.0}}},
+     "controller.gradient_flow.drive_lead_s", "positive"),  # was ...self_motion: "spatial"
+    ({"controller": {"avoidance": "gradient-flow",
+                     "gradient_flow": {"self_motion_period": 0.0}}},
+     "controller.gradient_flow.self_motion_period", "positive"),
+])
+def test_values_refused_at_their_own_key(table, key, needle):
+    with pytest.raises(ScenarioError) as err:
+        build(resolve(table))
+    assert err.value.key == key
+    assert needle in str(err.value), str(err.value)
+
+
+def test_a_huge_capsule_axis_is_normalized_not_overflowed():
+    """sqrt(sum(a ** 2)) overflowed (OverflowError) on an axis of 1e200; hypot does not."""
+    s = resolve({"obstacle": [{"radius": 0.02, "shape": "capsule", "length": 0.1,
+                               "axis": [1e200, 0.0, 0.0],
+                               "waypoints": [[0.0, 0.0, -0.3], [1.0, 0.0, -0.3]]}]})
+    assert tuple(s["obstacle"][0]["axis"]) == (1.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize(("table", "key", "needle"), [
+    ({"mapping": {"axes": []}}, "mapping.axes", "must have 2 entries"),  # was mapping.offset
+    ({"mapping": {"axes": [0, 1, 2]}}, "mapping.axes", "must have 2 entries"),
+    ({"robot": {"link_frames": ["link1_end", "link1_end", "link1_end"]}},
+     "robot.link_frames", "distinct"),  # was master.origin: the reach of one link
+    ({"robot": {"q0": [1e10, 0.0, 0.0]}}, "robot.q0", "joint 1 at 1e+10 rad lies outside"),
+])
+def test_build_names_the_key_at_fault(table, key, needle):
+    e = build_error(resolve(table))
+    assert e.key == key
+    assert needle in str(e), str(e)
+
+
+def test_the_planar_geometry_says_what_it_needs():
+    """A task on one axis: the scan's error named the suite's oracle."""
+    e = build_error(resolve({"robot": {"task_axes": [0]}, "mapping": {"axes": [0]},
+                             "controller": {"avoidance": "gradient-flow"}}))
+    assert e.key == "controller.gradient_flow.self_motion"
+    assert "task axes (0,)" in str(e) and "self-motion scan" in str(e)

@@ -297,6 +297,16 @@ def test_estimator_ignores_old_and_non_finite_frames():
         ObstacleEstimator(np.zeros((1, 3)), sigma_m=0.0)
 
 
+@pytest.mark.parametrize("kw", [{"sigma_m": 1e-170}, {"sigma_a": 1e-300}, {"sigma_v0": 1e200},
+                                {"sigma_m": float("nan")}])
+def test_an_estimator_whose_variance_would_underflow_or_overflow_is_refused(kw):
+    """sigma_m = 1e-170 is positive, but its square is 0: the gain divided by zero and the
+    estimate was NaN for the whole run, silently."""
+    with pytest.raises(ParameterError, match=r"must lie in \[1e-12, 1e150\]") as err:
+        ObstacleEstimator(np.zeros((1, 3)), **kw)
+    assert err.value.parameter == next(iter(kw))
+
+
 def _walk_reference(P, b, i, step, reached):
     """The scan's walk, node by node (the definition the run-by-run walk must match)."""
     out = []

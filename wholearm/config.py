@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 
 from .avoidance import REGISTRY, choices
 from .exceptions import ScenarioError
-from .schema import Gain, Options, Rows, Section, Spec, as_table, check_value, key
+from .schema import Gain, Options, Rows, Section, Spec, _join, as_table, check_value, key
 
 
 # -- the sections of a scenario file ------------------------------------------------------
@@ -87,8 +87,8 @@ class MasterConfig(Section):
     waypoints: Rows | None = key("rows", None, "[t, x, y(, z)] rows")
     font: str = key("str", "scripts", choices=_font_names)
     origin: tuple[float, ...] = key("vec", (0.0, -0.32), "[m]", sizes=(2, 3))
-    height: float = key("num", 0.04, "[m]", pos=True)
-    width: float | None = key("num", None, "[m]", pos=True)
+    height: float = key("num", 0.04, "[m]", pos=True, hi=10.0)
+    width: float | None = key("num", None, "[m]", pos=True, hi=10.0)
     start: tuple[float, ...] = key("vec", (0.25, -0.26), "[m]", sizes=(2, 3))
     hold_start: float = key("num", 3.0, "[s]", nonneg=True)
     hold_end: float = key("num", 2.0, "[s]", nonneg=True)
@@ -140,6 +140,13 @@ class ConstantMotion(Section):
     velocity: tuple[float, ...] = key("vec", sizes=(2, 3))
     t0: float = key("num", 0.0, "[s]", nonneg=True)
     t1: float | None = key("num", None, "[s]", nonneg=True)
+
+    @classmethod
+    def _refine(cls, values: dict[str, Any], table: dict[str, Any], where: str) -> None:
+        t1 = values.get("t1")
+        if t1 is not None and t1 < values["t0"]:
+            raise ScenarioError(_join(where, "t1"), f"must not come before t0 "
+                                f"({values['t0']:g} s), got {t1:g}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -221,7 +228,7 @@ class ObstacleConfig:
         length = check_value(f"{where}.length", o["length"], Spec("num", pos=True))
         axis = check_value(f"{where}.axis", o.get("axis", [0.0, 0.0, 1.0]),
                            Spec("vec", sizes=(3,)))
-        norm = math.sqrt(sum(float(a) ** 2 for a in axis))
+        norm = math.hypot(*(float(a) for a in axis))
         if not norm > 1e-9:
             raise ScenarioError(f"{where}.axis", "must be a non-zero direction [x, y, z]")
         unit = tuple(float(a) / norm for a in axis)
@@ -302,7 +309,7 @@ def option_table_name(method: str) -> str:
 class ControllerSection(Section):
     """``[controller]``: the slave controller (5)-(8) and its avoidance method's options."""
 
-    rate_hz: float = key("num", 500.0, "[Hz]", pos=True)
+    rate_hz: float = key("num", 500.0, "[Hz]", pos=True, lo=1.0, hi=100000.0)
     kp: Gain = key("num_or_vec", 1000.0, "[N/m]", nonneg=True, per="axis")
     kd: Gain = key("num_or_vec", 60.0, "[N s/m]", nonneg=True, per="axis")
     ki: Gain = key("num_or_vec", 50.0, "[N/(m s)]", nonneg=True, per="axis")
@@ -313,8 +320,8 @@ class ControllerSection(Section):
     fallback_decay_s: float = key("num", 0.05, "[s] tau_o's decay in a fallback", pos=True)
     estimation: str = key("str", "none", choices=("none", "kalman"))
     estimation_k_sigma: float = key("num", 2.0, "radius + k sigma", nonneg=True)
-    estimation_sigma_m: float = key("num", 0.003, "[m]", pos=True)
-    estimation_sigma_a: float = key("num", 1.0, "[m/s^2]", pos=True)
+    estimation_sigma_m: float = key("num", 0.003, "[m]", pos=True, lo=1e-6, hi=10.0)
+    estimation_sigma_a: float = key("num", 1.0, "[m/s^2]", pos=True, lo=1e-6, hi=1e4)
     estimation_inflation_max_m: float = key("num", 0.05, "[m]", nonneg=True)
     staleness_s: float = key("num", 0.0, "[s] 0: no limit", nonneg=True)
     stale_behaviour: str = key("str", "hold", choices=("hold", "slow", "stop"))

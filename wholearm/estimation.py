@@ -31,8 +31,11 @@ class ObstacleEstimator:
     def __init__(self, initial: np.ndarray, sigma_m: float = 0.003, sigma_a: float = 1.0,
                  sigma_v0: float = 0.3):
         for name, val in (("sigma_m", sigma_m), ("sigma_a", sigma_a), ("sigma_v0", sigma_v0)):
-            if not (math.isfinite(val) and val > 0):
-                raise ParameterError(f"estimator {name} must be positive, got {val!r}")
+            # the filter works with the variances: a positive sigma whose square underflows
+            # to 0 (1e-170) would divide by zero, and NaN the estimate for the whole run
+            if not 1e-12 <= val <= 1e150:  # NaN fails too
+                raise ParameterError(f"estimator {name} must lie in [1e-12, 1e150], got "
+                                     f"{val!r}", parameter=name)
         p0 = np.asarray(initial, float).reshape(-1, 3)
         K = len(p0)
         self.p = p0.copy()  # (K, 3) position at self.t

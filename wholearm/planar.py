@@ -85,13 +85,16 @@ class PlanarArm:
         model = robot.model
         name = robot.name
         if model.nq != 3 or model.njoints != 4 or tuple(robot.task_axes) != (0, 1):
-            raise ModelError(f"robot '{name}': the suite's oracle needs a planar 3R arm with "
-                             "task axes (0, 1)")
+            raise ModelError(f"robot '{name}': the closed-form planar geometry (the "
+                             "self-motion scan, the suite's oracle) needs a planar 3R arm "
+                             f"with task axes (0, 1); got {model.nq} joints, task axes "
+                             f"{tuple(robot.task_axes)}")
         rho, trans = [], []
         for j in range(1, 4):
             if model.joints[j].shortname() != "JointModelRZ":
                 raise ModelError(f"robot '{name}': joint {j} does not turn about z "
-                                 f"({model.joints[j].shortname()}); the oracle is planar")
+                                 f"({model.joints[j].shortname()}); the closed-form "
+                                 "geometry is planar")
             M = model.jointPlacements[j]
             rho.append(_z_angle(M.rotation, f"joint {j}'s placement", name))
             trans.append(M.translation)

@@ -322,6 +322,9 @@ def load_robot(
     if not all(isinstance(f, str) for f in links):
         raise ParameterError(f"link_frames must be frame names (strings), got {link_frames!r}",
                              parameter="link_frames")
+    if len(set(links)) != len(links):
+        raise ParameterError(f"link_frames must be distinct frames, got {list(links)!r}",
+                             parameter="link_frames")
     axes = _task_axes(task_axes if task_axes is not None else axes0)
     try:
         g = np.asarray(gravity, dtype=float)

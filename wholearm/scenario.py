@@ -155,6 +155,8 @@ def build(s: dict) -> Simulation:
                        f"controller.{sub}",
                        f"controller.{sub}.") from None
     q0 = np.asarray(r["q0"], float) if "q0" in r else None
+    if q0 is not None:
+        _check_start(q0, robot)
     try:
         sim = Simulation(
             controller, master, path, mapping, obstacles, cam, duration=s["duration"],
@@ -227,12 +229,26 @@ def robot_from_config(table: Mapping[str, Any]) -> Robot:
         raise ScenarioError("robot", str(exc)) from None
 
 
+def _check_start(q0: np.ndarray, robot: Robot) -> None:
+    """Refuse an initial posture ``robot.q0`` (its size is checked with the table) outside
+    the model's joint limits, where they are finite: no arm starts there, and a run from
+    it spends its time in the fallback."""
+    lo, hi = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
+    for i in range(robot.n):
+        if not lo[i] <= q0[i] <= hi[i]:
+            raise ScenarioError("robot.q0", f"joint {i + 1} at {q0[i]:g} rad lies outside "
+                                f"its limits [{lo[i]:g}, {hi[i]:g}] rad")
+
+
 def build_mapping(s: dict, robot: Robot) -> WorkspaceMap:
     """The :class:`~wholearm.mapping.WorkspaceMap` of a resolved scenario's ``[mapping]``."""
     from .mapping import WorkspaceMap
 
     mp = s["mapping"]
     axes = tuple(mp.get("axes", robot.task_axes))
+    if len(axes) != robot.m:
+        raise ScenarioError("mapping.axes", f"must have {robot.m} entries (the task "
+                            f"dimension), got {list(axes)!r}")
     offset = list(mp["offset"])
     if len(offset) != robot.m:
         offset = (offset + [0.0] * robot.m)[: robot.m]
@@ -242,8 +258,6 @@ def build_mapping(s: dict, robot: Robot) -> WorkspaceMap:
     except ParameterError as exc:
         raise _relabel(exc, {"rotation": "mapping.rotation_deg",
                              "rpy": "mapping.rotation_rpy_deg"}, "mapping", "mapping.") from None
-    if len(axes) != robot.m:
-        raise ScenarioError("mapping.axes", f"must have {robot.m} entries (the task dimension)")
     return mapping
 
 
