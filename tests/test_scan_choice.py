@@ -293,3 +293,87 @@ def test_a_negative_reverse_margin_is_refused():
 
     with pytest.raises(ParameterError, match="scan_reverse_margin"):
         GradientFlow(3, scan_reverse_margin=-0.01)
+
+
+def _limited(a: SelfMotionScan, b: SelfMotionScan, first, second):
+    """The ranking scores of scan ``b`` (rise-limited) and ``a`` (plain) on the second
+    of two scans, each scanner having seen ``first`` before."""
+    out = []
+    for sc in (a, b):
+        captured = {}
+        orig = sc._limit_rise
+
+        def spy(G, reached, now_goal, orig=orig, captured=captured):
+            G, now_goal = orig(G, reached, now_goal)
+            captured["G"], captured["reached"], captured["now"] = G, reached, now_goal
+            return G, now_goal
+
+        sc._limit_rise = spy
+        sc.scan(*first)
+        res = sc.scan(*second)
+        out.append((captured["G"], captured["reached"], captured["now"], res))
+    return out
+
+
+def test_rise_limit_caps_rises_and_lets_falls_through(planar):
+    """``rise`` (``scan_rise_rate`` times the period): from one scan to the next a
+    posture's ranking score rises by at most ``rise``, a fall counts at once, and the
+    current posture's score is held the same way."""
+    arm = PlanarArm.from_robot(planar)
+    q = np.array([0.4, 1.0, -0.8])
+    x = planar.link_points(q)[-1][:2]
+    near = np.array([planar.link_points(q)[2] + np.r_[0.03, 0.02, 0.0]])
+    far = near + np.r_[0.08, 0.05, 0.0]
+    r = np.array([0.02])
+    rise = 0.005
+    plain, limited = SelfMotionScan(arm, q_limit=2.618), SelfMotionScan(arm, q_limit=2.618,
+                                                                       rise=rise)
+    # the obstacle leaves: scores rise, and the limited ones by at most 5 mm
+    (G0, R0, now0, _), (G1, R1, now1, _) = _limited(plain, limited, (q, x, near, r),
+                                                     (q, x, far, r))
+    G_near = SelfMotionScan(arm, q_limit=2.618).scores(x, near, r)[2]
+    both = R0 & R1
+    assert np.all(G1[both] <= G_near[both] + rise + 1e-12)
+    assert np.all(G1[both] <= G0[both] + 1e-12)
+    assert np.count_nonzero(G0[both] > G_near[both] + rise + 1e-3) > 50  # it did rise
+    assert now1 <= float(SelfMotionScan(arm, q_limit=2.618)._score(q[None], near, r)[0]) \
+        + rise + 1e-12 < now0
+    # the obstacle comes back: the fall is taken at once, the same as without the limit
+    (G0, R0, now0, res0), (G1, R1, now1, res1) = _limited(
+        SelfMotionScan(arm, q_limit=2.618), SelfMotionScan(arm, q_limit=2.618, rise=rise),
+        (q, x, far, r), (q, x, near, r))
+    assert np.array_equal(G0[R0 & R1], G1[R0 & R1]) and now0 == now1
+    assert (res0.direction, res0.distance) == (res1.direction, res1.distance)
+    # forget() starts afresh: the next scan is the plain one
+    limited.forget()
+    a, b = limited.scan(q, x, far, r), plain.scan(q, x, far, r)
+    assert (a.direction, a.distance, a.score, a.current, a.options) == (
+        b.direction, b.distance, b.score, b.current, b.options)
+
+
+def test_rise_limited_scan_in_parts_is_the_whole_scan(planar):
+    """The rise limit's memory is the same whether a scan is done whole or in parts."""
+    arm = PlanarArm.from_robot(planar)
+    whole = SelfMotionScan(arm, q_limit=2.618, rise=0.004, foresight_s=1.0)
+    parts = SelfMotionScan(arm, q_limit=2.618, rise=0.004, foresight_s=1.0)
+    q = np.array([0.4, 1.0, -0.8])
+    x = planar.link_points(q)[-1][:2]
+    o0 = planar.link_points(q)[2] + np.r_[0.10, 0.04, 0.0]
+    v = np.array([[-0.2, -0.05, 0.0]])
+    r = np.array([0.02])
+    for k in range(6):
+        o = np.array([o0 + 0.1 * k * v[0]]) + np.r_[0.01 * (-1) ** k, 0.0, 0.0]
+        a = whole.scan(q, x, o, r, v)
+        b = parts.start(q, x, o, r, 8, v).finish()
+        assert (a.direction, a.distance, a.score, a.current, a.options) == (
+            b.direction, b.distance, b.score, b.current, b.options)
+
+
+def test_a_negative_rise_rate_is_refused():
+    from wholearm.avoidance.gradient_flow import GradientFlow
+
+    with pytest.raises(ParameterError, match="scan_rise_rate"):
+        GradientFlow(3, scan_rise_rate=-0.01)
+    with pytest.raises(ParameterError, match="rise"):
+        SelfMotionScan(PlanarArm.from_robot(__import__("wholearm").load_robot("planar3r")),
+                       rise=float("nan"))

@@ -568,7 +568,8 @@ class SelfMotionTerm(Term):
                  joint_floor: float = 0.0, urgency: float = 0.0,
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
                  timed: bool = False, foresight_samples: int = 4,
-                 backend: str | None = None, reverse_margin: float = 0.0):
+                 backend: str | None = None, reverse_margin: float = 0.0,
+                 rise_rate: float = 0.0):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -576,23 +577,33 @@ class SelfMotionTerm(Term):
         try:
             arm = PlanarArm.from_robot(robot)
         except ModelError as exc:
-            raise ParameterError(f"the self-motion scan needs a planar 3R arm: {exc}") from None
+            raise ParameterError(f"the self-motion scan needs a planar 3R arm: {exc}",
+                                 parameter="robot") from None
         if not (math.isfinite(weight) and weight >= 0):
-            raise ParameterError(f"self-motion weight must be non-negative, got {weight!r}")
-        if not (math.isfinite(period) and period > 0 and math.isfinite(d0) and d0 > 0):
-            raise ParameterError("self-motion period and d0 must be positive")
+            raise ParameterError(f"self-motion weight must be non-negative, got {weight!r}",
+                                 parameter="weight")
+        if not (math.isfinite(period) and period > 0):
+            raise ParameterError(f"self-motion period must be positive, got {period!r}",
+                                 parameter="period")
+        if not (math.isfinite(d0) and d0 > 0):
+            raise ParameterError(f"self-motion d0 must be positive, got {d0!r}",
+                                 parameter="d0")
         self.w, self.period, self.d0 = float(weight), float(period), float(d0)
         if mode not in ("scan", "plan"):
             raise ParameterError(f"self-motion mode must be 'scan' or 'plan', got {mode!r}")
         self.mode = mode
-        if not (math.isfinite(drive_speed) and drive_speed > 0 and math.isfinite(drive_lead)
-                and drive_lead > 0):
-            raise ParameterError("self-motion drive_speed and drive_lead must be positive")
+        for what, val in (("drive_speed", drive_speed), ("drive_lead", drive_lead)):
+            if not (math.isfinite(val) and val > 0):
+                raise ParameterError(f"self-motion {what} must be positive, got {val!r}",
+                                     parameter=what)
         self.drive_speed, self.drive_lead = float(drive_speed), float(drive_lead)
         if not (math.isfinite(reverse_margin) and reverse_margin >= 0):
             raise ParameterError("self-motion reverse_margin must be non-negative, got "
                                  f"{reverse_margin!r}", parameter="reverse_margin")
         self.reverse_margin = float(reverse_margin)
+        if not (math.isfinite(rise_rate) and rise_rate >= 0):
+            raise ParameterError("self-motion rise_rate must be non-negative, got "
+                                 f"{rise_rate!r}", parameter="rise_rate")
         self.scanner = SelfMotionScan(arm, q_limit=q_limit, foresight_s=foresight_s,
                                       foresight_slack=foresight_slack,
                                       joint_floor=joint_floor, urgency=urgency,
@@ -600,7 +611,7 @@ class SelfMotionTerm(Term):
                                       foresight_max_s=foresight_max_s,
                                       foresight_samples=foresight_samples,
                                       arrival_speed=drive_speed if timed else 0.0,
-                                      backend=backend)
+                                      backend=backend, rise=float(rise_rate) * self.period)
         if isinstance(chunks, bool) or not isinstance(chunks, int) \
                 or not 0 <= chunks <= self.scanner.P:
             raise ParameterError(f"self-motion chunks must be an integer in [0, "
@@ -732,9 +743,10 @@ class SpatialSelfMotionTerm(Term):
 
         if not (math.isfinite(period) and period > 0):
             raise ParameterError("self-motion period must be positive")
-        if not (math.isfinite(drive_speed) and drive_speed > 0 and math.isfinite(drive_lead)
-                and drive_lead > 0):
-            raise ParameterError("self-motion drive_speed and drive_lead must be positive")
+        for what, val in (("drive_speed", drive_speed), ("drive_lead", drive_lead)):
+            if not (math.isfinite(val) and val > 0):
+                raise ParameterError(f"self-motion {what} must be positive, got {val!r}",
+                                     parameter=what)
         self.period, self.drive_speed, self.drive_lead = float(period), float(drive_speed), \
             float(drive_lead)
         if not (isinstance(per_step, int) and per_step >= 0):

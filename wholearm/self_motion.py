@@ -120,6 +120,12 @@ class SelfMotionScan:
         joint_floor: [rad] a path may pass no nearer a joint limit than
             min(current joint margin, joint_floor) (0: only the score's floor, which lets
             a path pass ``floor / rad_to_m`` from a limit).
+        rise: [m] 0, or the scores that rank the postures (the current one's included)
+            may rise by at most this much from one scan to the next, while a fall counts at
+            once: a posture must stay good over several scans to draw the arm, and the
+            ranking does not swing up and down with the noise of the estimate it is
+            predicted from (:meth:`forget` starts afresh). The path's floor is held to the
+            present scores, unfiltered.
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 360, q_limit=None, floor: float = 0.02,
@@ -128,7 +134,8 @@ class SelfMotionScan:
                  foresight_slack: float = 0.02, foresight_samples: int = 4,
                  joint_floor: float = 0.0, urgency: float = 0.0,
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
-                 arrival_speed: float = 0.0, backend: str | None = None):
+                 arrival_speed: float = 0.0, backend: str | None = None,
+                 rise: float = 0.0):
         from . import _fast
 
         self.backend = _fast.backend(backend)
@@ -171,6 +178,32 @@ class SelfMotionScan:
         if not (math.isfinite(urgency) and 0 <= urgency <= 1):
             raise ParameterError(f"scan urgency must lie in [0, 1], got {urgency!r}")
         self.urgency = float(urgency)
+        if not (math.isfinite(rise) and rise >= 0):
+            raise ParameterError(f"scan rise must be non-negative, got {rise!r}",
+                                 parameter="rise")
+        self.rise = float(rise)
+        self._last: tuple[np.ndarray, np.ndarray, float] | None = None
+
+    def forget(self) -> None:
+        """Drop the last scan's scores that ``rise`` limits the next ones by."""
+        self._last = None
+
+    def _limit_rise(self, G: np.ndarray, reached: np.ndarray,
+                    now_goal: float) -> tuple[np.ndarray, float]:
+        """The ranking scores G and the current posture's, each at most ``rise`` above
+        the last scan's (postures reached in both), and remembered for the next scan."""
+        if self.rise <= 0:
+            return G, now_goal
+        last = self._last
+        if last is not None and last[0].shape == G.shape:
+            G_last, reached_last, now_last = last
+            both = reached & reached_last
+            if G.ndim == 3:
+                both = both[..., None]
+            G = np.where(both, np.minimum(G, G_last + self.rise), G)
+            now_goal = min(now_goal, now_last + self.rise)
+        self._last = (np.array(G, float), np.array(reached, bool), now_goal)
+        return G, now_goal
 
     def scores(self, x_ref: np.ndarray, obstacles: np.ndarray, radii: np.ndarray):
         """Postures ``(2, P, 3)``, reached ``(2, P)`` and scores ``(2, P)`` [m] at x_ref."""
@@ -331,11 +364,12 @@ class SelfMotionScan:
                                            radii)[0].min())
             dtau = float(self.times(velocities)[1])
             last = G.shape[-1] - 1
-            # from each instant on: the score of a posture the arm stays at once there
-            S = np.minimum.accumulate(G[..., ::-1], axis=-1)[..., ::-1]
         elif velocities is not None and self.foresees(velocities, radii):
             now_goal = float(self.foresight_scores(q[None], np.array([now]), obstacles,
                                                    velocities, radii)[0])
+        G, now_goal = self._limit_rise(G, reached, now_goal)
+        if timed:  # from each instant on: the score of a posture the arm stays at once there
+            S = np.minimum.accumulate(G[..., ::-1], axis=-1)[..., ::-1]
         yield
         dq = Q - np.asarray(q, float)
         dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))

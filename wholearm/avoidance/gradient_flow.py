@@ -154,7 +154,7 @@ class GradientFlowOptions(Options):
     self_motion: float = option_key(0.0, "weight of the self-motion scan's pull (0: off; "
                                     "planar 3R)")
     self_motion_period: float = option_key(0.1, "[s] how often the self-motion curve is "
-                                           "scanned", when=("self_motion", ">0"))
+                                           "scanned", when=("self_motion", ">0"), pos=True)
     self_motion_chunks: int = key("int", 8, "slices of the scan's grid: the scan is spread "
                                   "over 2 chunks + 4 control steps from its start (0: all in "
                                   "one step)", nonneg=True, hi=360,
@@ -203,6 +203,11 @@ class GradientFlowOptions(Options):
                                             "way the arm is going by this much for the scan "
                                             "to turn back (0: the stay margin, scaled by "
                                             "the urgency)", when=("self_motion", ">0"))
+    scan_rise_rate: float = option_key(0.0, "[m/s] 0, or the scores that rank the "
+                                       "postures may rise by at most this rate from one "
+                                       "scan to the next (a fall counts at once): a noisy "
+                                       "prediction does not swing the choice",
+                                       when=("self_motion", ">0"))
     self_motion_space: str = choice_key(
         ("curve", "sampled"), "curve", "the planar 3R arm's self-motion curve in closed form, "
         "or the sampled self-motion manifold of any redundant arm "
@@ -221,9 +226,10 @@ class GradientFlowOptions(Options):
         ("flow", "damping"), "flow", "the flow's pull moves the arm along the self-motion, or "
         "the null-space damping tracks a velocity toward the chosen posture")
     drive_speed: float = option_key(1.5, "[rad/s] with 'damping'",
-                                    when=("self_motion_drive", "damping"))
+                                    when=("self_motion_drive", "damping"), pos=True)
     drive_lead_s: float = option_key(0.5, "[s] with 'damping': v = distance left / "
-                                     "drive_lead_s", when=("self_motion_drive", "damping"))
+                                     "drive_lead_s", when=("self_motion_drive", "damping"),
+                                     pos=True)
     obstacles: str = choice_key(("held", "kalman"), "held",
                                 "the camera's held samples, or a Kalman estimate "
                                 "(wholearm.estimation)")
@@ -406,12 +412,20 @@ class GradientFlow(Avoidance):
                                                      o["scan_foresight_samples"]),
                                                  backend=self._backend,
                                                  reverse_margin=float(
-                                                     o["scan_reverse_margin"])))
+                                                     o["scan_reverse_margin"]),
+                                                 rise_rate=float(o["scan_rise_rate"])))
             except ParameterError as exc:
-                if exc.parameter == "chunks":
-                    raise ParameterError(str(exc), parameter="self_motion_chunks") from None
-                raise ParameterError(f"{exc}; use preset = 'spatial' (or set self_motion = 0)"
-                                     " for this robot", parameter="self_motion") from None
+                option = {"chunks": "self_motion_chunks", "period": "self_motion_period",
+                          "drive_speed": "drive_speed", "drive_lead": "drive_lead_s",
+                          "reverse_margin": "scan_reverse_margin",
+                          "rise_rate": "scan_rise_rate"}.get(exc.parameter or "")
+                if option is not None:
+                    raise ParameterError(str(exc), parameter=option) from None
+                if exc.parameter == "robot":  # not the planar 3R arm
+                    raise ParameterError(f"{exc}; use preset = 'spatial' (or set "
+                                         "self_motion = 0) for this robot",
+                                         parameter="self_motion") from None
+                raise ParameterError(str(exc), parameter="self_motion") from None
         self.drive = None  # the self-motion term whose velocity the damping tracks
         if self.extra and o["self_motion_drive"] == "damping":
             if self.nsd <= 0:
