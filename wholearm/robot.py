@@ -18,13 +18,16 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from .exceptions import InvalidFrame, ModelError, ParameterError
+
+if TYPE_CHECKING:
+    from xml.etree.ElementTree import Element
 
 #: Packaged robots: name -> (urdf file, tip frame, link end frames, task axes).
 PACKAGED = {
@@ -411,7 +414,7 @@ def _check_urdf_file(path: str, name: str, model: pin.Model) -> None:
             raise ModelError(f"robot '{name}': the link '{link.get('name')}' {why}")
 
 
-def _joint_refusal(joint) -> str:
+def _joint_refusal(joint: Element) -> str:
     """Why a URDF ``<joint>`` element is impossible (a moving joint about or along a zero
     axis, which Pinocchio loads as a joint that moves nothing; a negative damping, which
     feeds energy in), or ""."""
