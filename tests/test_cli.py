@@ -227,6 +227,17 @@ def test_plot_refuses_an_out_that_is_a_file(cli, paper_dir, tmp_path):
     assert f.read_text() == "keep me"
 
 
+# -- replay ---------------------------------------------------------------------------------
+def test_replay_refuses_an_empty_html_instead_of_serving_the_viewer(cli, paper_dir, tmp_path):
+    """``--html ''`` is a usage error, one line and exit 2, at once: it used to be taken for
+    no ``--html`` and start the live MeshCat server, which blocks until Ctrl-C."""
+    t0 = time.perf_counter()
+    r = cli("replay", paper_dir / "no-obstacle", "--html", "", timeout=60)
+    one_line_error(r, "argument --html: must name a file, got an empty path")
+    assert time.perf_counter() - t0 < 30
+    assert r.stdout == ""
+
+
 # -- simulate and reproduce-paper: bad parameters -------------------------------------------
 SHORT = ('name = "short"\nduration = 60.0\n[[obstacle]]\nradius = 0.02\n'
          "waypoints = [[0.0, -0.25, -0.24], [20.0, -0.02, -0.24]]\n")

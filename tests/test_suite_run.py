@@ -7,6 +7,7 @@ the classes of a collision on synthetic runs.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import time
 import tomllib
@@ -228,6 +229,54 @@ def test_an_index_label_that_is_not_a_boolean_is_one_line(cli, tiny, tmp_path, c
         assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("change", [lambda r: r[:-1], lambda r: [*r, "extra"]],
+                         ids=["missing field", "extra field"])
+def test_an_index_row_of_the_wrong_length_is_one_line(cli, tiny, tmp_path, change):
+    """A row of fewer or more fields than the header (a hand-edited index.csv) is one
+    line naming the file and the row, for ``suite run``, ``compare`` and read_index."""
+    import csv
+
+    from wholearm.suite.runner import read_index
+
+    d = _copy_suite(tiny, tmp_path / "suite")
+    with open(d / "index.csv", newline="") as f:
+        header, *rows = list(csv.reader(f))
+    rows[1] = change(rows[1])
+    with open(d / "index.csv", "w", newline="") as f:
+        csv.writer(f).writerows([header, *rows])
+    n = f"{len(rows[1])} fields where the header has {len(header)}"
+    with pytest.raises(SuiteError, match=f"index.csv, row 2 \\(line 3\\): {n}"):
+        read_index(d)
+    for args in (("suite", "run", d, "--method", "none", "--all"),
+                 ("compare", "--suite", d, "--methods", "none")):
+        one_line_error(cli(*args, "--out", tmp_path / "o"), f"{d / 'index.csv'}, row 2", n)
+        assert not (tmp_path / "o").exists()
+
+
+def test_a_suite_file_that_does_not_resolve_names_the_scenario(cli, tiny, tmp_path):
+    """A scenario file whose value is refused by resolve (not only by the build) is named
+    in the line, as a build's error is: ``scenario NAME: key: ...``."""
+    d = _copy_suite(tiny, tmp_path / "suite")
+    first = next(r["scenario"] for r in tiny[1] if r["counted"])
+    last = tiny[1][-1]["scenario"]
+    for name in (first, last):
+        f = d / f"{name}.toml"
+        f.write_text(re.sub(r"(?m)^duration = .*$", "duration = 'abc'", f.read_text()))
+    needles = ("duration: expected a number, got 'abc'",)
+    for args in (("suite", "run", d, "--method", "none"),
+                 ("compare", "--suite", d, "--methods", "none,gradient-flow:paper")):
+        one_line_error(cli(*args, "--out", tmp_path / "o", "--no-progress"),
+                       f"scenario {first}: duration", *needles)
+        assert not (tmp_path / "o").exists()
+    (d / f"{first}.toml").write_text((tiny[0] / f"{first}.toml").read_text())
+    one_line_error(cli("suite", "run", d, "--method", "none", "--all", "--out",  # not the first
+                       tmp_path / "o", "--no-progress"), f"scenario {last}: duration", *needles)
+    with pytest.raises(ScenarioError) as e:
+        run(d, tmp_path / "o", method="none", include_all=True, progress=False)
+    assert e.value.key == "duration" and str(e.value).startswith(f"scenario {last}: duration")
+    assert not (tmp_path / "o").exists()
+
+
 def test_a_suite_where_no_scenario_counts_is_refused_unless_all(tiny, tmp_path):
     from wholearm.suite.table import write_csv
 
@@ -319,6 +368,33 @@ def test_sigterm_stops_the_workers_keeps_the_finished_rows_and_exits_143(cli, ti
     while time.time() - t0 < 10 and any(_running(w) for w in workers):
         time.sleep(0.1)
     assert not [w for w in workers if _running(w)], "workers left running"
+
+
+def test_sigterm_between_two_jobs_of_a_one_process_pool_stops_it_as_terminated(tmp_path):
+    """With ``jobs == 1``, SIGTERM that comes while ``done`` keeps a result (between two
+    jobs, outside the jobs' own guard) raises Terminated, so that the command keeps what it
+    computed and says so, instead of the process dying with no line and no table."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "pool.py"
+    script.write_text(
+        "import os, signal\n"
+        "from wholearm.exceptions import Terminated\n"
+        "from wholearm.suite.pool import run_pool\n"
+        "got = []\n"
+        "def done(x):\n"
+        "    got.append(x)\n"
+        "    if x == 1:\n"
+        "        os.kill(os.getpid(), signal.SIGTERM)\n"
+        "try:\n"
+        "    run_pool(abs, [1, 2, 3], 1, done, progress=False)\n"
+        "except Terminated:\n"
+        "    print('terminated after', got)\n")
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path)
+    assert r.returncode == 0, (r.returncode, r.stderr)
+    assert r.stdout.strip() == "terminated after [1]"
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")

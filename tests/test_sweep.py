@@ -4,7 +4,11 @@ rest; bad specs are one line."""
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
+import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -238,3 +242,147 @@ def test_sigterm_to_a_cluster_sweep_keeps_its_points_and_exits_143(cli, spec, po
         assert [int(r["point"]) for r in read_csv(out / "sweep.csv")] == [int(k) for k in kept]
         rows = sweep(spec, out, cluster=addr, resume=True, progress=False)
     same_rows(rows, pool_run[1])
+
+
+# -- Ctrl-C and SIGTERM on the local pool ---------------------------------------------------
+@pytest.fixture(scope="module")
+def long_spec(tmp_path_factory):
+    """Three points of a 15 s run each (seconds of wall time: long enough to be cut)."""
+    d = tmp_path_factory.mktemp("long")
+    text = (HERE / "link3.toml").read_text().replace("duration = 60.0", "duration = 15.0")
+    (d / "base.toml").write_text(text)
+    (d / "sweep.toml").write_text('scenario = "base.toml"\nmethod = "none"\n[parameters]\n'
+                                  '"controller.kp" = [900.0, 1000.0, 1100.0]\n')
+    return d / "sweep.toml"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="signals a subprocess")
+@pytest.mark.parametrize("jobs", [1, 2])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_a_pool_sweep_without_keeping_the_cut_point(cli, long_spec, tmp_path,
+                                                                   jobs, sig):
+    """Ctrl-C or SIGTERM to ``wholearm sweep`` on the local pool while a point runs: the
+    point cut short is not kept as finished (no ``"error": "interrupted"`` point), the sweep
+    stops there, sweep.csv holds the finished points, one line says how many, the exit code
+    is 130 or 143, and ``--resume`` runs the cut point and the rest to complete rows."""
+    out = tmp_path / "out"
+    p = cli.popen("sweep", long_spec, "--out", out, "--jobs", jobs, "--no-progress")
+    t0 = time.time()
+    while time.time() - t0 < 120 and not list((out / "points").glob("*.json")):
+        time.sleep(0.05)
+    time.sleep(1.0)  # past the next point's build (0.2 s), inside its run (2-3 s)
+    assert p.poll() is None, "the sweep ended before the signal"
+    os.kill(p.pid, sig)  # the parent only: it stops its workers itself
+    if sig == signal.SIGTERM:
+        line = terminated_line(p)
+    else:
+        err = p.communicate(timeout=120)[1]
+        assert p.returncode == 130, err
+        assert "Traceback" not in err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("wholearm: interrupted; "), err
+        line = lines[0]
+    kept = sorted(q.stem for q in (out / "points").glob("*.json"))
+    assert 1 <= len(kept) < 3, kept
+    assert f"{len(kept)} of 3 points finished" in line and "--resume runs the rest" in line
+    for k in kept:  # finished points only: none of them the one that was cut
+        stored = json.loads((out / "points" / f"{k}.json").read_text())
+        assert stored["completed"] is True and stored["error"] is None, stored
+    rows = read_csv(out / "sweep.csv")
+    assert [int(r["point"]) for r in rows] == [int(k) for k in kept]
+    assert all(r["completed"] is True for r in rows)
+    r = cli("sweep", long_spec, "--out", out, "--jobs", jobs, "--resume", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("3 points, "), r.stdout
+    rows = read_csv(out / "sweep.csv")
+    assert [int(x["point"]) for x in rows] == [0, 1, 2]
+    assert [x["controller.kp"] for x in rows] == [900.0, 1000.0, 1100.0]
+    assert all(x["completed"] is True and x["error"] is None for x in rows), rows
+
+
+def test_a_signal_after_a_points_last_step_keeps_it_and_stops(spec, tmp_path, monkeypatch):
+    """Ctrl-C that lands after a point's last step (``RunResult.stopped``): the point is
+    complete and kept, and the sweep stops after it instead of running on."""
+    import dataclasses
+
+    import wholearm.scenario as scenario_mod
+    from wholearm.suite.runner import SuiteInterrupted
+
+    real = scenario_mod.build
+
+    def build(s):
+        sim = real(s)
+        run = sim.run
+        if (s["controller"]["kp"], s["controller"]["kd"]) == (1000.0, 40.0):  # point 0002
+            sim.run = lambda **kw: dataclasses.replace(run(**kw), stopped="interrupted")
+        return sim
+
+    monkeypatch.setattr(scenario_mod, "build", build)
+    out = tmp_path / "out"
+    with pytest.raises(SuiteInterrupted, match="3 of 16 points finished") as e:
+        sweep(spec, out, jobs=1, progress=False)
+    assert not e.value.terminated
+    assert sorted(q.stem for q in (out / "points").glob("*.json")) == ["0000", "0001", "0002"]
+    rows = read_csv(out / "sweep.csv")
+    assert [(r["controller.kp"], r["controller.kd"]) for r in rows] == [
+        (800.0, 40.0), (800.0, 60.0), (1000.0, 40.0)]
+    assert all(r["completed"] is True for r in rows)
+
+
+# -- specs too large, unbounded, or an empty --cluster --------------------------------------
+GRID_OF_1E7 = "[parameters]\n" + "".join(
+    f'"{k}" = [{", ".join(str(float(v)) for v in range(1, 11))}]\n'
+    for k in ("controller.kp", "controller.kd", "controller.ki", "controller.rate_hz", "seed",
+              "camera.noise_px", "controller.stop_kq"))
+
+
+@pytest.mark.parametrize("text, needles", [
+    ('sample = "random"\ncount = 1\n[parameters]\n"controller.kp" = [0.0, inf]\n',
+     ("parameters.controller.kp", "[0.0, inf]", "finite")),
+    ('sample = "random"\ncount = 1\n[parameters]\n"controller.kp" = [-inf, inf]\n',
+     ("parameters.controller.kp", "finite")),
+    ('sample = "random"\ncount = 1\n[parameters]\n"controller.kp" = [-1e308, 1e308]\n',
+     ("parameters.controller.kp", "finite difference")),
+    ('sample = "random"\ncount = 100000000\n[parameters]\n"controller.kp" = [1.0, 2.0]\n',
+     ("count", "100000000 points", "maximum of 100000")),
+    (GRID_OF_1E7, ("parameters", "10000000 points", "1 method(s) x 10 x 10",
+                   "maximum of 100000")),
+], ids=["inf", "both-inf", "overflowing-difference", "count", "grid"])
+def test_an_unbounded_or_huge_spec_is_refused_at_once(cli, spec, tmp_path, text, needles):
+    s = spec.parent / "huge.toml"
+    s.write_text('scenario = "base.toml"\nmethod = "none"\n' + text)
+    t0 = time.perf_counter()
+    with pytest.raises(ScenarioError) as e:
+        load_spec(s)
+    assert time.perf_counter() - t0 < 5.0  # no point drawn nor listed
+    assert all(n in str(e.value) for n in needles), str(e.value)
+    one_line_error(cli("sweep", s, "--out", tmp_path / "o", "--no-progress"), *needles)
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_largest_sweep_is_max_points(spec):
+    s = spec.parent / "largest.toml"
+    random = ('scenario = "base.toml"\nmethod = "none"\nsample = "random"\ncount = {}\n'
+              '[parameters]\n"controller.kp" = [1.0, 2.0]\n')
+    s.write_text(random.format(sweep_mod.MAX_POINTS))
+    assert len(load_spec(s)[1]) == sweep_mod.MAX_POINTS == 100_000
+    s.write_text(random.format(sweep_mod.MAX_POINTS + 1))
+    with pytest.raises(ScenarioError, match="count: 100001 points"):
+        load_spec(s)
+    values = ", ".join(str(float(v)) for v in range(1, 11))  # 2 x 10^5 = 200000 points
+    s.write_text(f'scenario = "base.toml"\nmethod = ["none", "null-space"]\n[parameters]\n'
+                 + "".join(f'"controller.{k}" = [{values}]\n'
+                           for k in ("kp", "kd", "ki", "rate_hz", "stop_kq")))
+    with pytest.raises(ScenarioError, match="parameters: the grid has 200000 points "
+                       r"\(2 method\(s\) x 10 x 10 x 10 x 10 x 10 values\)"):
+        load_spec(s)
+
+
+def test_an_empty_cluster_is_refused_and_makes_no_out(cli, spec, tmp_path):
+    one_line_error(cli("sweep", spec, "--out", tmp_path / "o", "--cluster", "",
+                       "--no-progress"),
+                   "argument --cluster: must be a scheduler address", "got an empty one")
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(ScenarioError, match="--cluster: expected a scheduler address"):
+        sweep(spec, tmp_path / "o", cluster="", progress=False)
+    assert not (tmp_path / "o").exists()

@@ -159,7 +159,7 @@ def _replay(args) -> int:
 
     rp = viz.Replay(args.run_dir, ghost=ghost_run(args.run_dir), speed=args.speed,
                     start=args.start, end=args.end, fps=args.fps)
-    if args.html:
+    if args.html is not None:
         print(rp.to_html(args.html))
         return 0
     viz.run_viewer(rp.show, port=args.port, wait=not args.no_wait)
@@ -257,6 +257,23 @@ def _folder(text: str) -> str:
     return text
 
 
+def _html_file(text: str) -> str:
+    """A ``--html`` file: a path that is not empty (an empty one would mean no ``--html``,
+    and start the blocking live viewer instead)."""
+    if not text:
+        raise argparse.ArgumentTypeError("must name a file, got an empty path")
+    return text
+
+
+def _address(text: str) -> str:
+    """A ``--cluster`` address: not empty (an empty one would run on the local pool)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(
+            "must be a scheduler address (tcp://HOST:PORT), got an empty one; leave "
+            "--cluster out to run on the local pool")
+    return text
+
+
 def _int_at_least(lo: int):
     def parse(text: str) -> int:
         try:
@@ -331,7 +348,8 @@ def parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="play a run in MeshCat (or export HTML)")
     rp.add_argument("run_dir")
     rp.add_argument("--port", type=int, default=None, help="MeshCat server port")
-    rp.add_argument("--html", default=None, help="write a self-contained HTML page instead")
+    rp.add_argument("--html", type=_html_file, default=None,
+                    help="write a self-contained HTML page instead")
     rp.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
     rp.add_argument("--start", type=float, default=None, help="first time shown [s]")
     rp.add_argument("--end", type=float, default=None, help="last time shown [s]")
@@ -392,7 +410,7 @@ def parser() -> argparse.ArgumentParser:
     w.add_argument("--out", type=_folder, required=True, help="folder for points/ and sweep.csv")
     w.add_argument("--jobs", type=_int_at_least(1), default=1,
                    help="worker processes of the local pool")
-    w.add_argument("--cluster", default=None, metavar="ADDRESS",
+    w.add_argument("--cluster", type=_address, default=None, metavar="ADDRESS",
                    help="a Dask distributed scheduler (tcp://host:8786) instead of the pool")
     w.add_argument("--resume", action="store_true",
                    help="keep the finished points in OUT and run the others")

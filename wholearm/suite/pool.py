@@ -109,13 +109,16 @@ def run_pool(fn: Callable, items: Iterable, jobs: int, done: Callable,
     n = 0
     try:
         if jobs == 1 or len(items) <= 1:
-            for it in items:
-                # a second Ctrl-C waits for the first; SIGTERM stops as Ctrl-C does
-                with held_sigint(first_raises=True, sigterm=True):
-                    res = fn(it)
-                n += 1
-                bar.update(1)
-                done(res)
+            # SIGTERM between two jobs (while ``done`` keeps a result) raises Terminated
+            # too, instead of killing the process with no line and no table
+            with held_sigint(first_raises=True, sigterm=True):
+                for it in items:
+                    # a second Ctrl-C waits for the first; SIGTERM stops as Ctrl-C does
+                    with held_sigint(first_raises=True, sigterm=True):
+                        res = fn(it)
+                    n += 1
+                    bar.update(1)
+                    done(res)
             return n
         ctx = mp.get_context("spawn")
         stop = ctx.Event()

@@ -67,8 +67,9 @@ def read_index(suite_dir: str | Path) -> list[dict]:
 
     Raises:
         SuiteError: not a suite folder; an index without the columns of one (an empty
-            file included), without a scenario row, or whose ``feasible``, ``trivial`` or
-            ``counted`` is not ``true`` or ``false``.
+            file included), without a scenario row, with a row of fewer or more fields than
+            its header, or whose ``feasible``, ``trivial`` or ``counted`` is not ``true`` or
+            ``false``.
     """
     from .table import read_columns, read_csv
 
@@ -81,13 +82,14 @@ def read_index(suite_dir: str | Path) -> list[dict]:
                 if (d / "index.csv.partial").is_file() else "")
         raise SuiteError(f"{d} is not a suite folder: index.csv is missing{hint}; make one "
                          "with `wholearm suite generate --seed S --count N --out DIR`")
-    columns, rows = read_columns(f), read_csv(f)
+    columns = read_columns(f)
     need = ("scenario", "feasible", "trivial", "counted")
     missing = [c for c in need if c not in columns]
     if missing:
         empty = "" if columns else " (the file is empty)"
         raise SuiteError(f"{f} lacks the columns {', '.join(missing)}{empty}; it is not a "
                          "suite's index (`wholearm suite generate` writes one)")
+    rows = read_csv(f)  # a row of fewer or more fields than the header: its row number
     if not rows:
         raise SuiteError(f"{f} lists no scenario (a header and no row): there is nothing to "
                          "run; make a suite with `wholearm suite generate --seed S --count N "
@@ -366,7 +368,13 @@ def check_run(suite_dir: str | Path, *, method: str,
     for r in selected:  # every scenario is checked before anything runs
         name = str(r["scenario"])
         raw = _load_raw(suite_dir / f"{name}.toml")
-        resolved.append((r, name, resolve(apply_overrides(raw, method, ov))))
+        try:
+            s = resolve(apply_overrides(raw, method, ov))
+        except ScenarioError as exc:  # named as build_check names a build's error
+            err = ScenarioError("", f"scenario {name}: {' '.join(str(exc).split())}")
+            err.key = exc.key
+            raise err from None
+        resolved.append((r, name, s))
     build_check(resolved[0][2], f"scenario {resolved[0][1]}")
     return index, resolved
 

@@ -40,13 +40,17 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ..exceptions import ScenarioError, SuiteError, WholearmError
+from ..exceptions import ScenarioError, SuiteError, Terminated, WholearmError
 
 #: Metric columns of a sweep row (after ``point``, ``method`` and the parameters).
 METRICS = ("completed", "collided", "min_clearance_m", "tracking_rms_m", "tracking_max_m",
            "min_joint_margin_rad", "joints_inside_limits", "torques_inside_limits",
            "saturated_fraction", "success", "failure", "error")
 _SPEC_KEYS = ("scenario", "method", "sample", "count", "seed", "parameters")
+#: The most points a sweep may have (a random ``count``, or a grid's product of its methods
+#: and values): every point is resolved and built before anything runs, so a larger spec
+#: would take gigabytes and hours only to be checked. Split a larger study into sweeps.
+MAX_POINTS = 100_000
 
 
 # -- the spec -------------------------------------------------------------------------------
@@ -54,7 +58,10 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
     """The base scenario (raw) and the points ``[{"method": ..., key: value, ...}]``.
 
     Raises:
-        ScenarioError: a malformed spec (the message names the key).
+        ScenarioError: a malformed spec (the message names the key): also a random sample's
+            bounds that are not finite or whose difference is not (``[0, inf]``, ``[-1e308,
+            1e308]``), and more than :data:`MAX_POINTS` points (``count``, or the grid's
+            product: ``parameters``).
     """
     from ..scenario import read_toml
     from .runner import _KEY
@@ -72,6 +79,9 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
     methods = methods if isinstance(methods, list) else [methods]
     if not methods or not all(isinstance(m, str) for m in methods):
         raise ScenarioError("method", "expected a method name or a list of them")
+    if len(methods) > MAX_POINTS:
+        raise ScenarioError("method", f"{len(methods)} methods is more than a sweep's "
+                            f"maximum of {MAX_POINTS} points; split it into several sweeps")
     params = spec.get("parameters", {})
     if not isinstance(params, dict):
         raise ScenarioError("parameters", "expected a table of dotted keys")
@@ -93,7 +103,17 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
                 or not v[0] <= v[1]):
             raise ScenarioError(f"parameters.{k}", "expected [low, high] numbers for a "
                                 "random sample")
+        if sample == "random" and not (math.isfinite(v[0]) and math.isfinite(v[1])
+                                       and math.isfinite(float(v[1]) - float(v[0]))):
+            raise ScenarioError(f"parameters.{k}", f"the bounds [{v[0]}, {v[1]}] of a random "
+                                "sample must be finite numbers with a finite difference")
     if sample == "grid":
+        n = len(methods) * math.prod(len(v) for v in params.values())
+        if n > MAX_POINTS:
+            raise ScenarioError("parameters", f"the grid has {n} points ({len(methods)} "
+                                f"method(s) x {' x '.join(str(len(v)) for v in params.values())}"
+                                f" values), more than a sweep's maximum of {MAX_POINTS}; split "
+                                "it into several sweeps")
         keys = list(params)
         points = [{"method": m, **dict(zip(keys, combo, strict=True))}
                   for m in methods for combo in itertools.product(*params.values())]
@@ -104,6 +124,9 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
         seed = spec.get("seed", 0)
         if isinstance(count, bool) or not isinstance(count, int) or count < 1:
             raise ScenarioError("count", f"must be a positive integer, got {count!r}")
+        if count > MAX_POINTS:
+            raise ScenarioError("count", f"{count} points is more than a sweep's maximum "
+                                f"of {MAX_POINTS}; split it into several sweeps")
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ScenarioError("seed", f"must be a non-negative integer, got {seed!r}")
         rng = np.random.default_rng(seed)
@@ -140,16 +163,31 @@ def fingerprint(scenario: dict) -> str:
 
 # -- one point ------------------------------------------------------------------------------
 def run_point(job: tuple[str, dict, dict]) -> dict:
-    """Simulate one point and return its row (on a pool worker or a Dask worker)."""
+    """Simulate one point and return its row (on a pool worker or a Dask worker).
+
+    A run that Ctrl-C or SIGTERM cut short is no row: ``{"point": ..., "_interrupted":
+    "interrupted" | "terminated"}`` (as :func:`wholearm.suite.runner._run_one` returns), so
+    that the sweep stops and keeps it for ``--resume``. A signal that came after the run's
+    last step leaves the row complete, marked ``_stop`` with the signal's word.
+    """
     from ..scenario import build
     from .report import verdict
 
     pid, scenario, point = job
     row: dict[str, Any] = {"point": pid, **point}
     try:
-        metrics = build(scenario).run().metrics
+        res = build(scenario).run()
+    except KeyboardInterrupt as exc:  # the words of RunResult.error, as below
+        return {"point": pid,
+                "_interrupted": "terminated" if isinstance(exc, Terminated) else "interrupted"}
     except WholearmError as exc:
         metrics = {"completed": False, "error": " ".join(str(exc).split())}
+    else:
+        if res.error in ("interrupted", "terminated"):  # Ctrl-C or SIGTERM in the run
+            return {"point": pid, "_interrupted": res.error}
+        metrics = res.metrics
+        if res.stopped is not None:  # after the last step: the row is whole, then stop
+            row["_stop"] = res.stopped
     ok, causes = verdict(metrics)
     for c in METRICS:
         row[c] = metrics.get(c)
@@ -217,7 +255,7 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
 
     Raises:
         ScenarioError: a bad spec, key or value, or a point that does not build (before
-            anything runs).
+            anything runs); an empty ``cluster``.
         SuiteError: ``OUT`` holds another sweep's points, or holds points and ``resume``
             is not given; the cluster cannot be reached.
         SuiteInterrupted: Ctrl-C or SIGTERM (``terminated``), on the local pool or the
@@ -231,6 +269,9 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
 
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ScenarioError("--jobs", f"must be a positive integer, got {jobs!r}")
+    if cluster is not None and (not isinstance(cluster, str) or not cluster.strip()):
+        raise ScenarioError("--cluster", f"expected a scheduler address (tcp://HOST:PORT), "
+                            f"got {cluster!r}; leave it out to run on the local pool")
     base, points = load_spec(spec)
     jobs_all = _jobs(base, points)
     prints = {pid: fingerprint(scenario) for pid, scenario, _ in jobs_all}
@@ -265,9 +306,14 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
         columns = ["point", "method", *keys, *METRICS]
 
         def done(row: dict) -> None:
+            if row.get("_interrupted"):  # a point cut short is not kept: --resume runs it
+                raise Terminated if row["_interrupted"] == "terminated" else KeyboardInterrupt
+            stop = row.pop("_stop", None)
             _write_json(pdir / f"{row['point']}.json",
                         {**row, "fingerprint": prints[row["point"]]})
             rows[row["point"]] = row
+            if stop:  # the signal came after the point's last step: kept, then stop
+                raise Terminated if stop == "terminated" else KeyboardInterrupt
 
         stop: KeyboardInterrupt | None = None
         try:

@@ -11,7 +11,7 @@ import math
 import os
 from pathlib import Path
 
-from ..exceptions import RunFolderError
+from ..exceptions import RunFolderError, SuiteError
 
 
 def _cell(v) -> str:
@@ -109,12 +109,24 @@ def read_csv(path: str | Path) -> list[dict]:
 
     Raises:
         RunFolderError: the file is missing or not readable.
+        SuiteError: a row with fewer or more fields than the header (row 1 is the first
+            after the header).
     """
     path = Path(path)
     try:
         with open(path, newline="", encoding="utf-8") as f:
-            return [{k: _parse(v, k in TEXT_COLUMNS) for k, v in r.items()}
-                    for r in csv.DictReader(f)]
+            reader = csv.reader(f)
+            header = next(reader, [])
+            rows: list[dict] = []
+            for row in reader:
+                if not row:  # a blank line, skipped as csv.DictReader skips it
+                    continue
+                if len(row) != len(header):
+                    raise SuiteError(f"{path}, row {len(rows) + 1} (line {reader.line_num}): "
+                                     f"{len(row)} fields where the header has {len(header)}; "
+                                     "every row must have one field per column")
+                rows.append({k: _parse(v, k in TEXT_COLUMNS) for k, v in zip(header, row)})
+            return rows
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         msg = getattr(exc, "strerror", None) or exc
         raise RunFolderError(f"cannot read {path}: {msg}") from None
