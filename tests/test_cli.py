@@ -861,3 +861,14 @@ def test_sigterm_while_the_metrics_are_computed_keeps_a_complete_run(monkeypatch
     assert m["completed"] is True and m["partial"] is False
     assert m["stopped_after_run"] == "terminated" and "error" not in m
     assert len(np.load(out / "run.npz")["t"]) == 1501  # every step of the 3 s
+
+
+@pytest.mark.parametrize("extra", ['[[obstacle]]\nradius = 1e300\n'
+                                   'waypoints = [[0.0, -0.20, -0.45], [18.0, -0.06, -0.30]]\n',
+                                   '[mapping]\nscale = 1e300\n'])
+def test_an_absurd_value_is_one_line_without_numpy_warnings(cli, tmp_path, extra):
+    """An obstacle of radius 1e300 or a mapping scale of 1e300 is refused by the camera's
+    and the reach's checks; numpy's overflow warnings printed lines before that line."""
+    f = tmp_path / "absurd.toml"
+    f.write_text('duration = 3.0\nsettle_s = 1.0\n[master]\ntext = "a"\n' + extra)
+    one_line_error(cli("simulate", f, "--out", tmp_path / "out"))

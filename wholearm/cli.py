@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
+import warnings
 from pathlib import Path
 
 from .exceptions import ScenarioError, Terminated, WholearmError
@@ -422,8 +424,15 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``wholearm`` command."""
     args = parser().parse_args(argv)
+    # numpy's floating-point warnings (an overflow while an absurd value is checked) would
+    # print lines before the one-line error; the checks and the run's guards report every
+    # non-finite value themselves. The pools' workers are told so through the environment.
+    env = os.environ.get("PYTHONWARNINGS")
+    os.environ["PYTHONWARNINGS"] = "ignore::RuntimeWarning" + (f",{env}" if env else "")
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return int(args.func(args) or 0)
     except WholearmError as exc:
         msg = " ".join(str(exc).split())
         print(f"wholearm: error: {msg}", file=sys.stderr)
@@ -446,6 +455,11 @@ def main(argv: list[str] | None = None) -> int:
         where = f": {exc.filename}" if exc.filename else ""
         print(f"wholearm: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return 2
+    finally:
+        if env is None:
+            os.environ.pop("PYTHONWARNINGS", None)
+        else:
+            os.environ["PYTHONWARNINGS"] = env
 
 
 if __name__ == "__main__":  # pragma: no cover
