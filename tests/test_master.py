@@ -63,3 +63,15 @@ def test_workspace_map():
         WorkspaceMap(scale=0.0)
     with pytest.raises(ParameterError):
         WorkspaceMap(offset=(0.0,))
+
+
+def test_the_master_and_the_map_refuse_wrong_sizes():
+    """master.dk(np.zeros(5)) raised 'too many values to unpack'; the map silently took the
+    first coordinates of a 5-vector."""
+    with pytest.raises(ParameterError, match=r"qm must have shape \(3,\)"):
+        ParallelMaster3().dk(np.zeros(5))
+    wm = WorkspaceMap((0, 1), 1.0, 0.0, (0.0, 0.0))
+    for bad in (np.zeros(5), np.zeros((4, 2)), "abc"):
+        with pytest.raises(ParameterError, match="master positions"):
+            wm(bad)
+    assert wm(np.zeros((4, 3))).shape == (4, 2) and wm([0.1, 0.2, 0.3]).shape == (2,)

@@ -54,3 +54,21 @@ def test_plant_step_is_converged():
     dq = np.max(np.abs(traj[4]["q"] - traj[8]["q"]))
     assert dx < 1e-6, dx
     assert dq < 1e-5, dq
+
+
+def test_a_bad_step_is_refused_not_integrated(planar):
+    """dt = NaN returned NaN states silently, dt < 0 integrated backwards, and a short q
+    raised Pinocchio's C++ error."""
+    import pytest
+
+    from wholearm.exceptions import ParameterError
+
+    plant = Plant(planar)
+    z = np.zeros(3)
+    for dt in (float("nan"), -0.002, 0.0, float("inf"), True, "0.002"):
+        with pytest.raises(ParameterError, match="dt"):
+            plant.step(z, z, z, dt)
+    with pytest.raises(ParameterError, match="q must have shape"):
+        plant.step(z[:2], z, z, 0.002)
+    q, v = plant.step(z, z, z, np.float64(0.002))  # a numpy scalar is a number of seconds
+    assert np.all(np.isfinite(q)) and np.all(np.isfinite(v))

@@ -293,3 +293,24 @@ def test_a_urdf_that_only_a_lenient_parser_reads_is_refused(tmp_path, mangle):
     pin.buildModelFromUrdf(str(path))  # Pinocchio's parser takes it
     with pytest.raises(ModelError, match=r"^robot 'arm': .*arm.urdf is not well-formed XML"):
         load_robot(str(path))
+
+
+@pytest.mark.parametrize("call", [
+    lambda r: r.kinematics(np.zeros(2), np.zeros(2)),
+    lambda r: r.tip_position(np.zeros(5)),
+    lambda r: r.link_points(np.zeros(1)),
+    lambda r: r.tip_position([0.0, float("nan"), 0.0]),
+    lambda r: r.kinematics(np.zeros(3), np.array(["a", "b", "c"])),
+])
+def test_the_kinematics_refuse_a_wrong_posture_with_a_parameter_error(planar, call):
+    """These raised Pinocchio's multi-line C++ ValueError (or returned NaN positions)."""
+    with pytest.raises(ParameterError) as err:
+        call(planar)
+    assert err.value.parameter in ("q", "v")
+
+
+def test_the_kinematics_take_a_list_and_keep_the_loops_array(planar):
+    assert np.array_equal(planar.tip_position([0.1, 0.2, 0.3]),
+                          planar.tip_position(np.array([0.1, 0.2, 0.3])))
+    q = np.array([0.1, 0.2, 0.3])
+    assert planar.kinematics(q, np.zeros(3)).q is q  # no copy in the control loop

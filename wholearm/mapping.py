@@ -89,6 +89,17 @@ class WorkspaceMap:
         return self.scale * rpy_matrix(*self.rpy) @ BOARDS[self.board]
 
     def __call__(self, X_m: np.ndarray) -> np.ndarray:
-        """Reference for the slave, for one ``(3,)`` or many ``(N, 3)`` master positions."""
-        X = np.asarray(X_m, dtype=float)[..., list(self.axes)]
+        """Reference for the slave, for one ``(3,)`` or many ``(N, 3)`` master positions.
+
+        Raises:
+            ParameterError: positions that are not ``(3,)`` or ``(N, 3)`` real numbers.
+        """
+        try:
+            X = np.asarray(X_m, dtype=float)
+        except (TypeError, ValueError):
+            X = np.empty(0)
+        if X.ndim not in (1, 2) or X.shape[-1] != 3:
+            raise ParameterError(f"master positions must have shape (3,) or (N, 3), got "
+                                 f"{np.shape(X_m)}", parameter="X_m")
+        X = X[..., list(self.axes)]
         return np.asarray(self.offset) + X @ self.matrix.T

@@ -13,6 +13,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from .exceptions import ParameterError
+from .guards import as_input
 
 
 class MasterDevice(ABC):
@@ -63,8 +64,12 @@ class ParallelMaster3(MasterDevice):
         self.q0 = np.array([0.0, 0.0, -math.pi / 2])
 
     def dk(self, qm: np.ndarray) -> np.ndarray:
-        """Direct kinematics (22) in the selected form."""
-        q1, q2, q3 = qm
+        """Direct kinematics (22) in the selected form.
+
+        Raises:
+            ParameterError: qm not three real numbers.
+        """
+        q1, q2, q3 = as_input(qm, (3,), "qm")
         l2, l3 = self.l2, self.l3
         if self.form == "consistent":
             x = l2 * math.cos(q2) + l3 * math.cos(q3)

@@ -9,9 +9,14 @@ step changes the trajectory by far less than the tracking tolerances.
 
 from __future__ import annotations
 
+import math
+import numbers
+
 import numpy as np
 import pinocchio as pin
 
+from .exceptions import ParameterError
+from .guards import as_input
 from .robot import Robot
 
 
@@ -22,8 +27,6 @@ class Plant:
         from . import _fast
 
         if int(substeps) < 1:
-            from .exceptions import ParameterError
-
             raise ParameterError(f"plant substeps must be >= 1, got {substeps}",
                                  parameter="substeps")
         self.robot = robot
@@ -42,7 +45,18 @@ class Plant:
         return pin.aba(self.model, self.data, q, v, tau - self.friction * v)
 
     def step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float):
-        """Advance (q, v) over ``dt`` [s] with the torque held; returns the new (q, v)."""
+        """Advance (q, v) over ``dt`` [s] with the torque held; returns the new (q, v).
+
+        Raises:
+            ParameterError: q, v or tau not of shape ``(n,)`` or not real numbers, or dt
+                not a positive finite number of seconds.
+        """
+        n = self.robot.n
+        q, v, tau = as_input(q, (n,), "q"), as_input(v, (n,), "v"), as_input(tau, (n,), "tau")
+        if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not (
+                math.isfinite(dt) and dt > 0):
+            raise ParameterError(f"plant step dt must be a positive number of seconds, got "
+                                 f"{dt!r}", parameter="dt")
         if self.backend == "numba":
             return self._step_compiled(q, v, tau, dt)
         h = dt / self.substeps

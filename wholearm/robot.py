@@ -25,6 +25,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from .exceptions import InvalidFrame, ModelError, ParameterError
+from .guards import as_input
 
 if TYPE_CHECKING:
     from xml.etree.ElementTree import Element
@@ -189,8 +190,20 @@ class Robot:
         return float(sum(np.linalg.norm(b - a) for a, b in zip(pts[:-1], pts[1:], strict=True)))
 
     # -- kinematics ---------------------------------------------------------------------
+    def _posture(self, q: ArrayLike) -> np.ndarray:
+        """q as ``n`` finite floats (a list is taken; Pinocchio's own errors are C++'s)."""
+        q = as_input(q, (self.n,), "q")
+        if not np.all(np.isfinite(q)):
+            raise ParameterError(f"q must be finite, got {q!r}", parameter="q")
+        return q
+
     def kinematics(self, q: np.ndarray, v: np.ndarray) -> Kinematics:
-        """Forward kinematics, frame placements and Jacobians at (q, v): once per step."""
+        """Forward kinematics, frame placements and Jacobians at (q, v): once per step.
+
+        Raises:
+            ParameterError: q or v not of shape ``(n,)``, or not real numbers.
+        """
+        q, v = as_input(q, (self.n,), "q"), as_input(v, (self.n,), "v")
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
@@ -200,7 +213,12 @@ class Robot:
         return Kinematics(q, v, p[self._rows], J @ v, J, self, J6, p)
 
     def tip_position(self, q: np.ndarray) -> np.ndarray:
-        """Tip position on the task axes (2) ``(m,)`` [m]."""
+        """Tip position on the task axes (2) ``(m,)`` [m].
+
+        Raises:
+            ParameterError: q not ``n`` finite numbers.
+        """
+        q = self._posture(q)
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self.tip_id].translation[list(self.task_axes)].copy()
 
@@ -216,7 +234,12 @@ class Robot:
         return [[k for k, g in enumerate(geoms) if g.parentJoint == j] for j in self.link_joint]
 
     def link_points(self, q: np.ndarray) -> np.ndarray:
-        """Base, then each link's end point, in the world ``(L + 1, 3)`` [m]."""
+        """Base, then each link's end point, in the world ``(L + 1, 3)`` [m].
+
+        Raises:
+            ParameterError: q not ``n`` finite numbers.
+        """
+        q = self._posture(q)
         pin.framesForwardKinematics(self.model, self.data, q)
         starts = [self.data.oMi[self.link_joint[0]].translation]
         return np.array(starts + [self.data.oMf[i].translation for i in self.link_ids])
