@@ -400,3 +400,19 @@ def test_the_planar_geometry_says_what_it_needs():
                              "controller": {"avoidance": "gradient-flow"}}))
     assert e.key == "controller.gradient_flow.self_motion"
     assert "task axes (0,)" in str(e) and "self-motion scan" in str(e)
+
+
+def test_numpy_numbers_and_arrays_count_as_the_values_they_hold():
+    """resolve({"seed": np.int64(3)}) said 'expected a number' (np.float64 passed, being a
+    float); an array for a list was refused."""
+    import numpy as np
+
+    s = resolve({"seed": np.int64(3), "robot": {"q0": np.array([0.1, 0.2, 0.3])},
+                 "controller": {"kp": np.array([900.0, 1000.0]), "rate_hz": np.float32(500)}})
+    assert s["seed"] == 3 and isinstance(s["seed"], int)
+    assert list(s["robot"]["q0"]) == [0.1, 0.2, 0.3]
+    assert list(s["controller"]["kp"]) == [900.0, 1000.0] and s["controller"]["rate_hz"] == 500
+    with pytest.raises(ScenarioError, match="duration: expected a number, got True"):
+        resolve({"duration": np.bool_(True)})
+    with pytest.raises(ScenarioError, match="seed: expected an integer"):
+        resolve({"seed": np.float64(3.5)})

@@ -314,3 +314,17 @@ def test_the_kinematics_take_a_list_and_keep_the_loops_array(planar):
                           planar.tip_position(np.array([0.1, 0.2, 0.3])))
     q = np.array([0.1, 0.2, 0.3])
     assert planar.kinematics(q, np.zeros(3)).q is q  # no copy in the control loop
+
+
+def test_a_mass_the_parser_cannot_read_is_one_error_with_its_words(tmp_path, capfd):
+    """urdfdom drops link 3's inertial for ``<mass value="abc"/>`` and prints six lines on
+    fd 2; the model is refused (link 3 then carries no mass), and the parser's words are in
+    the error instead of above it."""
+    path = planar_urdf(tmp_path, (LINK3_MASS, '<mass value="abc"/>'))
+    capfd.readouterr()
+    with pytest.raises(ModelError) as err:
+        load_robot(path)
+    msg = str(err.value)
+    assert msg.startswith("robot 'arm': ") and "joint3" in msg, msg
+    assert "(the URDF parser: Inertial: mass [abc] is not a float" in msg, msg
+    assert capfd.readouterr().err == ""

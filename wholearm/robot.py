@@ -292,7 +292,7 @@ def load_robot(
         fname, tip0, links0, axes0 = PACKAGED[spec]
         path = str(urdf_dir() / fname)
         name = spec
-        model, cmodel, vmodel = _build_from_urdf(path, [str(urdf_dir())])
+        model, cmodel, vmodel, printed = _build_from_urdf(path, [str(urdf_dir())])
         pkg_dirs = [str(urdf_dir())]
     elif spec.startswith("erd:"):
         name = spec[4:]
@@ -305,6 +305,7 @@ def load_robot(
         except Exception as exc:
             raise ModelError(f"unknown example-robot-data robot '{name}': {exc}") from None
         model, cmodel, vmodel = wrapper.model, wrapper.collision_model, wrapper.visual_model
+        printed = []
         path = getattr(wrapper, "urdf", None)
         pkg_dirs = []
         tip0, locked = ERD_DEFAULTS.get(name, (model.frames[len(model.frames) - 1].name, ()))
@@ -316,7 +317,7 @@ def load_robot(
             raise ModelError(f"URDF file not found: {path}")
         name = Path(path).stem
         pkg_dirs = [str(Path(path).resolve().parent)]
-        model, cmodel, vmodel = _build_from_urdf(path, pkg_dirs)
+        model, cmodel, vmodel, printed = _build_from_urdf(path, pkg_dirs)
         tip0 = model.frames[len(model.frames) - 1].name
         links0 = None
         axes0 = (0, 1, 2)
@@ -365,10 +366,17 @@ def load_robot(
         raise ParameterError(f"armature must be non-negative, got {armature!r}",
                              parameter="armature")
     model.armature = arm
-    if path and os.path.isfile(path):  # the joints and links as written, before any merge
-        _check_urdf_file(path, name, model)
-    else:
-        _check_physics(model, name)
+    try:
+        if path and os.path.isfile(path):  # the joints and links as written, before any merge
+            _check_urdf_file(path, name, model)
+        else:
+            _check_physics(model, name)
+    except ModelError as exc:  # what the parser said (a mass "abc") goes into the one line
+        reason = _parser_reason(printed)
+        raise ModelError(f"{exc} (the URDF parser: {reason})" if reason else str(exc)) \
+            from None
+    if printed:  # a model that loads and passes: what the parser said (warnings) is shown
+        sys.stderr.write("\n".join(printed) + "\n")
     return Robot(
         name=name,
         model=model,
@@ -568,7 +576,13 @@ def _parser_reason(lines: list[str]) -> str:
     return "; ".join(reasons)
 
 
-def _build_from_urdf(path: str, package_dirs: list[str]) -> tuple[Any, Any, Any]:
+def _build_from_urdf(path: str, package_dirs: list[str]) -> tuple[Any, Any, Any, list[str]]:
+    """Pinocchio's model, collision and visual models of a URDF, and the lines its parser
+    printed (shown by :func:`load_robot` only once the model passes its checks).
+
+    Raises:
+        ModelError: the URDF does not load, with the parser's reason.
+    """
     with _c_stderr() as printed:
         try:
             model = pin.buildModelFromUrdf(path)
@@ -579,9 +593,7 @@ def _build_from_urdf(path: str, package_dirs: list[str]) -> tuple[Any, Any, Any]
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML
             failure = exc
     if failure is None:
-        if printed:  # a model that loads: what the parser said (warnings) is shown as before
-            sys.stderr.write("\n".join(printed) + "\n")
-        return model, cmodel, vmodel
+        return model, cmodel, vmodel, printed
     msg = str(failure).strip().splitlines()[0] if str(failure).strip() \
         else type(failure).__name__
     reason = _parser_reason(printed)

@@ -24,6 +24,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
 
+import numpy as np
+
 from .exceptions import ParameterError, ScenarioError
 
 S = TypeVar("S", bound="Section")
@@ -77,6 +79,8 @@ def key(kind: str = "num", default: Any = _REQUIRED, doc: str = "", **spec: Any)
 def _num(k: str, v: Any, s: Spec) -> float | int:
     if isinstance(v, list | tuple):
         raise ScenarioError(k, f"expected a number (one value, not a list), got {v!r}")
+    if isinstance(v, np.integer | np.floating):
+        v = v.item()  # a numpy scalar from the Python API (np.int64(3)) is its number
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise ScenarioError(k, f"expected a number, got {v!r}")
     if s.kind == "int" and not isinstance(v, int):
@@ -123,7 +127,11 @@ def _rows(k: str, v: Any, s: Spec) -> Rows:
 
 
 def check_value(k: str, v: Any, s: Spec) -> Any:
-    """``v`` checked against ``s`` and converted (floats, tuples); errors name ``k``."""
+    """``v`` checked against ``s`` and converted (floats, tuples); errors name ``k``.
+
+    A numpy array or scalar from the Python API counts as the list or number it holds."""
+    if isinstance(v, np.ndarray | np.generic):
+        v = v.tolist()
     if s.kind in ("num", "int"):
         return _num(k, v, s)
     if s.kind == "vec":
