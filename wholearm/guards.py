@@ -80,6 +80,8 @@ def as_input(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
         ParameterError: another shape, or values that are not real numbers (complex,
             booleans, strings, objects that are not numbers).
     """
+    if type(value) is np.ndarray and value.dtype is _FLOAT and value.shape == shape:
+        return value  # the control loop's case, checked first: no cast, no copy
     if np.shape(value) != shape:
         raise ParameterError(f"{name} must have shape {shape}, got {np.shape(value)}",
                              parameter=name)

@@ -53,8 +53,9 @@ class Plant:
         """
         n = self.robot.n
         q, v, tau = as_input(q, (n,), "q"), as_input(v, (n,), "v"), as_input(tau, (n,), "tau")
-        if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not (
-                math.isfinite(dt) and dt > 0):
+        if not (type(dt) is float and 0 < dt < math.inf) and (
+                isinstance(dt, bool) or not isinstance(dt, numbers.Real)
+                or not (math.isfinite(dt) and dt > 0)):
             raise ParameterError(f"plant step dt must be a positive number of seconds, got "
                                  f"{dt!r}", parameter="dt")
         if self.backend == "numba":
