@@ -318,7 +318,12 @@ def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(cli, tiny, tmp_pat
     assert r.returncode == 0, r.stderr
     again = read_csv(out / "suite.csv")
     assert len(again) == len(index)
-    assert f"{len(rows)} of them read from earlier complete runs" in (out / "suite.md").read_text()
+    # every finished row is read back, and perhaps a run a worker completed after the
+    # Ctrl-C reached the parent (its folder is complete, its row was not yet gathered)
+    m = re.search(r"(\d+) of them read from earlier complete runs", (out / "suite.md").read_text())
+    assert m and len(rows) <= int(m.group(1)) <= len(index), m
+    assert {x["scenario"]: x["success"] for x in rows} == {
+        x["scenario"]: x["success"] for x in again if x["scenario"] in {y["scenario"] for y in rows}}
 
 
 def _proc_stat(pid: int) -> tuple[str, int] | None:
