@@ -373,6 +373,18 @@ def test_values_refused_at_their_own_key(table, key, needle):
     assert needle in str(err.value), str(err.value)
 
 
+@pytest.mark.parametrize(("obstacle", "key"), [
+    ({"radius": 1e300, "waypoints": [[0.0, 0.0, -0.3]]}, "obstacle[0].radius"),
+    ({"radius": 0.02, "shape": "capsule", "length": 1e300, "waypoints": [[0.0, 0.0, -0.3]]},
+     "obstacle[0].length"),
+])
+def test_an_obstacle_larger_than_any_workspace_is_refused_at_its_key(obstacle, key):
+    """A radius of 1e300 was refused only by the camera's check, with no key."""
+    with pytest.raises(ScenarioError) as err:
+        resolve({"obstacle": [obstacle]})
+    assert err.value.key == key and "at most 10" in str(err.value)
+
+
 def test_a_huge_capsule_axis_is_normalized_not_overflowed():
     """sqrt(sum(a ** 2)) overflowed (OverflowError) on an axis of 1e200; hypot does not."""
     s = resolve({"obstacle": [{"radius": 0.02, "shape": "capsule", "length": 0.1,
@@ -384,6 +396,7 @@ def test_a_huge_capsule_axis_is_normalized_not_overflowed():
 @pytest.mark.parametrize(("table", "key", "needle"), [
     ({"mapping": {"axes": []}}, "mapping.axes", "must have 2 entries"),  # was mapping.offset
     ({"mapping": {"axes": [0, 1, 2]}}, "mapping.axes", "must have 2 entries"),
+    ({"mapping": {"axes": [0, 0]}}, "mapping.axes", "distinct"),  # was accepted: x drove x, y
     ({"robot": {"link_frames": ["link1_end", "link1_end", "link1_end"]}},
      "robot.link_frames", "distinct"),  # was master.origin: the reach of one link
     ({"robot": {"q0": [1e10, 0.0, 0.0]}}, "robot.q0", "joint 1 at 1e+10 rad lies outside"),

@@ -377,3 +377,29 @@ def test_a_negative_rise_rate_is_refused():
     with pytest.raises(ParameterError, match="rise"):
         SelfMotionScan(PlanarArm.from_robot(__import__("wholearm").load_robot("planar3r")),
                        rise=float("nan"))
+
+
+@pytest.mark.parametrize(("term", "kwargs", "parameter"), [
+    ("planar", {"weight": -1.0}, "weight"),
+    ("planar", {"period": 0.0}, "period"),
+    ("planar", {"d0": math.nan}, "d0"),
+    ("planar", {"drive_speed": -1.5}, "drive_speed"),
+    ("planar", {"drive_lead": "abc"}, "drive_lead"),
+    ("planar", {"reverse_margin": -0.01}, "reverse_margin"),
+    ("planar", {"rise_rate": math.inf}, "rise_rate"),
+    ("spatial", {"period": -0.1}, "period"),  # was unkeyed
+    ("spatial", {"drive_speed": 0.0}, "drive_speed"),
+    ("spatial", {"drive_lead": math.nan}, "drive_lead"),
+])
+def test_the_self_motion_terms_key_each_refused_number(term, kwargs, parameter, request):
+    """Both self-motion terms check their numbers with one rule and name the argument."""
+    from wholearm.objective import SelfMotionTerm, SpatialSelfMotionTerm
+
+    robot = request.getfixturevalue("planar" if term == "planar" else "panda")
+    cls = SelfMotionTerm if term == "planar" else SpatialSelfMotionTerm
+    if term == "planar":
+        kwargs = {"weight": 0.5, **kwargs}
+    with pytest.raises(ParameterError) as err:
+        cls(robot, **kwargs)
+    assert err.value.parameter == parameter
+    assert parameter in str(err.value)

@@ -197,7 +197,7 @@ class ObstacleConfig:
                                     f"{', '.join(sorted(cls.KEYS))}")
         if "radius" not in o:
             raise ScenarioError(f"{where}.radius", "missing; the obstacle's radius [m] is required")
-        radius = check_value(f"{where}.radius", o["radius"], Spec("num", pos=True))
+        radius = check_value(f"{where}.radius", o["radius"], Spec("num", pos=True, hi=10.0))
         kinds = [k for k, signs in _MOTION_SIGNS if any(x in o for x in signs)]
         if len(kinds) != 1:
             raise ScenarioError(
@@ -225,7 +225,7 @@ class ObstacleConfig:
         if "length" not in o:
             raise ScenarioError(f"{where}.length", "missing; a capsule's segment length [m] "
                                 "is required")
-        length = check_value(f"{where}.length", o["length"], Spec("num", pos=True))
+        length = check_value(f"{where}.length", o["length"], Spec("num", pos=True, hi=10.0))
         axis = check_value(f"{where}.axis", o.get("axis", [0.0, 0.0, 1.0]),
                            Spec("vec", sizes=(3,)))
         norm = math.hypot(*(float(a) for a in axis))

@@ -58,6 +58,10 @@ class WorkspaceMap:
 
     def __post_init__(self) -> None:
         m = len(self.axes)
+        if len(set(self.axes)) != m:
+            raise ParameterError(f"axes must be distinct master axes, got {list(self.axes)}: "
+                                 "one master coordinate cannot drive two task axes",
+                                 parameter="axes")
         if not (math.isfinite(self.scale) and self.scale > 0):
             raise ParameterError(f"scale must be positive and finite, got {self.scale}",
                                  parameter="scale")

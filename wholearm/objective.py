@@ -535,6 +535,20 @@ def _slowed_near_limits(v: np.ndarray, q: np.ndarray, lower: np.ndarray,
     return v
 
 
+def _self_motion_number(what: str, value, *, positive: bool = True) -> float:
+    """``value`` as a float, refused with a ParameterError keyed ``what`` unless finite and
+    positive (``positive=False``: non-negative): the self-motion terms' numeric options."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if not (math.isfinite(v) and (v > 0 if positive else v >= 0)):
+        raise ParameterError(f"self-motion {what} must be "
+                             f"{'positive' if positive else 'non-negative'}, got {value!r}",
+                             parameter=what)
+    return v
+
+
 class SelfMotionTerm(Term):
     """A pull along the self-motion toward the best posture found by a scan.
 
@@ -579,31 +593,17 @@ class SelfMotionTerm(Term):
         except ModelError as exc:
             raise ParameterError(f"the self-motion scan needs a planar 3R arm: {exc}",
                                  parameter="robot") from None
-        if not (math.isfinite(weight) and weight >= 0):
-            raise ParameterError(f"self-motion weight must be non-negative, got {weight!r}",
-                                 parameter="weight")
-        if not (math.isfinite(period) and period > 0):
-            raise ParameterError(f"self-motion period must be positive, got {period!r}",
-                                 parameter="period")
-        if not (math.isfinite(d0) and d0 > 0):
-            raise ParameterError(f"self-motion d0 must be positive, got {d0!r}",
-                                 parameter="d0")
-        self.w, self.period, self.d0 = float(weight), float(period), float(d0)
+        self.w = _self_motion_number("weight", weight, positive=False)
+        self.period = _self_motion_number("period", period)
+        self.d0 = _self_motion_number("d0", d0)
         if mode not in ("scan", "plan"):
             raise ParameterError(f"self-motion mode must be 'scan' or 'plan', got {mode!r}")
         self.mode = mode
-        for what, val in (("drive_speed", drive_speed), ("drive_lead", drive_lead)):
-            if not (math.isfinite(val) and val > 0):
-                raise ParameterError(f"self-motion {what} must be positive, got {val!r}",
-                                     parameter=what)
-        self.drive_speed, self.drive_lead = float(drive_speed), float(drive_lead)
-        if not (math.isfinite(reverse_margin) and reverse_margin >= 0):
-            raise ParameterError("self-motion reverse_margin must be non-negative, got "
-                                 f"{reverse_margin!r}", parameter="reverse_margin")
-        self.reverse_margin = float(reverse_margin)
-        if not (math.isfinite(rise_rate) and rise_rate >= 0):
-            raise ParameterError("self-motion rise_rate must be non-negative, got "
-                                 f"{rise_rate!r}", parameter="rise_rate")
+        self.drive_speed = _self_motion_number("drive_speed", drive_speed)
+        self.drive_lead = _self_motion_number("drive_lead", drive_lead)
+        self.reverse_margin = _self_motion_number("reverse_margin", reverse_margin,
+                                                  positive=False)
+        rise_rate = _self_motion_number("rise_rate", rise_rate, positive=False)
         self.scanner = SelfMotionScan(arm, q_limit=q_limit, foresight_s=foresight_s,
                                       foresight_slack=foresight_slack,
                                       joint_floor=joint_floor, urgency=urgency,
@@ -741,14 +741,9 @@ class SpatialSelfMotionTerm(Term):
                  drive_lead: float = 0.5, per_step: int = 0, **scan):
         from .spatial_motion import SpatialScan
 
-        if not (math.isfinite(period) and period > 0):
-            raise ParameterError("self-motion period must be positive")
-        for what, val in (("drive_speed", drive_speed), ("drive_lead", drive_lead)):
-            if not (math.isfinite(val) and val > 0):
-                raise ParameterError(f"self-motion {what} must be positive, got {val!r}",
-                                     parameter=what)
-        self.period, self.drive_speed, self.drive_lead = float(period), float(drive_speed), \
-            float(drive_lead)
+        self.period = _self_motion_number("period", period)
+        self.drive_speed = _self_motion_number("drive_speed", drive_speed)
+        self.drive_lead = _self_motion_number("drive_lead", drive_lead)
         if not (isinstance(per_step, int) and per_step >= 0):
             raise ParameterError(f"samples per step must be a non-negative integer, got "
                                  f"{per_step!r}", parameter="per_step")
