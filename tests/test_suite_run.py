@@ -318,8 +318,9 @@ def test_ctrl_c_keeps_the_finished_rows_and_a_rerun_completes(cli, tiny, tmp_pat
     assert r.returncode == 0, r.stderr
     again = read_csv(out / "suite.csv")
     assert len(again) == len(index)
-    # every finished row is read back, and perhaps a run a worker completed after the
-    # Ctrl-C reached the parent (its folder is complete, its row was not yet gathered)
+    # every finished row is read back; the count may exceed it only by a run whose folder
+    # was completed as the pool stopped (test_a_ctrl_c_while_a_result_is_handed_over_keeps_it
+    # closes the known way of it, a result being taken when the Ctrl-C came)
     m = re.search(r"(\d+) of them read from earlier complete runs", (out / "suite.md").read_text())
     assert m and len(rows) <= int(m.group(1)) <= len(index), m
     assert {x["scenario"]: x["success"] for x in rows} == {
@@ -400,6 +401,40 @@ def test_sigterm_between_two_jobs_of_a_one_process_pool_stops_it_as_terminated(t
                        timeout=60, cwd=tmp_path)
     assert r.returncode == 0, (r.returncode, r.stderr)
     assert r.stdout.strip() == "terminated after [1]"
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_ctrl_c_while_a_result_is_handed_over_keeps_it(tmp_path, jobs):
+    """Ctrl-C that comes while ``done`` is taking a result (its run folder is already
+    written) is raised once ``done`` has kept it: the interrupted table holds every run
+    whose folder is complete (CI once saw a finished run missing from it)."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "pool.py"
+    script.write_text(
+        "import os, signal\n"
+        "from wholearm.suite.pool import run_pool\n"
+        "got = []\n"
+        "def done(x):\n"
+        "    if x == 1:\n"
+        "        os.kill(os.getpid(), signal.SIGINT)\n"
+        "        for _ in range(1000):\n"  # the handler runs here, before the result is kept
+        "            pass\n"
+        "    got.append(x)\n"
+        "if __name__ == '__main__':\n"
+        "    try:\n"
+        f"        run_pool(abs, [1, 2, 3], {jobs}, done, progress=False)\n"
+        "    except KeyboardInterrupt:\n"
+        "        print('interrupted after', sorted(got))\n")
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                       timeout=120, cwd=tmp_path)
+    assert r.returncode == 0, (r.returncode, r.stderr)
+    assert r.stdout.startswith("interrupted after ["), r.stdout
+    got = [int(x) for x in r.stdout.split("[")[1].rstrip().rstrip("]").split(",")]
+    assert 1 in got
+    if jobs == 1:
+        assert got == [1]  # nothing after it started
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")

@@ -47,12 +47,33 @@ def _exit_when_orphaned(parent: int) -> None:
 
 
 def _call(fn, item):
-    from ..io import held_sigint
-
     if _STOP is not None and _STOP.is_set():
         return _Skipped
-    with held_sigint(first_raises=True):
-        return fn(item)
+    return _interruptible(fn, item, sigterm=False)[0]
+
+
+_NOTHING = object()
+
+
+def _interruptible(fn, item, sigterm: bool):
+    """``fn(item)`` with the first Ctrl-C raising :class:`KeyboardInterrupt` inside it.
+
+    Returns:
+        ``(result, late)``: ``late`` is the KeyboardInterrupt of a Ctrl-C that came after
+        ``fn`` had returned, while the guard was being taken down; the result is kept (its
+        run folder is written) and the caller raises ``late`` once it has handed it on.
+    """
+    from ..io import held_sigint
+
+    out = _NOTHING
+    try:
+        with held_sigint(first_raises=True, sigterm=sigterm):
+            out = fn(item)
+    except KeyboardInterrupt as exc:
+        if out is _NOTHING:
+            raise
+        return out, exc
+    return out, None
 
 
 class _Skipped:
@@ -114,11 +135,13 @@ def run_pool(fn: Callable, items: Iterable, jobs: int, done: Callable,
             with held_sigint(first_raises=True, sigterm=True):
                 for it in items:
                     # a second Ctrl-C waits for the first; SIGTERM stops as Ctrl-C does
-                    with held_sigint(first_raises=True, sigterm=True):
-                        res = fn(it)
-                    n += 1
-                    bar.update(1)
-                    done(res)
+                    res, late = _interruptible(fn, it, sigterm=True)
+                    with held_sigint(sigterm=True):  # a result is handed over whole
+                        n += 1
+                        bar.update(1)
+                        done(res)
+                    if late is not None:
+                        raise late
             return n
         ctx = mp.get_context("spawn")
         stop = ctx.Event()
@@ -133,12 +156,15 @@ def run_pool(fn: Callable, items: Iterable, jobs: int, done: Callable,
                 while pending:
                     finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for f in finished:
-                        handed.add(f)
-                        res = f.result()
-                        bar.update(1)
-                        if res is not _Skipped:
-                            n += 1
-                            done(res)
+                        # a result is handed over whole: a Ctrl-C (or SIGTERM) that comes
+                        # meanwhile is raised once ``done`` has kept it
+                        with held_sigint(sigterm=True):
+                            handed.add(f)
+                            res = f.result()
+                            bar.update(1)
+                            if res is not _Skipped:
+                                n += 1
+                                done(res)
         except KeyboardInterrupt:
             n += _stop(ex, stop, futures, handed, done)
             raise
