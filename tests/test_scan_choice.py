@@ -387,6 +387,8 @@ def test_a_negative_rise_rate_is_refused():
     ("planar", {"drive_lead": "abc"}, "drive_lead"),
     ("planar", {"reverse_margin": -0.01}, "reverse_margin"),
     ("planar", {"rise_rate": math.inf}, "rise_rate"),
+    ("planar", {"joint_reserve": -0.1}, "joint_reserve"),
+    ("planar", {"joint_reserve": 2.618}, "joint_reserve"),  # half of each joint's range
     ("spatial", {"period": -0.1}, "period"),  # was unkeyed
     ("spatial", {"drive_speed": 0.0}, "drive_speed"),
     ("spatial", {"drive_lead": math.nan}, "drive_lead"),
@@ -403,3 +405,38 @@ def test_the_self_motion_terms_key_each_refused_number(term, kwargs, parameter, 
         cls(robot, **kwargs)
     assert err.value.parameter == parameter
     assert parameter in str(err.value)
+
+
+def test_the_joint_reserve_brings_the_scans_limits_nearer(planar):
+    """``scan_joint_reserve`` r: every posture's joint-margin score is r rad (times
+    rad_to_m) lower wherever the clearance cap does not bind, and the drive stops short of a
+    joint that is within r of its limit, while the barrier's q* stay where they were."""
+    from wholearm.avoidance.gradient_flow import GradientFlow
+    from wholearm.objective import SelfMotionTerm
+
+    r = 0.2
+    a = SelfMotionTerm(planar, weight=0.5)
+    b = SelfMotionTerm(planar, weight=0.5, joint_reserve=r)
+    np.testing.assert_allclose(b.scanner.lower, a.scanner.lower + r)
+    np.testing.assert_allclose(b.scanner.upper, a.scanner.upper - r)
+    x = planar.link_points(np.array([0.3, 0.8, 1.9]))[-1][:2]
+    none = (np.zeros((0, 3)), np.zeros(0))
+    _, reached, sa = a.scanner.scores(x, *none)
+    _, _, sb = b.scanner.scores(x, *none)
+    free = reached & (sa < a.scanner.cap - 1e-9)
+    assert free.sum() > 100
+    np.testing.assert_allclose((sa - sb)[free], r * a.scanner.rad_to_m, atol=1e-12)
+    q = np.array([0.2, 0.5, a.scanner.upper[2] - 0.15])
+    for term in (a, b):  # the drive moves q3 toward its limit, 0.15 rad from it
+        term.sign, term.dist, term.drive_speed, term.drive_lead = 1.0, 1.0, 1.0, 0.1
+        term.q_scan = q.copy()
+    kin = planar.kinematics(q, np.zeros(3))
+    n = a._null(kin.J)
+    if n[2] < 0:
+        for term in (a, b):
+            term.sign = -1.0
+    assert np.linalg.norm(a.velocity_reference(kin)) > 0.1
+    np.testing.assert_array_equal(b.velocity_reference(kin), 0.0)
+    with pytest.raises(ParameterError) as err:
+        GradientFlow(3, scan_joint_reserve=-0.05)
+    assert err.value.parameter == "scan_joint_reserve"

@@ -583,7 +583,7 @@ class SelfMotionTerm(Term):
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
                  timed: bool = False, foresight_samples: int = 4,
                  backend: str | None = None, reverse_margin: float = 0.0,
-                 rise_rate: float = 0.0):
+                 rise_rate: float = 0.0, joint_reserve: float = 0.0):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -612,6 +612,15 @@ class SelfMotionTerm(Term):
                                       foresight_samples=foresight_samples,
                                       arrival_speed=drive_speed if timed else 0.0,
                                       backend=backend, rise=float(rise_rate) * self.period)
+        reserve = _self_motion_number("joint_reserve", joint_reserve, positive=False)
+        if reserve > 0:  # the scan's limits, and the drive's, inside the barrier's
+            half = 0.5 * (self.scanner.upper - self.scanner.lower)
+            if reserve >= float(half.min()):
+                raise ParameterError("self-motion joint_reserve must be less than half of "
+                                     f"each joint's range, got {joint_reserve!r}",
+                                     parameter="joint_reserve")
+            self.scanner.lower = self.scanner.lower + reserve
+            self.scanner.upper = self.scanner.upper - reserve
         if isinstance(chunks, bool) or not isinstance(chunks, int) \
                 or not 0 <= chunks <= self.scanner.P:
             raise ParameterError(f"self-motion chunks must be an integer in [0, "

@@ -208,6 +208,11 @@ class GradientFlowOptions(Options):
                                        "scan to the next (a fall counts at once): a noisy "
                                        "prediction does not swing the choice",
                                        when=("self_motion", ">0"))
+    scan_joint_reserve: float = option_key(0.0, "[rad] the scan and its drive treat each "
+                                           "joint's limit as this much nearer (the "
+                                           "barrier keeps the limit): the arm is not "
+                                           "parked where the task's motion carries a "
+                                           "joint out", when=("self_motion", ">0"))
     self_motion_space: str = choice_key(
         ("curve", "sampled"), "curve", "the planar 3R arm's self-motion curve in closed form, "
         "or the sampled self-motion manifold of any redundant arm "
@@ -413,12 +418,15 @@ class GradientFlow(Avoidance):
                                                  backend=self._backend,
                                                  reverse_margin=float(
                                                      o["scan_reverse_margin"]),
-                                                 rise_rate=float(o["scan_rise_rate"])))
+                                                 rise_rate=float(o["scan_rise_rate"]),
+                                                 joint_reserve=float(
+                                                     o["scan_joint_reserve"])))
             except ParameterError as exc:
                 option = {"chunks": "self_motion_chunks", "period": "self_motion_period",
                           "drive_speed": "drive_speed", "drive_lead": "drive_lead_s",
                           "reverse_margin": "scan_reverse_margin",
-                          "rise_rate": "scan_rise_rate"}.get(exc.parameter or "")
+                          "rise_rate": "scan_rise_rate",
+                          "joint_reserve": "scan_joint_reserve"}.get(exc.parameter or "")
                 if option is not None:
                     raise ParameterError(str(exc), parameter=option) from None
                 if exc.parameter == "robot":  # not the planar 3R arm
