@@ -5,7 +5,8 @@ them (spawned, not forked: the parent may hold threads and Pinocchio state). Wor
 Ctrl-C while idle; while a job runs, the first Ctrl-C raises :class:`KeyboardInterrupt`
 inside it (a simulation keeps its samples, as in ``wholearm simulate``). On Ctrl-C in the
 parent, no further job starts, the running ones are interrupted, their results are still
-handed to ``done``, and :class:`KeyboardInterrupt` is raised again. SIGTERM in the parent
+handed to ``done``, and :class:`KeyboardInterrupt` is raised again; a result being handed
+to ``done`` when the Ctrl-C comes is kept first (its run folder is written). SIGTERM in the parent
 does the same, raising :class:`~wholearm.exceptions.Terminated` (a KeyboardInterrupt). A
 worker whose parent is gone without stopping it (SIGKILL) exits within a second instead of
 running on as an orphan.
