@@ -410,7 +410,7 @@ def test_the_self_motion_terms_key_each_refused_number(term, kwargs, parameter, 
 def test_the_joint_reserve_brings_the_scans_limits_nearer(planar):
     """``scan_joint_reserve`` r: every posture's joint-margin score is r rad (times
     rad_to_m) lower wherever the clearance cap does not bind, and the drive stops short of a
-    joint that is within r of its limit, while the barrier's q* stay where they were."""
+    joint that is within r of its limit."""
     from wholearm.avoidance.gradient_flow import GradientFlow
     from wholearm.objective import SelfMotionTerm
 

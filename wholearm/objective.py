@@ -604,6 +604,7 @@ class SelfMotionTerm(Term):
         self.reverse_margin = _self_motion_number("reverse_margin", reverse_margin,
                                                   positive=False)
         rise_rate = _self_motion_number("rise_rate", rise_rate, positive=False)
+        reserve = _self_motion_number("joint_reserve", joint_reserve, positive=False)
         self.scanner = SelfMotionScan(arm, q_limit=q_limit, foresight_s=foresight_s,
                                       foresight_slack=foresight_slack,
                                       joint_floor=joint_floor, urgency=urgency,
@@ -611,16 +612,8 @@ class SelfMotionTerm(Term):
                                       foresight_max_s=foresight_max_s,
                                       foresight_samples=foresight_samples,
                                       arrival_speed=drive_speed if timed else 0.0,
-                                      backend=backend, rise=float(rise_rate) * self.period)
-        reserve = _self_motion_number("joint_reserve", joint_reserve, positive=False)
-        if reserve > 0:  # the scan's limits, and the drive's, inside the barrier's
-            half = 0.5 * (self.scanner.upper - self.scanner.lower)
-            if reserve >= float(half.min()):
-                raise ParameterError("self-motion joint_reserve must be less than half of "
-                                     f"each joint's range, got {joint_reserve!r}",
-                                     parameter="joint_reserve")
-            self.scanner.lower = self.scanner.lower + reserve
-            self.scanner.upper = self.scanner.upper - reserve
+                                      backend=backend, rise=rise_rate * self.period,
+                                      joint_reserve=reserve)  # the drive reads its limits
         if isinstance(chunks, bool) or not isinstance(chunks, int) \
                 or not 0 <= chunks <= self.scanner.P:
             raise ParameterError(f"self-motion chunks must be an integer in [0, "

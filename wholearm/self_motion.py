@@ -126,6 +126,9 @@ class SelfMotionScan:
             ranking does not swing up and down with the noise of the estimate it is
             predicted from (:meth:`forget` starts afresh). The path's floor is held to the
             present scores, unfiltered.
+        joint_reserve: [rad] 0, or the limits the postures are scored against (and that a
+            drive reads as ``lower``, ``upper``) are this much inside the joint limits;
+            less than half of each joint's range.
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 360, q_limit=None, floor: float = 0.02,
@@ -135,7 +138,7 @@ class SelfMotionScan:
                  joint_floor: float = 0.0, urgency: float = 0.0,
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
                  arrival_speed: float = 0.0, backend: str | None = None,
-                 rise: float = 0.0):
+                 rise: float = 0.0, joint_reserve: float = 0.0):
         from . import _fast
 
         self.backend = _fast.backend(backend)
@@ -148,6 +151,13 @@ class SelfMotionScan:
             raise ParameterError(f"scan margin must be non-negative, got {margin!r}")
         self.arm = arm
         self.P, self.phi, self.lower, self.upper = _grid(arm, samples, q_limit)
+        if not (math.isfinite(joint_reserve) and joint_reserve >= 0):
+            raise ParameterError(f"scan joint_reserve must be non-negative, got "
+                                 f"{joint_reserve!r}", parameter="joint_reserve")
+        if joint_reserve >= 0.5 * float(np.min(self.upper - self.lower)):
+            raise ParameterError("scan joint_reserve must be less than half of each joint's "
+                                 f"range, got {joint_reserve!r}", parameter="joint_reserve")
+        self.lower, self.upper = self.lower + joint_reserve, self.upper - joint_reserve
         if not (math.isfinite(per_rad) and per_rad >= 0):
             raise ParameterError(f"scan per_rad must be non-negative, got {per_rad!r}")
         self.floor, self.cap, self.margin, self.rad_to_m = floor, cap, margin, rad_to_m

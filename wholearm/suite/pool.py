@@ -50,6 +50,8 @@ def _exit_when_orphaned(parent: int) -> None:
 def _call(fn, item):
     if _STOP is not None and _STOP.is_set():
         return _Skipped
+    # a Ctrl-C after the job returned is dropped here: the parent sent it, and it is
+    # stopping the pool; the result goes back to it
     return _interruptible(fn, item, sigterm=False)[0]
 
 
