@@ -440,3 +440,29 @@ def test_the_joint_reserve_brings_the_scans_limits_nearer(planar):
     with pytest.raises(ParameterError) as err:
         GradientFlow(3, scan_joint_reserve=-0.05)
     assert err.value.parameter == "scan_joint_reserve"
+
+
+def test_the_scan_cap_is_where_every_posture_is_equally_good(planar):
+    """``scan_cap`` c: the scores of the postures are min(score, c), so a larger cap keeps
+    ranking postures that the default's 0.12 m calls equal, and a scan whose current
+    posture scores c stays without walking the curve."""
+    from wholearm.avoidance.gradient_flow import GradientFlow
+    from wholearm.objective import SelfMotionTerm
+
+    a = SelfMotionTerm(planar, weight=0.5)
+    b = SelfMotionTerm(planar, weight=0.5, cap=0.2)
+    assert a.scanner.cap == 0.12 and b.scanner.cap == 0.2
+    q0 = np.array([0.3, 0.8, 0.7])
+    x = planar.link_points(q0)[-1][:2]
+    obst, radii = np.array([[0.9, 0.9, 0.0]]), np.array([0.02])
+    _, reached, sa = a.scanner.scores(x, obst, radii)
+    _, _, sb = b.scanner.scores(x, obst, radii)
+    np.testing.assert_allclose(sa[reached], np.minimum(sb[reached], 0.12), atol=1e-15)
+    assert sa[reached].max() == pytest.approx(0.12)
+    assert sb[reached].max() == pytest.approx(0.2)
+    assert (sb[reached] > 0.12 + 1e-6).sum() > 50  # ranked by b, equal for a
+    far = a.scanner.scan(q0, x, obst, radii)
+    assert far.direction == 0 and far.distance == 0.0  # already at the cap: stays
+    with pytest.raises(ParameterError) as err:
+        GradientFlow(3, self_motion=0.5, flow="levenberg-marquardt", scan_cap=0.0)
+    assert err.value.parameter == "scan_cap"

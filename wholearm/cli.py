@@ -12,7 +12,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from .exceptions import ScenarioError, Terminated, WholearmError
+from .exceptions import RunFolderError, ScenarioError, Terminated, WholearmError
 from .io import to_json
 
 
@@ -207,6 +207,19 @@ def _suite_run(args) -> int:
     return 0
 
 
+def _suite_diff(args) -> int:
+    from .suite.diff import diff
+
+    text = diff(args.run_a, args.run_b).markdown()
+    if args.out is not None:
+        try:
+            Path(args.out).write_text(text, encoding="utf-8")
+        except OSError as exc:
+            raise RunFolderError(f"cannot write {args.out}: {exc.strerror or exc}") from None
+    print(text, end="")
+    return 0
+
+
 def _compare(args) -> int:
     from .suite.compare import compare, summary
 
@@ -359,7 +372,7 @@ def parser() -> argparse.ArgumentParser:
     rp.add_argument("--no-wait", action="store_true", help="exit right after loading")
     rp.set_defaults(func=_replay)
 
-    su = sub.add_parser("suite", help="generated scenario suites: generate, run")
+    su = sub.add_parser("suite", help="generated scenario suites: generate, run, diff")
     ss = su.add_subparsers(dest="suite_command", required=True)
     g = ss.add_parser("generate", help="write N labelled scenarios and index.csv")
     g.add_argument("--seed", type=_int_at_least(0), required=True)
@@ -391,6 +404,12 @@ def parser() -> argparse.ArgumentParser:
                     help="run again scenarios whose run folder is already complete")
     progress_flags(sr)
     sr.set_defaults(func=_suite_run)
+    sd = ss.add_parser("diff", help="two runs of one suite: scenarios won and lost, and "
+                       "whether the difference is more than chance")
+    sd.add_argument("run_a", help="a suite run folder (or its suite.csv): the reference")
+    sd.add_argument("run_b", help="another run of the same suite")
+    sd.add_argument("--out", help="also write the report to this Markdown file")
+    sd.set_defaults(func=_suite_diff)
 
     c = sub.add_parser("compare", help="every method on every counted scenario of a suite")
     c.add_argument("--suite", required=True, help="a suite folder (wholearm suite generate)")

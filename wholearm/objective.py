@@ -583,7 +583,7 @@ class SelfMotionTerm(Term):
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
                  timed: bool = False, foresight_samples: int = 4,
                  backend: str | None = None, reverse_margin: float = 0.0,
-                 rise_rate: float = 0.0, joint_reserve: float = 0.0):
+                 rise_rate: float = 0.0, joint_reserve: float = 0.0, cap: float = 0.12):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -605,6 +605,7 @@ class SelfMotionTerm(Term):
                                                   positive=False)
         rise_rate = _self_motion_number("rise_rate", rise_rate, positive=False)
         reserve = _self_motion_number("joint_reserve", joint_reserve, positive=False)
+        cap = _self_motion_number("cap", cap)
         self.scanner = SelfMotionScan(arm, q_limit=q_limit, foresight_s=foresight_s,
                                       foresight_slack=foresight_slack,
                                       joint_floor=joint_floor, urgency=urgency,
@@ -613,7 +614,8 @@ class SelfMotionTerm(Term):
                                       foresight_samples=foresight_samples,
                                       arrival_speed=drive_speed if timed else 0.0,
                                       backend=backend, rise=rise_rate * self.period,
-                                      joint_reserve=reserve)  # the drive reads its limits
+                                      joint_reserve=reserve,  # the drive reads its limits
+                                      cap=cap)
         if isinstance(chunks, bool) or not isinstance(chunks, int) \
                 or not 0 <= chunks <= self.scanner.P:
             raise ParameterError(f"self-motion chunks must be an integer in [0, "

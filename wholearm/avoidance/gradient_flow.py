@@ -213,6 +213,11 @@ class GradientFlowOptions(Options):
                                            "barrier keeps the limit): the arm is not "
                                            "parked where the task's motion carries a "
                                            "joint out", when=("self_motion", ">0"))
+    scan_cap: float = option_key(0.12, "[m] the scan's scores (clearance, joint margin "
+                                 "times 0.25 m/rad) are capped here: postures that score "
+                                 "it are equally good, and the scan chooses only once "
+                                 "the current posture scores less", pos=True,
+                                 when=("self_motion", ">0"))
     self_motion_space: str = choice_key(
         ("curve", "sampled"), "curve", "the planar 3R arm's self-motion curve in closed form, "
         "or the sampled self-motion manifold of any redundant arm "
@@ -420,13 +425,14 @@ class GradientFlow(Avoidance):
                                                      o["scan_reverse_margin"]),
                                                  rise_rate=float(o["scan_rise_rate"]),
                                                  joint_reserve=float(
-                                                     o["scan_joint_reserve"])))
+                                                     o["scan_joint_reserve"]),
+                                                 cap=float(o["scan_cap"])))
             except ParameterError as exc:
                 option = {"chunks": "self_motion_chunks", "period": "self_motion_period",
                           "drive_speed": "drive_speed", "drive_lead": "drive_lead_s",
                           "reverse_margin": "scan_reverse_margin",
                           "rise_rate": "scan_rise_rate",
-                          "joint_reserve": "scan_joint_reserve"}.get(exc.parameter or "")
+                          "joint_reserve": "scan_joint_reserve", "cap": "scan_cap"}.get(exc.parameter or "")
                 if option is not None:
                     raise ParameterError(str(exc), parameter=option) from None
                 if exc.parameter == "robot":  # not the planar 3R arm
