@@ -28,3 +28,4 @@ run "$out/suite-seed3" --method potential-field --out "$out/s3-pf"
 grep -h '^\*\*Success' "$out"/*/suite.md
 python benchmarks/causal_oracle.py "$out/suite-seed1" --runs "$out/s1-rec" "$out/s1-pull" "$out/s1-pf"
 python benchmarks/causal_oracle.py "$out/suite-seed2" --runs "$out/s2-rec" "$out/s2-pull" "$out/s2-pf"
+python benchmarks/causal_oracle.py "$out/suite-seed3" --runs "$out/s3-rec" "$out/s3-pf"

@@ -99,3 +99,11 @@ def test_runs_of_different_suites_and_other_tables_are_refused(tmp_path, cli):
     r = cli("suite", "diff", tmp_path / "A", tmp_path / "A", "--out", out)
     assert r.returncode == 0, r.stderr
     assert out.read_text() == r.stdout and "B wins 0 and loses 0" in r.stdout
+
+
+@pytest.mark.parametrize("n,least", [(6, 6), (9, 8), (12, 10), (16, 13)])
+def test_the_wins_readme_says_a_change_needs(n, least):
+    """README, "Comparing two runs": of n discordant scenarios a change must win ``least``
+    for p < 0.05, and one fewer is not enough."""
+    assert mcnemar_p(least, n - least) < 0.05
+    assert mcnemar_p(least - 1, n - least + 1) >= 0.05
