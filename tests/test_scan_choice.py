@@ -443,26 +443,35 @@ def test_the_joint_reserve_brings_the_scans_limits_nearer(planar):
 
 
 def test_the_scan_cap_is_where_every_posture_is_equally_good(planar):
-    """``scan_cap`` c: the scores of the postures are min(score, c), so a larger cap keeps
-    ranking postures that the default's 0.12 m calls equal, and a scan whose current
-    posture scores c stays without walking the curve."""
+    """``scan_cap`` c: the scores of the postures are min(score, c). An obstacle 0.17 m from
+    the arm leaves the default's 0.12 m cap reached, so the scan stays; with c = 0.2 m the
+    same scan ranks the postures and moves toward one that scores 0.2 m. The option reaches
+    the scan through the flow, and a bad value is refused at its key."""
     from wholearm.avoidance.gradient_flow import GradientFlow
     from wholearm.objective import SelfMotionTerm
+    from wholearm.runtime import ControllerConfig
 
     a = SelfMotionTerm(planar, weight=0.5)
     b = SelfMotionTerm(planar, weight=0.5, cap=0.2)
     assert a.scanner.cap == 0.12 and b.scanner.cap == 0.2
     q0 = np.array([0.3, 0.8, 0.7])
     x = planar.link_points(q0)[-1][:2]
-    obst, radii = np.array([[0.9, 0.9, 0.0]]), np.array([0.02])
+    obst, radii = np.array([[-0.1, -0.3, 0.0]]), np.array([0.02])
     _, reached, sa = a.scanner.scores(x, obst, radii)
     _, _, sb = b.scanner.scores(x, obst, radii)
     np.testing.assert_allclose(sa[reached], np.minimum(sb[reached], 0.12), atol=1e-15)
-    assert sa[reached].max() == pytest.approx(0.12)
     assert sb[reached].max() == pytest.approx(0.2)
     assert (sb[reached] > 0.12 + 1e-6).sum() > 50  # ranked by b, equal for a
-    far = a.scanner.scan(q0, x, obst, radii)
-    assert far.direction == 0 and far.distance == 0.0  # already at the cap: stays
+    ra, rb = a.scanner.scan(q0, x, obst, radii), b.scanner.scan(q0, x, obst, radii)
+    assert ra.current == pytest.approx(0.12) and (ra.direction, ra.distance) == (0, 0.0)
+    assert 0.15 < rb.current < 0.19  # the clearance now, under the larger cap
+    assert rb.direction != 0 and rb.distance > 0.1 and rb.score == pytest.approx(0.2)
+    ctl = ControllerConfig().slave_controller(planar)
+    for value in (None, 0.2):
+        f = GradientFlow(planar.n, **({} if value is None else {"scan_cap": value}))
+        f.reset(planar, ctl, 0.002)
+        (term,) = [t for t in f.extra if isinstance(t, SelfMotionTerm)]
+        assert term.scanner.cap == (0.12 if value is None else value)
     with pytest.raises(ParameterError) as err:
         GradientFlow(3, self_motion=0.5, flow="levenberg-marquardt", scan_cap=0.0)
     assert err.value.parameter == "scan_cap"

@@ -107,3 +107,34 @@ def test_the_wins_readme_says_a_change_needs(n, least):
     for p < 0.05, and one fewer is not enough."""
     assert mcnemar_p(least, n - least) < 0.05
     assert mcnemar_p(least - 1, n - least + 1) >= 0.05
+
+
+def test_tables_that_are_not_one_run_of_one_suite_are_refused(tmp_path, cli):
+    """A compare.csv (several methods, a scenario in several rows), a success that is not
+    true or false, an empty table, and the same names drawn by another suite."""
+    _run(tmp_path / "A", {"s0": True, "s1": False})
+    rows = [{"scenario": s, "method": m, "counted": True, "success": ok}
+            for m, ok in (("gradient-flow", True), ("potential-field", False))
+            for s in ("s0", "s1")]
+    write_csv(tmp_path / "compare.csv", rows, ("scenario", "method", "counted", "success"))
+    with pytest.raises(SuiteError, match="more than one row"):
+        diff(tmp_path / "A", tmp_path / "compare.csv")
+    write_csv(tmp_path / "two.csv", [{**rows[0]}, {**rows[3]}],
+              ("scenario", "method", "counted", "success"))
+    with pytest.raises(SuiteError, match="2 methods or overrides"):
+        diff(tmp_path / "A", tmp_path / "two.csv")
+    (tmp_path / "bad.csv").write_text("scenario,counted,success\ns0,true,no\n")
+    with pytest.raises(SuiteError, match="row 1: success must be true or false, got 'no'"):
+        diff(tmp_path / "A", tmp_path / "bad.csv")
+    (tmp_path / "empty.csv").write_text("")
+    with pytest.raises(SuiteError, match="not a suite.csv"):
+        diff(tmp_path / "A", tmp_path / "empty.csv")
+    cols = ("scenario", "counted", "success", "speed_factor")
+    write_csv(tmp_path / "x1.csv", [{"scenario": "s0", "counted": True, "success": True,
+                                     "speed_factor": 1.0}], cols)
+    write_csv(tmp_path / "x2.csv", [{"scenario": "s0", "counted": True, "success": True,
+                                     "speed_factor": 2.0}], cols)
+    with pytest.raises(SuiteError, match="not runs of one suite: s0's speed_factor"):
+        diff(tmp_path / "x1.csv", tmp_path / "x2.csv")
+    one_line_error(cli("suite", "diff", tmp_path / "A", tmp_path / "compare.csv"),
+                   "more than one row")

@@ -432,7 +432,8 @@ class GradientFlow(Avoidance):
                           "drive_speed": "drive_speed", "drive_lead": "drive_lead_s",
                           "reverse_margin": "scan_reverse_margin",
                           "rise_rate": "scan_rise_rate",
-                          "joint_reserve": "scan_joint_reserve", "cap": "scan_cap"}.get(exc.parameter or "")
+                          "joint_reserve": "scan_joint_reserve",
+                          "cap": "scan_cap"}.get(exc.parameter or "")
                 if option is not None:
                     raise ParameterError(str(exc), parameter=option) from None
                 if exc.parameter == "robot":  # not the planar 3R arm

@@ -2,8 +2,9 @@
 does not, and whether the difference is larger than chance.
 
 A change to a method turns some scenarios into successes and others into failures. On the
-suites of this project a change of a single option often turns a dozen each way
-(docs/flow-design.md, section 10), so a count that moves by two or three says little.
+suites of this project a change of a single option has turned up to six each way with the
+count unchanged (docs/flow-design.md, section 10), so a count that moves by two or three
+says little.
 :func:`diff` pairs the two runs scenario by scenario and gives:
 
 - each run's success rate over its counted scenarios with a 95 % Wilson score interval
@@ -26,10 +27,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..exceptions import SuiteError
-from .table import read_csv
+from .table import read_columns, read_csv
 
 #: Columns a suite.csv must have for :func:`diff`.
 NEEDED = ("scenario", "counted", "success")
+
+#: Columns of suite.csv that describe the scenario itself (from the suite's index.csv): two
+#: runs of one suite agree on them, scenario by scenario.
+DESCRIPTIVE = ("seed", "speed_factor", "duration_s", "path_kind", "path_detail",
+               "path_speed", "n_obstacles", "motion_kinds", "radii_m", "camera_fault",
+               "obstacle_set", "feasible", "trivial")
 
 
 def _scipy_stats():
@@ -71,6 +78,7 @@ class RunSummary:
 
     @property
     def rate(self) -> float:
+        """Successes over counted scenarios (NaN when none counts)."""
         return self.successes / self.counted if self.counted else float("nan")
 
 
@@ -114,14 +122,30 @@ class SuiteDiff:
 
 
 def _table(path: str | Path) -> tuple[Path, list[dict]]:
+    """The rows of one run's suite.csv, checked: the needed columns, one row per scenario,
+    one method and overrides, and ``counted``/``success`` true or false."""
     p = Path(path)
     if p.is_dir():
         p = p / "suite.csv"
+    columns = read_columns(p)
+    missing = [c for c in NEEDED if c not in columns]
+    if missing:
+        raise SuiteError(f"{p} is not a suite.csv: no column {missing[0]!r}")
     rows = read_csv(p)
-    if rows:
-        missing = [c for c in NEEDED if c not in rows[0]]
-        if missing:
-            raise SuiteError(f"{p} is not a suite.csv: no column {missing[0]!r}")
+    seen: set[str] = set()
+    for i, r in enumerate(rows, 1):
+        name = r["scenario"]
+        if name in seen:
+            raise SuiteError(f"{p}: scenario {name!r} has more than one row: a suite.csv "
+                             "holds one run of one method (a compare.csv holds several)")
+        seen.add(name)
+        for c in ("counted", "success"):
+            if r[c] not in (True, False, None):
+                raise SuiteError(f"{p}, row {i}: {c} must be true or false, got {r[c]!r}")
+    methods = {(r.get("method"), r.get("overrides")) for r in rows}
+    if len(methods) > 1:
+        raise SuiteError(f"{p} holds runs of {len(methods)} methods or overrides: a "
+                         "suite.csv holds one")
     return p, rows
 
 
@@ -135,12 +159,26 @@ def _summary(rows: list[dict]) -> tuple[str, dict[str, dict]]:
     return label, counted
 
 
+def _same_scenarios(pa: Path, pb: Path, ca: dict[str, dict], cb: dict[str, dict],
+                    common: list[str]) -> None:
+    """Refuse two tables whose common scenarios differ in a descriptive column (the same
+    names drawn by another suite: another --speed, --path-time or generator)."""
+    for k in common:
+        for c in DESCRIPTIVE:
+            if c in ca[k] and c in cb[k] and ca[k][c] != cb[k][c]:
+                raise SuiteError(f"{pa} and {pb} are not runs of one suite: {k}'s {c} is "
+                                 f"{ca[k][c]!r} in one and {cb[k][c]!r} in the other")
+
+
 def diff(a: str | Path, b: str | Path) -> SuiteDiff:
     """Compare two runs of one suite (their folders or suite.csv files).
 
     Raises:
         RunFolderError: a table is missing or unreadable.
-        SuiteError: a file is not a suite.csv, or the two runs count no scenario in common.
+        SuiteError: a file is not a suite.csv (a needed column missing, a scenario in two
+            rows, several methods, a ``counted`` or ``success`` neither true nor false),
+            or the two runs count no scenario in common, or their common scenarios differ
+            in a column that describes the scenario.
     """
     pa, rows_a = _table(a)
     pb, rows_b = _table(b)
@@ -149,6 +187,7 @@ def diff(a: str | Path, b: str | Path) -> SuiteDiff:
     common = sorted(set(ca) & set(cb))
     if not common:
         raise SuiteError(f"{pa} and {pb} count no scenario in common: not runs of one suite")
+    _same_scenarios(pa, pb, ca, cb, common)
     ok = {k: bool(r.get("success")) for k, r in ca.items()}
     okb = {k: bool(r.get("success")) for k, r in cb.items()}
     won = tuple((k, str(ca[k].get("failure") or "failed")) for k in common
