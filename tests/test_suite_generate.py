@@ -132,6 +132,31 @@ def test_labels_of_hand_made_scenarios():
     assert on.nominal_min_clearance_m < 0 and math.isfinite(on.oracle_min_clearance_m)
 
 
+def test_an_obstacle_the_camera_never_sees_whole_makes_the_scenario_infeasible():
+    """A scenario whose obstacle is never wholly inside the camera's image cannot be built
+    (wholearm.scenario.build refuses it), so the labels call it infeasible without the
+    oracle, and the generator then draws the next obstacle set. Seed 4's scenario 132 kept
+    such a set (a circle that leaves the image, the last of its attempts) and was counted,
+    and `suite run` reported it as an error; it now keeps a set that builds."""
+    from wholearm.exceptions import ScenarioError
+    from wholearm.scenario import build
+
+    base = {"name": "t", "duration": 8.0, "robot": {"model": "planar3r", "armature": 1e-3},
+            "master": {"waypoints": [[3.0, 0.0, -0.3], [6.0, 0.1, -0.3]],
+                       "start": [0.0, -0.3]}}
+    nom = nominal_run(resolve(base))
+    unseen = {**base, "obstacle": [{"radius": 0.02, "waypoints": [[0.0, 3.0, 3.0]]}]}
+    with pytest.raises(ScenarioError, match="never wholly inside the camera's image"):
+        build(resolve(unseen))
+    lab = label(unseen, nom)
+    assert not lab.feasible and not lab.counted and lab.trivial
+    assert lab.oracle_reason.startswith("not run (camera: obstacle 1")
+    assert math.isnan(lab.oracle_min_clearance_m) and lab.oracle_blocked_at_s is None
+    g = generate_one(4, 132)
+    assert g.row["obstacle_set"] != 1  # the set it kept before, never seen whole
+    build(resolve(g.scenario))  # the kept set is seen: the scenario builds
+
+
 def test_toml_writer_round_trips(suite5):
     out, rows = suite5
     g = generate_one(5, 0, 1.0, path_time_s=SHORT)

@@ -279,6 +279,24 @@ def build_obstacles(s: dict) -> list[Obstacle]:
     return obstacles
 
 
+def check_view(s: dict, obstacles: list[Obstacle]) -> None:
+    """Refuse, as :func:`build` does, an obstacle of the resolved scenario ``s`` that its
+    camera never sees whole in any frame of the run (``obstacles``: its
+    :func:`build_obstacles`).
+
+    Raises:
+        ScenarioError: at ``camera``: such an obstacle, or a bad camera table.
+    """
+    from .camera import CameraConfig
+    from .stereo import make_camera
+
+    try:
+        cam = make_camera(CameraConfig(**s["camera"], seed=s["seed"]))
+    except ParameterError as exc:
+        raise _relabel(exc, {}, "camera", "camera.") from None
+    _check_view(cam, obstacles, s["duration"])
+
+
 def _check_view(cam, obstacles: list[Obstacle], duration: float) -> None:
     """Refuse an obstacle the camera never sees whole in any frame of the run: the stream
     would hold its first position for the whole run, and the avoidance act on that."""

@@ -43,7 +43,8 @@ One scenario is drawn in these steps:
    and the obstacle keeps :data:`START_CLEARANCE_M` from the nominal arm until
    ``settle_s + 1`` s. An obstacle set that the oracle finds infeasible is replaced by the
    next set (up to :data:`OBSTACLE_SETS`; the last is kept): infeasible scenarios remain
-   in the suite, fewer than one draw would leave.
+   in the suite, fewer than one draw would leave. So is a set with an obstacle that the
+   camera never sees whole (:func:`label`: such a scenario cannot be built).
 4. **The camera** (stream ``(i, 2)``): 60 % perfect; else one fault: latency 0.03-0.2 s,
    dropout 5-30 %, centroid noise 0.5-3 px, or all three.
 
@@ -525,9 +526,15 @@ class Labels:
 
 def label(scenario: dict, nominal: Nominal | None = None,
           options: OracleOptions | None = None) -> Labels:
-    """Label a scenario: trivial (the PID-only arm does not collide) and feasible (oracle)."""
+    """Label a scenario: trivial (the PID-only arm does not collide) and feasible (oracle).
+
+    A scenario with an obstacle that its camera never sees whole (which :func:`build
+    <wholearm.scenario.build>` refuses) is infeasible, without the oracle: no controller
+    that sees through that camera can avoid it, and the scenario cannot be run.
+    """
+    from ..exceptions import ScenarioError
     from ..robot import load_robot
-    from ..scenario import build_obstacles, resolve
+    from ..scenario import build_obstacles, check_view, resolve
 
     s = resolve(scenario)
     if nominal is None:
@@ -542,6 +549,11 @@ def label(scenario: dict, nominal: Nominal | None = None,
         nom_c = float(arm.clearance(nominal.q, centres, radii).min())
     else:
         nom_c = math.inf
+    try:
+        check_view(s, obstacles)
+    except ScenarioError as exc:
+        return Labels(nom_c > 0.0, False, nom_c, math.nan, None,
+                      f"not run ({str(exc).split(';')[0]})")
     f = check(s, nominal, options)
     return Labels(nom_c > 0.0, f.feasible, nom_c, f.min_clearance_m, f.blocked_at_s, f.reason)
 
