@@ -121,7 +121,9 @@ def test_labels_of_hand_made_scenarios():
                        "start": [0.0, -0.3]}}
     s = resolve(base)
     nom = nominal_run(s)
-    far = label({**base, "obstacle": [{"radius": 0.02, "waypoints": [[0.0, 0.4, 0.1]]}]}, nom)
+    # at rest, far from the arm and inside the camera's image (which ends at y = 0.11 m)
+    far = label({**base, "obstacle": [{"radius": 0.02, "waypoints": [[0.0, 0.4, 0.05]]}]},
+                nom)
     assert far.trivial and far.feasible and not far.counted
     assert far.nominal_min_clearance_m > 0.1
     k = int(np.searchsorted(nom.t, 5.0))
