@@ -27,16 +27,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..exceptions import SuiteError
+from .runner import DESCRIPTIVE
 from .table import read_columns, read_csv
 
 #: Columns a suite.csv must have for :func:`diff`.
 NEEDED = ("scenario", "counted", "success")
 
-#: Columns of suite.csv that describe the scenario itself (from the suite's index.csv): two
-#: runs of one suite agree on them, scenario by scenario.
-DESCRIPTIVE = ("seed", "speed_factor", "duration_s", "path_kind", "path_detail",
-               "path_speed", "n_obstacles", "motion_kinds", "radii_m", "camera_fault",
-               "obstacle_set", "feasible", "trivial")
+#: Columns of suite.csv in which two runs of one suite agree, scenario by scenario: the
+#: labels and the index's descriptive columns (the runner's), less those measured on a
+#: simulated run, which another machine may give in other last digits.
+SAME = ("feasible", "trivial", *(c for c in DESCRIPTIVE if not c.startswith(("nominal_",
+                                                                              "oracle_"))))
 
 
 def _scipy_stats():
@@ -164,7 +165,7 @@ def _same_scenarios(pa: Path, pb: Path, ca: dict[str, dict], cb: dict[str, dict]
     """Refuse two tables whose common scenarios differ in a descriptive column (the same
     names drawn by another suite: another --speed, --path-time or generator)."""
     for k in common:
-        for c in DESCRIPTIVE:
+        for c in SAME:
             if c in ca[k] and c in cb[k] and ca[k][c] != cb[k][c]:
                 raise SuiteError(f"{pa} and {pb} are not runs of one suite: {k}'s {c} is "
                                  f"{ca[k][c]!r} in one and {cb[k][c]!r} in the other")
