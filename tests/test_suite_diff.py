@@ -95,6 +95,8 @@ def test_runs_of_different_suites_and_other_tables_are_refused(tmp_path, cli):
     one_line_error(cli("suite", "diff", tmp_path / "A", tmp_path / "B"), "in common")
     one_line_error(cli("suite", "diff", tmp_path / "A", tmp_path / "missing"),
                    "cannot read")
+    one_line_error(cli("suite", "diff", tmp_path / "A", tmp_path / "A", "--out",
+                       tmp_path / "no" / "diff.md"), str(tmp_path / "no" / "diff.md"))
     out = tmp_path / "diff.md"
     r = cli("suite", "diff", tmp_path / "A", tmp_path / "A", "--out", out)
     assert r.returncode == 0, r.stderr

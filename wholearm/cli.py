@@ -12,7 +12,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from .exceptions import RunFolderError, ScenarioError, Terminated, WholearmError
+from .exceptions import ScenarioError, Terminated, WholearmError
 from .io import to_json
 
 
@@ -208,14 +208,12 @@ def _suite_run(args) -> int:
 
 
 def _suite_diff(args) -> int:
+    from .io import write_text
     from .suite.diff import diff
 
     text = diff(args.run_a, args.run_b).markdown()
-    if args.out is not None:
-        try:
-            Path(args.out).write_text(text, encoding="utf-8")
-        except OSError as exc:
-            raise RunFolderError(f"cannot write {args.out}: {exc.strerror or exc}") from None
+    if args.out is not None:  # an OSError is main()'s one line
+        write_text(args.out, text)
     print(text, end="")
     return 0
 
