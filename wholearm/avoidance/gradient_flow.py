@@ -66,9 +66,11 @@ GRADIENT = {
 }
 
 #: The project's recommended preset: the Levenberg-Marquardt flow with null-space damping
-#: (README: why it is stable for any gain, how it was tuned, what it achieves).
+#: (README: why it is stable for any gain, how it was tuned, what it achieves). The gain is
+#: the middle of the measured window: on the tuning suite 40, 160 and 640 succeed on 113,
+#: 114 and 114 of 135, and 160 loses no scenario that 40 wins (README, "The gain window").
 RECOMMENDED = {
-    **GRADIENT, "flow": "levenberg-marquardt", "gamma": 40.0, "tau_o_leak": 0.0,
+    **GRADIENT, "flow": "levenberg-marquardt", "gamma": 160.0, "tau_o_leak": 0.0,
     "null_space_damping": 20.0, "relative_leak": 0.5, "lm_mu": 0.05, "lm_step_max": 0.3,
     "self_motion": 0.5, "self_motion_drive": "damping", "scan_foresight_s": 1.0,
     "scan_urgency": 0.75,
@@ -79,7 +81,7 @@ RECOMMENDED = {
 #: joint's own URDF range, a faster leak, a posture term that keeps what the task leaves
 #: free from drifting, and the distance query's far field (README, "Spatial arms").
 SPATIAL = {
-    **RECOMMENDED, "self_motion_space": "sampled",
+    **RECOMMENDED, "gamma": 40.0, "self_motion_space": "sampled",  # the gain its suites measured
     "joint_limits": "model", "relative_leak": 2.0, "posture": 0.1, "sampled_per_step": 2,
     "far_field": 0.1, "scan_urgency": 0.0,  # the planar curve's scan only
 }
