@@ -86,7 +86,7 @@ def test_a_nan_burst_on_the_obstacle_for_half_a_second(clean):
     assert np.abs(tau_o[k1 + 100:]).max() > np.abs(t0).max()
 
 
-def test_an_inf_in_v_holds_the_last_sane_velocity_and_freezes_q_int():
+def test_an_inf_in_v_holds_the_last_sane_velocity_and_freezes_q_int(clean):
     sim = build(resolve(SCENE))
     bad = range(300, 311)  # 11 steps, t in [0.6, 0.62]
 
@@ -107,7 +107,9 @@ def test_an_inf_in_v_holds_the_last_sane_velocity_and_freezes_q_int():
     assert np.array_equal(q_int[311], q_int[300])
     assert not np.array_equal(q_int[300], q_int[299])
     e = np.array([r.e for r in rows])
-    assert np.linalg.norm(e[-1]) < 5e-3  # tracks again after the recovery
+    # tracks again after the recovery: at the end (the start's transient not yet over, 2.5 s
+    # into the run) as close as the clean run, within 1 mm, and within 10 mm
+    assert np.linalg.norm(e[-1]) < min(np.linalg.norm(clean[1][-1]) + 1e-3, 1e-2)
 
 
 def test_a_corrupt_avoidance_state_is_caught_and_the_flow_restarted():
