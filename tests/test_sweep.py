@@ -121,6 +121,23 @@ def test_resume_refuses_the_points_of_another_sweep(spec, pool_run, tmp_path):
         sweep(other, out, resume=True, progress=False)
 
 
+def test_resume_refuses_a_folder_with_points_the_spec_does_not_have(spec, pool_run, tmp_path):
+    """A smaller grid whose points are the first of the finished sweep's: its own points
+    match, but the larger sweep's others would stay in points/ and not in sweep.csv."""
+    out = tmp_path / "out"
+    shutil.copytree(pool_run[0], out)
+    smaller = spec.parent / "smaller.toml"  # the same first 8 points: method "none" first
+    smaller.write_text(SPEC.replace('method = ["none", "null-space"]', 'method = ["none"]'))
+    _, points = load_spec(smaller)
+    assert [p for p in points] == [p for p in load_spec(spec)[1][:8]]
+    before = sorted(p.name for p in (out / "points").glob("*.json"))
+    for resume in (True, False):
+        with pytest.raises(SuiteError, match=r"8 point\(s\) this sweep does not have "
+                                             r"\(0008.json"):
+            sweep(smaller, out, resume=resume, progress=False)
+    assert sorted(p.name for p in (out / "points").glob("*.json")) == before
+
+
 @pytest.mark.parametrize("what", ["fewer parameters", "another base scenario"])
 def test_resume_refuses_points_whose_fingerprint_differs(spec, pool_run, tmp_path, what):
     out = tmp_path / "out"

@@ -20,7 +20,8 @@ Each finished point is kept at once as ``OUT/points/<point>.json``, with the
 :func:`fingerprint` of its resolved scenario; ``OUT/sweep.csv`` holds every finished row in
 point order. A sweep that dies keeps its finished points, and ``--resume`` runs only the
 others; a finished point whose fingerprint is not the spec's (another spec, or a base
-scenario edited since) is refused.
+scenario edited since) is refused, and so is a folder holding points the spec does not
+have (a larger sweep's, whose extra points sweep.csv would not list).
 
 By default the points run on a local process pool (:func:`wholearm.suite.pool.run_pool`);
 ``cluster=ADDRESS`` submits them to a running Dask distributed scheduler (the ``cluster``
@@ -278,6 +279,12 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
     out = Path(out)
     pdir = out / "points"
     rows: dict[str, dict] = {}
+    extra = sorted(set(f.stem for f in pdir.glob("*.json")) - set(prints)) if pdir.is_dir() \
+        else []
+    if extra:  # kept, they would sit beside a sweep.csv that does not list them
+        raise SuiteError(f"{out} holds {len(extra)} point(s) this sweep does not have "
+                         f"({extra[0]}.json, of a larger or another sweep); choose another "
+                         "--out")
     for pid, _, point in jobs_all:
         f = pdir / f"{pid}.json"
         if not f.is_file():
