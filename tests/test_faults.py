@@ -19,10 +19,12 @@ def test_the_nan_row_comes_from_its_two_runs(tmp_path):
         assert r["min_clearance_m"] == m["min_clearance_m"] and r["collided"] == m["collided"]
         assert r["fallbacks"] == m["fallbacks"] and m["completed"]
     raw, est = rows
-    # without the estimate the NaN burst is a fallback of 0.5 s; with it, dropped frames
-    assert raw["fallbacks"] == 1 and "PID fallback (0.50 s)" in raw["behaviour"]
+    # the NaN burst is dropped like lost frames: without the estimate the last sane centre
+    # is held, with it the estimate predicts on; neither falls back to the PID alone
+    assert raw["fallbacks"] == 0 and raw["behaviour"] == "NaN dropped, held"
     assert est["fallbacks"] == 0 and "NaN dropped, estimate" in est["behaviour"]
-    assert not est["collided"]
+    assert not est["collided"] and not raw["collided"]
+    assert raw["min_clearance_m"] > 0.01 and est["min_clearance_m"] > 0.01
     table = (tmp_path / "faults.md").read_text()
     assert table == markdown(rows) and FAULTS["nan-0.5s"][0] in table
     assert json.loads((tmp_path / "faults.json").read_text()) == json.loads(

@@ -33,7 +33,7 @@ def _loop(sim, corrupt=lambda k, q, v, seen: (q, v, seen), after_step=None):
         x_ref = sim.mapping(sim.master.dk(sim.qm[k]))
         seen = camera.step(t, np.array([o.position(t) for o in sim.obstacles]), ctl.radii)
         qm, vm, sm = corrupt(k, q.copy(), v.copy(), seen.copy())
-        r = ctl.step(qm, vm, x_ref, sm, stamps=camera.stamps)
+        r = ctl.step(qm, vm, x_ref, sm, stamps=None if sm is None else camera.stamps)
         rows.append(r)
         ctl.advance()
         if after_step is not None:
@@ -55,7 +55,9 @@ def clean():
     return np.array([r.tau_o for r in rows]), np.array([r.e for r in rows])
 
 
-def test_a_nan_burst_on_the_obstacle_for_half_a_second(clean):
+def test_a_nan_burst_on_the_obstacle_is_dropped_like_lost_frames(clean):
+    """Half a second of NaN centres: no fallback; the last sane centres are held and the
+    flow goes on, bit for bit as when those frames are lost (no measurement given)."""
     sim = build(resolve(SCENE))
     k0, k1 = 500, 750  # t in [1.0, 1.5) s
 
@@ -64,26 +66,38 @@ def test_a_nan_burst_on_the_obstacle_for_half_a_second(clean):
 
     rows = _loop(sim, corrupt)
     _check_safe(rows, sim.robot.effort_limit)
-    fb = np.array([r.fallback for r in rows])
-    assert not fb[:k0].any() and fb[k0:k1].all() and not fb[k1:].any()
-    ev = sim.controller.fallbacks
-    assert len(ev) == 1
-    assert (ev[0].t, ev[0].what, ev[0].why, ev[0].until, ev[0].steps) == \
-        (1.0, "obstacles", "not finite", 1.5, 250)
+    assert not any(r.fallback for r in rows) and sim.controller.fallbacks == []
+    assert sim.controller.rejected_measurements == [(1.0, "not finite")]
+    assert sim.controller.guard.rejected == k1 - k0
     tau_o = np.array([r.tau_o for r in rows])
     # Up to the burst the run is the clean run, bit for bit (the guard is neutral).
     assert np.array_equal(tau_o[:k0], clean[0][:k0])
-    t0 = tau_o[k0 - 1]
-    assert np.linalg.norm(t0) > 0.05  # the flow is acting when the camera breaks
-    s = np.arange(k1 - k0) * 0.002
-    np.testing.assert_allclose(tau_o[k0:k1], t0 * np.exp(-s / 0.05)[:, None], rtol=1e-12)
-    # Recovery: the flow starts afresh, faded in from zero, plus the residual, which goes
-    # on decaying: no step at the recovery either.
-    np.testing.assert_allclose(tau_o[k1], t0 * np.exp(-0.5 / 0.05), rtol=1e-9, atol=1e-12)
-    assert np.array_equal(tau_o[k0], t0)  # no step into the fallback
-    assert np.abs(tau_o[k1] - tau_o[k1 - 1]).max() < 0.01 * np.abs(t0).max()
-    # and the flow acts again, as much as before the burst (the residual is gone by then)
-    assert np.abs(tau_o[k1 + 100:]).max() > np.abs(t0).max()
+    assert np.linalg.norm(tau_o[k0 - 1]) > 0.05  # the flow is acting when the camera breaks
+    lost = build(resolve(SCENE))
+    rows_lost = _loop(lost, lambda k, q, v, seen: (q, v, None if k0 <= k < k1 else seen))
+    assert np.array_equal(tau_o, np.array([r.tau_o for r in rows_lost]))
+    assert np.array_equal(np.array([r.tau for r in rows]), np.array([r.tau for r in rows_lost]))
+    # The obstacle rests, so the held centres are its centres: nothing is lost, the run is
+    # the clean run (a fallback there left the arm to the PID alone for 0.5 s).
+    assert np.array_equal(tau_o, clean[0])
+    assert lost.controller.rejected_measurements == []
+
+
+def test_a_bad_first_obstacle_measurement_falls_back_with_nothing_to_hold():
+    sim = build(resolve(SCENE))
+    ctl = sim.controller
+    q, x = sim.q0.copy(), np.array([0.0, -0.45])
+    ob = np.array([[-0.2, -0.24, 0.0]])
+    r = ctl.step(q, np.zeros(3), x, ob * np.nan)
+    assert r.fallback and [(e.what, e.why) for e in ctl.fallbacks] == [("obstacles",
+                                                                         "not finite")]
+    assert np.all(np.isfinite(r.tau)) and ctl.rejected_measurements == []
+    r = ctl.step(q, np.zeros(3), x, ob)  # the first sane one ends it
+    assert not r.fallback and ctl.fallbacks[0].until == pytest.approx(0.002)
+    r = ctl.step(q, np.zeros(3), x, np.full_like(ob, np.inf))  # now there is one to hold
+    assert not r.fallback and ctl.rejected_measurements == [(pytest.approx(0.004),
+                                                             "not finite")]
+    np.testing.assert_array_equal(ctl.obstacles_seen()[0], ob)
 
 
 def test_an_inf_in_v_holds_the_last_sane_velocity_and_freezes_q_int(clean):
@@ -140,9 +154,9 @@ def test_absurd_values_start_a_fallback_with_their_size_in_the_reason():
     q, x = np.zeros(3), np.array([0.0, -0.45])
     ob = np.array([[-0.2, -0.24, 0.0]])
     ctl.step(q, q, x, ob)
-    r = ctl.step(q, q, x, ob * 1e9)
-    assert r.fallback
-    assert ctl.fallbacks[0].what == "obstacles" and "absurd" in ctl.fallbacks[0].why
+    r = ctl.step(q, q, x, ob * 1e9)  # an absurd centre is a lost frame (one is held)
+    assert not r.fallback and ctl.fallbacks == []
+    assert ctl.rejected_measurements[0][1].startswith("absurd")
     r = ctl.step(q, q, x * 1e6, ob)
     assert r.fallback and np.all(np.abs(r.tau) <= sim.robot.effort_limit)
     assert ctl.guard.active  # the reference is still absurd: the same fallback goes on
@@ -221,3 +235,38 @@ def test_no_sane_reference_yet_holds_the_tip_where_it_is():
     assert np.linalg.norm(ctl.robot.kinematics(q, v).x - tip) < 2e-3  # held near the tip
     moved = ctl.step(q, v, tip + np.array([0.01, 0.0]))
     assert not moved.fallback and not np.allclose(moved.tau, r.tau)
+
+
+def test_an_avoidance_that_fails_at_every_restart_is_one_fallback_decaying(monkeypatch):
+    """The inputs are sane, but the avoidance's command raises from t = 0.1 s on: every
+    step restarts it and it fails again. One fallback, whose residual decays as
+    exp(-(t - t0) / 50 ms) (it was re-armed from the last sane tau_o every period)."""
+    from wholearm.avoidance import REGISTRY
+    from wholearm.avoidance.base import Avoidance
+    from wholearm.exceptions import MeasurementError
+    from wholearm.robot import load_robot
+
+    class Flaky(Avoidance):
+        name = "flaky"
+
+        def __init__(self, n, **_):
+            self.n, self.tau_o = n, np.full(n, 0.5)
+
+        def command(self, u):
+            if u.t >= 0.1:
+                raise MeasurementError("broken")
+            return self.tau_o
+
+    monkeypatch.setitem(REGISTRY, "flaky", Flaky)
+    robot = load_robot("planar3r")
+    ctl = Controller(robot, ControllerConfig(avoidance="flaky"))
+    q, v = np.array([0.3, 0.8, 0.7]), np.zeros(3)
+    x = robot.kinematics(q, v).x.copy()
+    rows = [ctl.step(q, v, x) for _ in range(500)]
+    fb = np.array([r.fallback for r in rows])
+    assert not fb[:50].any() and fb[50:].all()
+    assert [(e.t, e.what, e.until, e.steps) for e in ctl.fallbacks] == [
+        (pytest.approx(0.1), "avoidance", None, 450)]
+    s = np.arange(450) * 0.002
+    np.testing.assert_allclose([r.tau_o for r in rows[50:]],
+                               0.5 * np.exp(-s / 0.05)[:, None] * np.ones(3), rtol=1e-9)

@@ -97,35 +97,40 @@ def test_cli_simulate_writes_a_run_folder(cli, tmp_path):
     assert (out / "scenario.toml").read_text().count("[controller]") == 1
 
 
-def test_non_finite_measurement_falls_back_and_the_run_goes_on(monkeypatch):
+def test_non_finite_measurements_are_dropped_and_the_run_goes_on(monkeypatch):
     """From t = 1 s on the camera gives NaN: the run is not ended (it was, with a
-    MeasurementError, before the guards); the PID alone holds the arm, tau_o decays with
-    the 50 ms time constant, and the metrics say when and why."""
+    MeasurementError, before the guards) and does not fall back; the NaN frames are
+    dropped like lost frames, the last sane centre held, and the metrics say when and
+    why; the run is the one whose camera stops at t = 1 s."""
     import wholearm.sim as simmod
 
     orig = simmod.CameraStream.step
+    scene = {"duration": 1.5, "settle_s": 1.0, "controller": {"avoidance": "gradient-flow"},
+             "obstacle": [{"radius": 0.02, "waypoints": [[0.0, -0.2, -0.24]]}]}
+    runs = {}
+    for fault in ("nan", "frozen"):
+        held = {}
 
-    def step(self, t, centers, radii):
-        held = orig(self, t, centers, radii)
-        return held * np.nan if t >= 1.0 else held
+        def step(self, t, centers, radii, fault=fault, held=held):
+            out = orig(self, t, centers, radii)
+            if t < 1.0:
+                held["last"] = out.copy()
+                return out
+            return out * np.nan if fault == "nan" else held["last"]
 
-    monkeypatch.setattr(simmod.CameraStream, "step", step)
-    sim = build(resolve({"duration": 1.5, "settle_s": 1.0, "controller": {"avoidance": "gradient-flow"},
-                         "obstacle": [{"radius": 0.02, "waypoints": [[0.0, -0.2, -0.24]]}]}))
-    res = sim.run()
+        monkeypatch.setattr(simmod.CameraStream, "step", step)
+        runs[fault] = build(resolve(scene)).run()
+    res = runs["nan"]
     a, m = res.arrays, res.metrics
     assert res.completed and len(a["t"]) == 751
-    k0 = 500  # t = 1 s
-    assert not a["fallback"][:k0].any() and a["fallback"][k0:].all()
-    assert m["fallbacks"] == 1 and m["fallback_start_s"] == [1.0]
-    ev = m["fallback_events"][0]
-    assert (ev["t"], ev["what"], ev["why"], ev["until"]) == (1.0, "obstacles", "not finite",
-                                                             None)
+    assert not a["fallback"].any() and m["fallbacks"] == 0
+    assert m["rejected_measurements"] == [{"t": 1.0, "why": "not finite"}]
+    assert np.isnan(a["obstacle_measured"][500:]).all()
     assert np.all(np.isfinite(a["tau"])) and m["torques_inside_limits"]
-    # tau_o(t) = tau_o(t0-) exp(-(t - t0) / 0.05 s) exactly
-    dt = np.arange(250) * 0.002
-    np.testing.assert_allclose(a["tau_o"][k0:k0 + 250],
-                               a["tau_o"][k0 - 1] * np.exp(-dt / 0.05)[:, None], rtol=1e-12)
+    b = runs["frozen"].arrays
+    assert runs["frozen"].metrics["rejected_measurements"] == []
+    for k in ("tau", "tau_o", "q"):
+        assert np.array_equal(a[k], b[k]), k
 
 
 def test_camera_ignores_an_obstacle_it_cannot_see():

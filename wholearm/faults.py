@@ -72,8 +72,10 @@ def scenario(fault: str, estimation: bool) -> dict[str, Any]:
     return sc
 
 
-def behaviour(m: dict[str, Any]) -> str:
-    """What took over in a run, from its metrics."""
+def behaviour(m: dict[str, Any], estimation: bool = True) -> str:
+    """What took over in a run, from its metrics (``estimation``: the run had the
+    controller's estimate, which predicts on through dropped measurements; without it the
+    last sane centres are held)."""
     parts = []
     stale = m.get("stale_events") or []
     if stale:
@@ -81,7 +83,7 @@ def behaviour(m: dict[str, Any]) -> str:
     if m.get("fallbacks"):
         parts.append(f"PID fallback ({m['fallback_time_s']:.2f} s)")
     if m.get("rejected_measurements"):
-        parts.append("NaN dropped, estimate")
+        parts.append("NaN dropped, estimate" if estimation else "NaN dropped, held")
     blobs = m.get("camera_blobs") or {}
     if blobs.get("rejected"):
         parts.append(f"gate rejected {blobs['rejected']} blobs")
@@ -96,7 +98,7 @@ def row(fault: str, estimation: bool, m: dict[str, Any]) -> dict[str, Any]:
     """One row of the table from a run's metrics."""
     return {"fault": fault, "estimation": estimation,
             "min_clearance_m": m.get("min_clearance_m"), "collided": m.get("collided"),
-            "fallbacks": m.get("fallbacks"), "behaviour": behaviour(m),
+            "fallbacks": m.get("fallbacks"), "behaviour": behaviour(m, estimation),
             "completed": m.get("completed")}
 
 

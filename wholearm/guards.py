@@ -14,6 +14,16 @@ beyond any that a working arm, camera or flow produces (:class:`GuardLimits`), s
 - q_I does not integrate an error made from a held sample (q, v or reference held);
 - the event is recorded: the time, what was bad and why (:attr:`Guard.events`).
 
+A bad obstacle measurement is the exception, once a sane one has been seen: it carries no
+more information than a lost frame, and it is dropped like one (:meth:`Guard.reject`,
+``rejected_measurements`` in the metrics), the last sane centres held while the avoidance
+goes on, as between two of the camera's frames. A fallback there would leave the arm to
+the PID alone while the task carries it toward an obstacle it has just seen: in the fault
+table's NaN burst (0.5 s) the task swept link 2 from 220 to 51 mm of the obstacle during
+the fallback, and the flow, restarted there, could not turn it (-18.3 mm; dropped as lost
+frames, it keeps its clearance). Only a first measurement that is bad, with nothing to
+hold, starts a fallback.
+
 When every input is sane again the avoidance method is restarted from its reset state
 (its own state was either corrupt or not integrated during the fallback); its tau_o is
 faded in as ``(1 - exp(-(t - t1) / decay_s))`` from the recovery at t1 while the residual
@@ -153,6 +163,9 @@ class Guard:
         self._good_tau_o[:] = 0.0
         self.restart_avoidance = False  # the avoidance must be reset before its next use
         self.have_q = self.have_v = False
+        self.rejected = 0  # control steps whose obstacle measurement was dropped
+        self.rejections: list[tuple[float, str]] = []  # (t, why) at each burst's start
+        self._last_reject = -math.inf
 
     # -- checks ----------------------------------------------------------------------------
     def joint(self, q: np.ndarray, v: np.ndarray) -> tuple[str | None, str | None]:
@@ -197,10 +210,23 @@ class Guard:
         return None if math.isfinite(float(np.sum(x))) or np.isfinite(x).all() \
             else "not finite"
 
+    def reject(self, t: float, why: str, dt: float) -> None:
+        """A bad obstacle measurement at time t, dropped like a lost frame: counted, and a
+        burst (steps more than 2 dt apart start a new one) recorded once, at its start."""
+        self.rejected += 1
+        if self.rejected == 1 or self._last_reject < t - 2 * dt:
+            self.rejections.append((t, why))
+        self._last_reject = t
+
     # -- the fallback ----------------------------------------------------------------------
     def engage(self, t: float, what: str, why: str) -> None:
         """A fault at time t: start a fallback (or go on with the one under way)."""
-        if not self.active:
+        if not self.active and t == self._t1:
+            # Released at this very step (the inputs were sane again) but the restarted
+            # avoidance failed at once: the same fallback goes on, its residual decaying
+            # from where it was, not re-armed from the last sane tau_o every period.
+            self.active = True
+        elif not self.active:
             self.active = True
             self._residual0[:] = self._good_tau_o  # what was applied last, residual included
             self._t0 = t

@@ -113,8 +113,8 @@ def stale_metrics(arrays: dict, events: list[StaleEvent],
                   rejected: list[tuple[float, str]] | None = None) -> dict:
     """``stale_time_s`` (from the run's ``stale`` array) and ``stale_events``: each period
     with no valid frame for ``staleness_s``, when, until and the behaviour that acted;
-    ``rejected_measurements``: with the estimate, the bursts of bad obstacle measurements
-    dropped like lost frames (time of each burst's start, why)."""
+    ``rejected_measurements``: the bursts of bad obstacle measurements dropped like lost
+    frames (time of each burst's start, why; :meth:`wholearm.guards.Guard.reject`)."""
     t = arrays["t"]
     flag = np.asarray(arrays.get("stale", np.zeros(len(t), bool)), bool)
     dt = float(t[1] - t[0]) if len(t) > 1 else 0.0

@@ -453,12 +453,14 @@ class Controller:
                 self._obstacles[:] = obstacles
                 self._have_obstacles = True
                 self._fresh = True
-            elif self.supervisor is not None and self.supervisor.kalman:
-                # With the estimate a bad measurement is a lost frame: dropped (with its
-                # stamps), the estimate goes on; no fallback.
-                self.supervisor.reject(t, why_o)
+            elif self._have_obstacles or (self.supervisor is not None
+                                          and self.supervisor.kalman):
+                # A bad measurement is a lost frame: dropped (with its stamps), the last
+                # sane centres held (or the estimate going on); no fallback
+                # (wholearm.guards).
+                g.reject(t, why_o, self.dt)
                 rejected = True
-            else:
+            else:  # nothing sane to hold yet
                 faults.append(("obstacles", why_o))
         if stamps is not None and not rejected:
             if np.isnan(stamps).any() or (stamps == np.inf).any():
@@ -485,3 +487,9 @@ class Controller:
     def fallbacks(self) -> list[GuardEvent]:
         """The fallbacks since the last :meth:`reset` (:mod:`wholearm.guards`)."""
         return list(self.guard.events)
+
+    @property
+    def rejected_measurements(self) -> list[tuple[float, str]]:
+        """The bursts of bad obstacle measurements dropped like lost frames since the last
+        :meth:`reset`: ``(t, why)`` at each burst's start (:meth:`Guard.reject`)."""
+        return list(self.guard.rejections)

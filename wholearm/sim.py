@@ -246,7 +246,7 @@ class Simulation:
                                       else "interrupted")
         metrics.update(fallback_metrics(arrays, ctl.fallbacks))
         metrics.update(stale_metrics(arrays, sup.events if sup is not None else [],
-                                     sup.reject_events if sup is not None else []))
+                                     ctl.rejected_measurements))
         metrics["camera_blobs"] = dict(stream.counts)  # gated association's counts
         metrics["completed"] = error is None
         metrics["partial"] = error is not None  # stopped early: the samples up to then

@@ -160,9 +160,6 @@ class Supervisor:
         self._stop_on = -math.inf  # onset of the last stop [s]
         self._stop_off = -math.inf  # its release [s]
         self._h_off = 0.0  # the hold's weight at the release
-        self.rejected = 0  # control steps whose obstacle measurement was dropped
-        self.reject_events: list[tuple[float, str]] = []  # (t, why) at each burst's start
-        self._last_reject = -math.inf
 
     # -- obstacles ---------------------------------------------------------------------------
     def obstacles(self, t: float, raw: np.ndarray, stamps: np.ndarray | None,
@@ -274,9 +271,3 @@ class Supervisor:
         hold = c.stop_kq * (self._q_hold - q) - c.stop_kd * v
         return (1.0 - h) * tau_o + h * hold
 
-    def reject(self, t: float, why: str) -> None:
-        """A bad obstacle measurement at time t, dropped like a lost frame."""
-        self.rejected += 1
-        if self.rejected == 1 or self._last_reject < t - 2 * self.dt:
-            self.reject_events.append((t, why))
-        self._last_reject = t
