@@ -161,3 +161,23 @@ def test_a_scenario_whose_obstacle_the_camera_never_sees_is_refused():
         build(resolve(raw))
     raw["camera"] = {"center": [0.9, 0.35, 0.0]}  # looked at, it builds
     build(resolve(raw))
+
+
+def test_a_second_run_of_one_simulation_draws_the_same_noise_and_dropouts():
+    """Each run's camera draws start from its seed (they went on from the first run's)."""
+    from wholearm.scenario import build, resolve
+
+    sim = build(resolve({"duration": 1.0, "settle_s": 0.5, "seed": 7,
+                         "controller": {"avoidance": "potential-field"},
+                         "camera": {"noise_px": 2.0, "dropout": 0.3},
+                         "obstacle": [{"radius": 0.02, "start": [-0.25, -0.24],
+                                       "velocity": [0.05, 0.0]}]}))
+    a, b = sim.run().arrays, sim.run().arrays
+    assert np.isfinite(a["obstacle_measured"]).all()
+    for k in ("obstacle_measured", "tau", "q"):
+        assert np.array_equal(a[k], b[k]), k
+    other = build(resolve({"duration": 1.0, "settle_s": 0.5, "seed": 8,
+                           "camera": {"noise_px": 2.0, "dropout": 0.3},
+                           "obstacle": [{"radius": 0.02, "start": [-0.25, -0.24],
+                                         "velocity": [0.05, 0.0]}]})).run().arrays
+    assert not np.array_equal(a["obstacle_measured"], other["obstacle_measured"])

@@ -112,6 +112,11 @@ GF = {"avoidance": "gradient-flow"}
 @pytest.mark.parametrize(("options", "key", "message"), [
     ({"preset": "gradient", "self_motion": 0.5}, "self_motion",
      "needs flow = 'levenberg-marquardt'"),
+    # the sampled scan too: its term is updated in the LM step alone (it was accepted with
+    # the first-order flow and never ran)
+    ({"preset": "gradient", "self_motion": 0.5, "self_motion_space": "sampled",
+      "self_motion_drive": "damping", "null_space_damping": 20.0}, "self_motion",
+     "needs flow = 'levenberg-marquardt'"),
     ({"self_motion_drive": "damping", "null_space_damping": 0.0}, "self_motion_drive",
      "'damping' needs null_space_damping > 0"),
     ({"gradient": "paper"}, "gradient",

@@ -270,3 +270,27 @@ def test_an_avoidance_that_fails_at_every_restart_is_one_fallback_decaying(monke
     s = np.arange(450) * 0.002
     np.testing.assert_allclose([r.tau_o for r in rows[50:]],
                                0.5 * np.exp(-s / 0.05)[:, None] * np.ones(3), rtol=1e-9)
+
+
+@pytest.mark.parametrize("stamp", [np.nan, np.inf, 1e9, 1e300])
+def test_a_bad_stamp_drops_its_frame_and_the_estimate_goes_on(stamp):
+    """One bad exposure time (not finite, or later than the control instant) with the
+    Kalman estimate: the frame is dropped, no fallback, and the estimate keeps tracking
+    (a stamp of 1e9 s once froze the filter's last stamp there: no frame fused after it)."""
+    from wholearm.supervisor import SupervisorConfig
+
+    robot = build(resolve(SCENE)).robot
+    ctl = Controller(robot, ControllerConfig(avoidance="potential-field", supervision=(
+        SupervisorConfig(estimation="kalman"))), obstacle_radii=[0.02])
+    q, v = np.array([0.3, 0.8, 0.7]), np.zeros(3)
+    x = robot.kinematics(q, v).x.copy()
+    for k in range(300):
+        t = k * ctl.dt
+        ob = np.array([[-0.25 + 0.1 * t, -0.24, 0.0]])  # 0.1 m/s
+        r = ctl.step(q, v, x, ob, stamps=np.array([stamp if k == 50 else t]))
+        assert not r.fallback
+    assert ctl.fallbacks == []
+    (t0, why), = ctl.rejected_measurements
+    assert t0 == pytest.approx(0.1) and why.startswith("stamps ")
+    assert ("absurd" in why) == (stamp > 1.0 and np.isfinite(stamp))
+    np.testing.assert_allclose(ctl.obstacles_seen()[0], ob, atol=1e-6)

@@ -528,3 +528,29 @@ def test_verdict_order_and_success():
     assert verdict({**good, "completed": False, "collided": True}) == (False, ["error"])
     row = classify({}, {}, {**good, "completed": False})
     assert row["failure"] == "error" and row["collision_class"] is None
+
+
+@pytest.mark.parametrize("leak", [0.5, [0.5, 0.5, 0.5]])
+def test_a_tau_o_that_only_leaks_away_is_stuck_whether_the_leak_is_one_number_or_per_joint(
+        leak):
+    """tau_o decays by the method's own leak, with no drive: "stuck". A per-joint
+    tau_o_leak (the schema allows one) was read as 0, and the decay taken for a drive."""
+    from wholearm.robot import load_robot
+    from wholearm.suite.report import classify
+
+    robot = load_robot("planar3r")
+    t = np.arange(0.0, 6.0, 0.002)
+    n = len(t)
+    arrays = {"t": t, "q": np.tile([0.3, 0.8, 0.7], (n, 1)), "v": np.zeros((n, 3)),
+              "tau_o": 0.5 * robot.effort_limit * np.exp(-0.5 * t)[:, None],
+              # 8-27 mm from the links: below 50 mm over the whole 5 s window
+              "obstacle_true": np.tile([[[0.1096, -0.1517, 0.0]]], (n, 1, 1)),
+              "obstacle_radius": np.array([0.02])}
+    metrics = {"completed": True, "collided": True, "collision_time_s": 5.9,
+               "tracking_rms_m": 0.001, "tracking_max_m": 0.002,
+               "joints_inside_limits": True, "torques_inside_limits": True}
+    scen = {"robot": {"model": "planar3r"},
+            "controller": {"avoidance": "gradient-flow",
+                           "gradient_flow": {"flow": "gradient", "tau_o_leak": leak}}}
+    row = classify(scen, arrays, metrics)
+    assert row["pre_drive"] < 0.05 and row["collision_class"] == "stuck"

@@ -179,6 +179,11 @@ class Camera:
         self.eye = np.array(c.center, float) + np.array([0.0, 0.0, c.distance])
         self.rng = np.random.default_rng(c.seed)
 
+    def reseed(self) -> None:
+        """Restart the noise and dropout draws from ``seed`` (each stream, so each run, does:
+        a second run of one simulation draws what the first drew)."""
+        self.rng = np.random.default_rng(self.config.seed)
+
     # -- calibration ----------------------------------------------------------------------
     def project(self, p: np.ndarray) -> np.ndarray:
         """Pixel coordinates (u, v) of world point(s) ``p`` (u right = +x, v down = -y)."""
@@ -371,6 +376,7 @@ class CameraStream:
     def __init__(self, camera: Camera | StereoCamera, initial: np.ndarray,
                  segments: np.ndarray | None = None):
         self.camera = camera
+        camera.reseed()  # a run's draws are its seed's, whatever ran on this camera before
         #: capsules' half-axes ``(K, 3)`` for the stereo camera's rendering (None: spheres)
         self.segments = segments
         self.period = 1.0 / camera.config.rate_hz

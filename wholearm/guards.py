@@ -62,6 +62,7 @@ class GuardLimits:
     position_m: float = 1e3  # |x_ref|, |obstacle centre| [m]
     velocity_m_s: float = 1e4  # |xd_ref| [m/s]
     tau_o_ratio: float = 100.0  # |tau_o| / effort limit [-]
+    stamp_ahead_s: float = 1.0  # a stamp later than the control instant by more [s]
 
 
 @dataclass(frozen=True)
@@ -187,6 +188,17 @@ class Guard:
     def obstacles(self, p: np.ndarray) -> str | None:
         """Why an obstacle measurement ``(K, 3)`` is not sane."""
         return _bad(p, self.limits.position_m, "m")
+
+    def stamps(self, s: np.ndarray, t: float, dt: float) -> str | None:
+        """Why the exposure times ``(K,)`` [s] of a measurement at control instant t are
+        not sane: NaN or +inf, or later than t by more than ``stamp_ahead_s`` (an
+        exposure after the instant it is given at; -inf, no frame yet, is allowed)."""
+        if np.isnan(s).any() or (s == np.inf).any():
+            return "not finite (NaN or +inf)"
+        ahead = float(np.max(s)) - t if len(s) else -math.inf
+        if ahead > self.limits.stamp_ahead_s:
+            return f"absurd: exposed {ahead:.3g} s after the control instant"
+        return None
 
     def tau_o(self, tau_o: np.ndarray) -> str | None:
         """Why the avoidance's tau_o is not sane (beyond ``tau_o_ratio`` effort limits)."""

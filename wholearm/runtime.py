@@ -446,28 +446,33 @@ class Controller:
             faults.append(("x_ref", why_x) if why_x else ("xd_ref", str(why_xd)))
             self._xd_ref[:] = 0.0
             self._ref_held = True
-        rejected = False
+        # A measurement is its centres and their stamps: if either is bad, both are a lost
+        # frame, dropped with the last sane ones held (or the estimate going on); no
+        # fallback (wholearm.guards). Only with nothing sane to hold yet is it a fault.
+        why_s = None if stamps is None else g.stamps(stamps, t, self.dt)
         if obstacles is not None:
             why_o = g.obstacles(obstacles)
-            if why_o is None:
+            what, why = ("obstacles", why_o) if why_o is not None else ("stamps", why_s)
+            if why is None:
                 self._obstacles[:] = obstacles
                 self._have_obstacles = True
                 self._fresh = True
+                if stamps is not None:
+                    self._stamps[:] = stamps
+                    self._have_stamps = True
             elif self._have_obstacles or (self.supervisor is not None
                                           and self.supervisor.kalman):
-                # A bad measurement is a lost frame: dropped (with its stamps), the last
-                # sane centres held (or the estimate going on); no fallback
-                # (wholearm.guards).
-                g.reject(t, why_o, self.dt)
-                rejected = True
+                g.reject(t, why if what == "obstacles" else f"stamps {why}", self.dt)
             else:  # nothing sane to hold yet
-                faults.append(("obstacles", why_o))
-        if stamps is not None and not rejected:
-            if np.isnan(stamps).any() or (stamps == np.inf).any():
-                faults.append(("stamps", "not finite (NaN or +inf)"))
-            else:
+                faults.append((what, why))
+        elif stamps is not None:  # stamps alone (the centres kept)
+            if why_s is None:
                 self._stamps[:] = stamps
                 self._have_stamps = True
+            elif not (self._have_stamps or self._have_obstacles):
+                faults.append(("stamps", why_s))
+            else:
+                g.reject(t, f"stamps {why_s}", self.dt)
         held = any(w in ("q", "v", "x_ref", "xd_ref") for w, _ in faults)
         return (faults[0] if faults else None), held
 

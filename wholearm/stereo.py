@@ -208,6 +208,10 @@ class StereoCamera:
                            for s in (-1.0, 1.0))
         self.rng = np.random.default_rng(c.seed)
 
+    def reseed(self) -> None:
+        """Restart the noise and dropout draws from ``seed`` (as :meth:`Camera.reseed`)."""
+        self.rng = np.random.default_rng(self.config.seed)
+
     def in_view(self, centers: np.ndarray, radii: np.ndarray,
                 segments: np.ndarray | None = None) -> np.ndarray:
         """Whether each sphere ``(K,)`` is wholly inside both images; with half-axes

@@ -380,6 +380,8 @@ class GradientFlow(Avoidance):
         self.nsd = float(o["null_space_damping"])
         self.extra: list = []  # further terms of (20), summed outside the compiled kernel
         spatial_scan = o["self_motion"] > 0 and o["self_motion_space"] == "sampled"
+        if o["self_motion"] > 0 and not self.lm:  # the scans' terms run in the LM step alone
+            raise ParameterError("needs flow = 'levenberg-marquardt'", parameter="self_motion")
         if spatial_scan:
             if o["self_motion_drive"] != "damping":
                 raise ParameterError("the sampled scan moves the arm by the drive: set "
@@ -395,9 +397,6 @@ class GradientFlow(Avoidance):
                 foresight_samples=int(o["scan_foresight_samples"]),
                 foresight_slack=float(o["scan_foresight_slack"])))
         elif o["self_motion"] > 0:
-            if not self.lm:
-                raise ParameterError("needs flow = 'levenberg-marquardt'",
-                                     parameter="self_motion")
             lim = (None if o["joint_limits"] == "model" else o["q_star"])
             try:
                 planner = {"horizon": float(o["plan_horizon_s"]),

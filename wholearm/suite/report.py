@@ -101,7 +101,7 @@ def _reversals(x: np.ndarray, band: float) -> int:
 
 
 def collision_features(arrays: dict, t_c: float, clearance: np.ndarray, tau_max: np.ndarray,
-                       leak: float) -> dict:
+                       leak: float | np.ndarray) -> dict:
     """The quantities :func:`collision_class` reads (module docstring).
 
     Args:
@@ -110,7 +110,7 @@ def collision_features(arrays: dict, t_c: float, clearance: np.ndarray, tau_max:
         clearance: the smallest true clearance at each instant ``(N,)`` [m] (NaN where not
             computed).
         tau_max: effort limits ``(n,)`` [N m].
-        leak: the method's ``tau_o_leak`` [1/s] (0 if none).
+        leak: the method's ``tau_o_leak`` [1/s], a number or one per joint (0 if none).
     """
     t, v, tau = arrays["t"], arrays["v"], arrays["tau_o"]
     early = _window_rms(t, v, t_c - 5.0, t_c - 2.0)
@@ -180,7 +180,10 @@ def classify(scenario: dict, arrays: dict, metrics: dict) -> dict:
         ctl = scenario.get("controller", {})
         opts = ctl.get(str(ctl.get("avoidance", "none")).replace("-", "_"), {})
         leak = opts.get("tau_o_leak", 0.0) if isinstance(opts, dict) else 0.0
-        leak = float(leak) if isinstance(leak, int | float) else 0.0
+        try:  # a number or one per joint (a per-joint leak was read as 0)
+            leak = np.broadcast_to(np.asarray(leak, float), robot.effort_limit.shape)
+        except (TypeError, ValueError):
+            leak = np.zeros_like(robot.effort_limit)
         f = collision_features(arrays, t_c, c, robot.effort_limit, leak)
         row.update(f)
         row["collision_class"] = collision_class(f)
