@@ -22,7 +22,8 @@ true clearance, before the collision time t_c (the first instant with a clearanc
   while the most active joint reverses at least :data:`UNSTABLE_REVERSALS` times in the
   last 2 s (counting swings beyond +-0.1 rad/s); or tau_o swings, in the last 2 s, at
   least :data:`UNSTABLE_REVERSALS` times across its mean by at least
-  :data:`UNSTABLE_TAU_SWING` of the joint's effort limit.
+  :data:`UNSTABLE_TAU_SWING` of the joint's effort limit peak to peak (each swing passes
+  beyond +-``UNSTABLE_TAU_SWING / 2`` about the mean).
 * ``stuck``: the flow's drive stays near zero while the clearance falls. The window runs
   from the last instant with a clearance >= :data:`APPROACH_CLEARANCE_M` (at most 5 s and
   at least 0.5 s before t_c) to t_c. Over it, in 0.1 s steps h, the drive is
