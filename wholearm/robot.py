@@ -138,7 +138,19 @@ class Robot:
         self.tip_id = self.model.getFrameId(self.tip_frame)
         self.link_ids = [self.model.getFrameId(f) for f in self.link_frames]
         # Start of link i: the joint frame that carries it; link i spans joint i .. end i.
-        self.link_joint = [self.model.frames[i].parentJoint for i in self.link_ids]
+        # A joint's own frame (the default ends: joint j + 1's frame ends link j) is on the
+        # joint it names, but it ends the link before: that link is carried by its parent
+        # (read as the frame's own joint, the first link went unchecked and the last twice).
+        self.link_joint = []
+        for f, i in zip(self.link_frames, self.link_ids, strict=True):
+            fr = self.model.frames[i]
+            j = fr.parentJoint
+            if fr.type == pin.FrameType.JOINT and self.model.names[j] == fr.name:
+                j = self.model.parents[j]
+            if j == 0:
+                raise ModelError(f"robot '{self.name}': link frame '{f}' is on the fixed base "
+                                 "(the first joint's own frame ends no moving link)")
+            self.link_joint.append(j)
         ax = list(self.task_axes)
         # Rows of the task axes: a slice when contiguous (a view, no copy) else an index list.
         self._rows = slice(ax[0], ax[-1] + 1) if ax == list(range(ax[0], ax[-1] + 1)) else ax
