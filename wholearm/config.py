@@ -248,7 +248,7 @@ class ObstacleConfig:
 class CameraConfig(Section):
     """``[camera]``: the overhead camera (or the stereo pair) that measures the obstacles."""
 
-    rate_hz: float = key("num", 10.0, "[Hz]", pos=True)
+    rate_hz: float = key("num", 10.0, "[Hz]", pos=True, hi=10000.0)
     latency_s: float = key("num", 0.0, "[s]", nonneg=True)
     noise_px: float = key("num", 0.0, "[px]", nonneg=True)
     dropout: float = key("num", 0.0, "probability", lo=0.0, hi=0.99)
@@ -287,8 +287,9 @@ def _number_rows(k: str, v: Any, size: int, shape: str, unit: str) -> list[tuple
 def _discs(k: str, v: Any) -> tuple[tuple[float, ...], ...]:
     out = _number_rows(k, v, 3, "[x, y, radius]", "metres")
     for i, (_, _, r) in enumerate(out):
-        if not r > 0:
-            raise ScenarioError(f"{k}[{i}]", f"the radius must be positive, got {v[i][2]!r}")
+        if not 0 < r <= 10.0:  # as an obstacle's radius
+            raise ScenarioError(f"{k}[{i}]", f"the radius must lie in (0, 10] m, got "
+                                f"{v[i][2]!r}")
     return tuple(out)
 
 

@@ -455,6 +455,38 @@ def _check_urdf_file(path: str, name: str, model: pin.Model) -> None:
         why = _body_refusal(mass, inertia)
         if why:
             raise ModelError(f"robot '{name}': the link '{link.get('name')}' {why}")
+    for link in root.iter("link"):
+        for col in link.findall("collision"):
+            why = _shape_refusal(col.find("geometry"))
+            if why:
+                raise ModelError(f"robot '{name}': a collision shape of the link "
+                                 f"'{link.get('name')}' {why}")
+
+
+#: The dimensions of each URDF primitive: (attribute, how many numbers).
+_SHAPES = {"box": (("size", 3),), "cylinder": (("radius", 1), ("length", 1)),
+           "sphere": (("radius", 1),), "capsule": (("radius", 1), ("length", 1))}
+
+
+def _shape_refusal(geometry: Element | None) -> str:
+    """Why a ``<collision>``'s primitive shape is impossible (a dimension that is not a
+    positive finite number: the parser drops a NaN box with a message and keeps a negative
+    one, and either gives the clearances of another arm), or ""."""
+    if geometry is None:
+        return ""
+    for shape in geometry:
+        for attr, count in _SHAPES.get(shape.tag, ()):
+            text = shape.get(attr)
+            if text is None:
+                continue
+            try:
+                vals = [float(x) for x in text.split()]
+            except ValueError:
+                vals = []
+            if len(vals) != count or not all(math.isfinite(x) and x > 0 for x in vals):
+                return (f"has a {shape.tag} {attr} of \"{text}\": expected {count} positive "
+                        "finite number" + ("s" if count > 1 else ""))
+    return ""
 
 
 def _joint_refusal(joint: Element) -> str:

@@ -155,8 +155,7 @@ def build(s: dict) -> Simulation:
                        f"controller.{sub}",
                        f"controller.{sub}.") from None
     q0 = np.asarray(r["q0"], float) if "q0" in r else None
-    if q0 is not None:
-        _check_start(q0, robot)
+    _check_start(np.zeros(robot.n) if q0 is None else q0, robot, default=q0 is None)
     try:
         sim = Simulation(
             controller, master, path, mapping, obstacles, cam, duration=s["duration"],
@@ -229,13 +228,18 @@ def robot_from_config(table: Mapping[str, Any]) -> Robot:
         raise ScenarioError("robot", str(exc)) from None
 
 
-def _check_start(q0: np.ndarray, robot: Robot) -> None:
-    """Refuse an initial posture ``robot.q0`` (its size is checked with the table) outside
-    the model's joint limits, where they are finite: no arm starts there, and a run from
-    it spends its time in the fallback."""
+def _check_start(q0: np.ndarray, robot: Robot, default: bool = False) -> None:
+    """Refuse an initial posture ``robot.q0`` (its size is checked with the table), or the
+    default one (all zeros) when none is given, outside the model's joint limits, where
+    they are finite: no arm starts there, and a run from it spends its time in the
+    fallback."""
     lo, hi = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
     for i in range(robot.n):
         if not lo[i] <= q0[i] <= hi[i]:
+            if default:
+                raise ScenarioError("robot.q0", f"the default start (every joint at 0 rad, "
+                                    f"as no q0 is given) has joint {i + 1} outside its "
+                                    f"limits [{lo[i]:g}, {hi[i]:g}] rad; set robot.q0")
             raise ScenarioError("robot.q0", f"joint {i + 1} at {q0[i]:g} rad lies outside "
                                 f"its limits [{lo[i]:g}, {hi[i]:g}] rad")
 

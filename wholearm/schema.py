@@ -76,6 +76,14 @@ def key(kind: str = "num", default: Any = _REQUIRED, doc: str = "", **spec: Any)
     return field(default=default, metadata=meta)
 
 
+def finite(v: int | float) -> bool:
+    """Whether a number is finite as a float (an integer beyond a float's range is not)."""
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
+
+
 def _num(k: str, v: Any, s: Spec) -> float | int:
     if isinstance(v, list | tuple):
         raise ScenarioError(k, f"expected a number (one value, not a list), got {v!r}")
@@ -85,7 +93,10 @@ def _num(k: str, v: Any, s: Spec) -> float | int:
         raise ScenarioError(k, f"expected a number, got {v!r}")
     if s.kind == "int" and not isinstance(v, int):
         raise ScenarioError(k, f"expected an integer, got {v!r}")
-    if not math.isfinite(v):
+    if not finite(v):
+        if isinstance(v, int):
+            raise ScenarioError(k, f"must be finite, got an integer of {len(str(abs(v)))} "
+                                "digits, beyond a float's range")
         raise ScenarioError(k, f"must be finite, got {v!r}")
     if s.pos and not v > 0:
         raise ScenarioError(k, f"must be positive, got {v!r}")

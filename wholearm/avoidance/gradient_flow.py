@@ -165,7 +165,7 @@ class GradientFlowOptions(Options):
                                        "obstacles as seen now, or predicted "
                                        "(wholearm.self_motion.SelfMotionPlanner)")
     plan_horizon_s: float = option_key(1.5, "[s] the planner's horizon",
-                                       when=("self_motion_mode", "plan"))
+                                       when=("self_motion_mode", "plan"), pos=True, hi=60.0)
     plan_lead_s: float = option_key(0.5, "[s] the arm is pulled toward the plan's posture "
                                     "this far ahead", when=("self_motion_mode", "plan"))
     plan_joint_speed: float = option_key(1.5, "[rad/s] joint speed bound of the planned paths",
@@ -176,7 +176,7 @@ class GradientFlowOptions(Options):
                                          "obstacles predicted this far ahead (Kalman "
                                          "estimate; 0: the present only; with the "
                                          "scan, not the plan)",
-                                         when=("self_motion", ">0"))
+                                         when=("self_motion", ">0"), hi=60.0)
     scan_foresight_slack: float = option_key(0.02, "[m/s] a prediction tau ahead counts with "
                                              "this times tau added to its clearance",
                                              when=("scan_foresight_s", ">0"))
@@ -187,7 +187,7 @@ class GradientFlowOptions(Options):
                                              when=("scan_foresight_s", ">0"))
     scan_foresight_max_s: float = option_key(4.0, "[s] the longest horizon "
                                              "scan_foresight_reach gives",
-                                             when=("scan_foresight_reach", ">0"))
+                                             when=("scan_foresight_reach", ">0"), hi=60.0)
     scan_timed: bool = key("bool", False, "the scan scores a posture from the instant the "
                                   "drive (drive_speed) gets there, over the predicted "
                                   "instants, and a path must keep the floor when it "
@@ -229,7 +229,7 @@ class GradientFlowOptions(Options):
                                   when=("self_motion_space", "sampled"))
     sampled_steps: float = key("num_or_vec", (0.2, 0.4, 0.7, 1.0), "[rad] with 'sampled': "
                                "the path lengths tried along each direction",
-                               nonneg=True, when=("self_motion_space", "sampled"))
+                               pos=True, when=("self_motion_space", "sampled"))
     sampled_per_step: int = key("int", 0, "with 'sampled': samples of a scan per control "
                                 "step, spreading the scan over steps from its start (0: the "
                                 "whole scan in the step that starts it)", nonneg=True,
@@ -250,7 +250,8 @@ class GradientFlowOptions(Options):
     estimate_sigma_a: float = option_key(1.0, "[m/s^2] the flow's obstacle estimate "
                                          "(foresight, plan, 'kalman'): its white-noise "
                                          "acceleration; smaller is a smoother velocity, "
-                                         "slower to follow a stop or a turn", pos=True)
+                                         "slower to follow a stop or a turn", pos=True,
+                                         lo=1e-6, hi=1e4)
     backend: str = choice_key(("auto",) + _fast.BACKENDS, "auto",
                               "the compiled kernels (numba, the extra 'fast'), the numpy "
                               "reference, or numba when installed (auto)")

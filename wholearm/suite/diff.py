@@ -23,6 +23,7 @@ The statistics are scipy's (``scipy.stats.binomtest``; the ``stats`` extra).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -141,7 +142,7 @@ def _table(path: str | Path) -> tuple[Path, list[dict]]:
                              "holds one run of one method (a compare.csv holds several)")
         seen.add(name)
         for c in ("counted", "success"):
-            if r[c] not in (True, False, None):
+            if not (r[c] is None or isinstance(r[c], bool)):  # 1 == True: not a boolean
                 raise SuiteError(f"{p}, row {i}: {c} must be true or false, got {r[c]!r}")
     methods = {(r.get("method"), r.get("overrides")) for r in rows}
     if len(methods) > 1:
@@ -160,13 +161,18 @@ def _summary(rows: list[dict]) -> tuple[str, dict[str, dict]]:
     return label, counted
 
 
+def _both_nan(x: object, y: object) -> bool:
+    return isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y)
+
+
 def _same_scenarios(pa: Path, pb: Path, ca: dict[str, dict], cb: dict[str, dict],
                     common: list[str]) -> None:
     """Refuse two tables whose common scenarios differ in a descriptive column (the same
     names drawn by another suite: another --speed, --path-time or generator)."""
     for k in common:
         for c in SAME:
-            if c in ca[k] and c in cb[k] and ca[k][c] != cb[k][c]:
+            if c in ca[k] and c in cb[k] and ca[k][c] != cb[k][c] \
+                    and not _both_nan(ca[k][c], cb[k][c]):
                 raise SuiteError(f"{pa} and {pb} are not runs of one suite: {k}'s {c} is "
                                  f"{ca[k][c]!r} in one and {cb[k][c]!r} in the other")
 

@@ -62,6 +62,10 @@ class SuiteInterrupted(KeyboardInterrupt):
 
 
 # -- inputs -------------------------------------------------------------------------------
+#: A scenario's name in index.csv: a file name without a folder.
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]*")
+
+
 def read_index(suite_dir: str | Path) -> list[dict]:
     """The rows of a suite's ``index.csv``.
 
@@ -69,7 +73,7 @@ def read_index(suite_dir: str | Path) -> list[dict]:
         SuiteError: not a suite folder; an index without the columns of one (an empty
             file included), without a scenario row, with a row of fewer or more fields than
             its header, or whose ``feasible``, ``trivial`` or ``counted`` is not ``true`` or
-            ``false``.
+            ``false``; a scenario name that is not a plain file name, or one listed twice.
     """
     from .table import read_columns, read_csv
 
@@ -94,7 +98,17 @@ def read_index(suite_dir: str | Path) -> list[dict]:
         raise SuiteError(f"{f} lists no scenario (a header and no row): there is nothing to "
                          "run; make a suite with `wholearm suite generate --seed S --count N "
                          "--out DIR`")
+    seen: set[str] = set()
     for i, r in enumerate(rows, 1):
+        name = r["scenario"]
+        # a scenario is a file of the suite (name.toml) and a run folder of OUT/runs/: a
+        # plain name, so that neither can be outside its folder
+        if not isinstance(name, str) or not _NAME.fullmatch(name):
+            raise SuiteError(f"{f}, row {i}: scenario {name!r} is not a plain name (letters, "
+                             "digits, '.', '_' and '-', no folder)")
+        if name in seen:
+            raise SuiteError(f"{f}, row {i}: scenario {name} is listed twice")
+        seen.add(name)
         for c in _LABELS:
             if not isinstance(r[c], bool):
                 got = "" if r[c] is None else r[c]

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from ..exceptions import ScenarioError, SuiteError, Terminated, WholearmError
+from ..schema import finite
 
 #: Metric columns of a sweep row (after ``point``, ``method`` and the parameters).
 METRICS = ("completed", "collided", "min_clearance_m", "tracking_rms_m", "tracking_max_m",
@@ -76,7 +77,11 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
     if "scenario" not in spec or not isinstance(spec["scenario"], str):
         raise ScenarioError("scenario", "missing: the base scenario file (a path)")
     base = read_toml((path.parent / spec["scenario"]).resolve(), "scenario", "file")
-    methods = spec.get("method", base.get("controller", {}).get("avoidance", "none"))
+    ctl = base.get("controller", {})
+    if not isinstance(ctl, dict):
+        raise ScenarioError("controller", f"expected a table in the base scenario "
+                            f"{spec['scenario']}, got {ctl!r}")
+    methods = spec.get("method", ctl.get("avoidance", "none"))
     methods = methods if isinstance(methods, list) else [methods]
     if not methods or not all(isinstance(m, str) for m in methods):
         raise ScenarioError("method", "expected a method name or a list of them")
@@ -104,9 +109,12 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
                 or not v[0] <= v[1]):
             raise ScenarioError(f"parameters.{k}", "expected [low, high] numbers for a "
                                 "random sample")
-        if sample == "random" and not (math.isfinite(v[0]) and math.isfinite(v[1])
+        if sample == "random" and not (finite(v[0]) and finite(v[1])
                                        and math.isfinite(float(v[1]) - float(v[0]))):
-            raise ScenarioError(f"parameters.{k}", f"the bounds [{v[0]}, {v[1]}] of a random "
+            shown = ", ".join(str(x) if finite(x) else
+                              (f"an integer of {len(str(abs(x)))} digits"
+                               if isinstance(x, int) else str(x)) for x in v)
+            raise ScenarioError(f"parameters.{k}", f"the bounds [{shown}] of a random "
                                 "sample must be finite numbers with a finite difference")
     if sample == "grid":
         n = len(methods) * math.prod(len(v) for v in params.values())
@@ -148,7 +156,14 @@ def _jobs(base: dict, points: list[dict]) -> list[tuple[str, dict, dict]]:
     out = []
     for i, p in enumerate(points):
         ov = parse_overrides({k: v for k, v in p.items() if k != "method"})
-        out.append((f"{i:04d}", resolve(apply_overrides(base, p["method"], ov)), p))
+        try:
+            s = resolve(apply_overrides(base, p["method"], ov))
+        except ScenarioError as exc:  # the point named, as a point that does not build
+            where = f"point {i:04d} ({', '.join(f'{k}={v}' for k, v in p.items())})"
+            err = ScenarioError("", f"{where}: {exc}")
+            err.key = exc.key
+            raise err from None
+        out.append((f"{i:04d}", s, p))
     return out
 
 

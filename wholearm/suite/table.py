@@ -117,6 +117,10 @@ def read_csv(path: str | Path) -> list[dict]:
         with open(path, newline="", encoding="utf-8") as f:
             reader = csv.reader(f)
             header = next(reader, [])
+            twice = sorted({c for c in header if header.count(c) > 1})
+            if twice:
+                raise SuiteError(f"{path}: the header repeats the column(s) "
+                                 f"{', '.join(twice)}; every column must be named once")
             rows: list[dict] = []
             for row in reader:
                 if not row:  # a blank line, skipped as csv.DictReader skips it
