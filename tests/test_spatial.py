@@ -162,7 +162,8 @@ def test_ur5_table_without_avoidance_the_forearm_hits_the_capsule():
     assert m["collided"] and m["min_clearance_m"] < -0.005
     assert np.allclose(arrays["obstacle_segment"][0], [0.0, 0.0, 0.1])  # the capsule
     assert m["collision_time_s"] > 3.0  # once the bar has set off toward the forearm
-    assert np.argmin(m["min_clearance_per_link_m"]) == 1  # the forearm
+    # per link: shoulder, upper arm, forearm, the wrists (joint j's body is link j)
+    assert np.argmin(m["min_clearance_per_link_m"]) == 2  # the forearm
 
 
 def test_ur5_table_with_the_spatial_settings():
