@@ -177,3 +177,36 @@ def test_a_sweep_names_the_point_whose_value_is_refused_and_a_base_that_is_no_ta
     with pytest.raises(SuiteError, match="not a suite folder"):
         from wholearm.suite.runner import read_index
         read_index(tmp_path)
+
+
+# -- the Python API ------------------------------------------------------------------------
+def test_the_api_refuses_ragged_huge_and_mistyped_arguments_with_parameter_errors():
+    from wholearm.exceptions import ParameterError
+    from wholearm.runtime import Controller, ControllerConfig
+
+    sim = build(resolve({**SCENE, "controller": {"avoidance": "gradient-flow"},
+                         "obstacle": [{"radius": 0.02, "waypoints": [[0.0, -0.2, -0.24]]}]}))
+    ctl, robot = sim.controller, sim.robot
+    q, v = sim.q0.copy(), np.zeros(3)
+    x = sim.mapping(sim.master.dk(sim.qm[0]))
+    ob = np.array([[-0.2, -0.24, 0.0]])
+    calls = {
+        "q": [lambda: ctl.step([[0.0], 0.0, 0.0], v, x, ob),
+              lambda: ctl.step([BIG, 0, 0], v, x, ob),
+              lambda: robot.kinematics([[0.0], 0.0, 0.0], v),
+              lambda: sim.plant.step([[0.0], 0.0, 0.0], v, np.zeros(3), 0.002)],
+        "dt": [lambda: sim.plant.step(q, v, np.zeros(3), BIG)],
+        "X_m": [lambda: sim.mapping([[0.0], 0.0, 0.0])],
+        "gamma": [lambda: Controller(robot, ControllerConfig(
+            avoidance="gradient-flow", options={"gamma": [1.0] * 4}), [0.02])],
+        "avoidance": [lambda: ControllerConfig(avoidance=["none"])],
+        "supervision": [lambda: ControllerConfig(supervision=3)],
+        "rate_hz": [lambda: ControllerConfig(rate_hz=BIG)],
+        "link_frames": [lambda: load_robot("planar3r", link_frames=3)],
+    }
+    for name, fs in calls.items():
+        for f in fs:
+            with pytest.raises(ParameterError) as err:
+                ctl.reset()
+                f()
+            assert err.value.parameter == name, (name, err.value)

@@ -93,9 +93,13 @@ def as_input(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
     """
     if type(value) is np.ndarray and value.dtype is _FLOAT and value.shape == shape:
         return value  # the control loop's case, checked first: no cast, no copy
-    if np.shape(value) != shape:
-        raise ParameterError(f"{name} must have shape {shape}, got {np.shape(value)}",
-                             parameter=name)
+    try:
+        got = np.shape(value)
+    except ValueError:  # a ragged list ([[0.0], 0.0, 0.0]) has no shape
+        raise ParameterError(f"{name} must have shape {shape}, got a ragged sequence "
+                             f"{value!r}", parameter=name) from None
+    if got != shape:
+        raise ParameterError(f"{name} must have shape {shape}, got {got}", parameter=name)
     a = np.asarray(value)
     if a.dtype is _FLOAT:  # the control loop's case: no cast, no copy
         return a
@@ -103,9 +107,10 @@ def as_input(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
         if a.dtype.kind not in "fiuO":  # a cast would drop an imaginary part, or parse text
             raise TypeError
         return np.asarray(a, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond a float
         raise ParameterError(f"{name} must hold numbers (real ones: not complex, boolean or "
-                             f"text), got {value!r}", parameter=name) from None
+                             f"text) within a float's range, got {value!r}"[:300],
+                             parameter=name) from None
 
 
 def _bad(a: np.ndarray, bound: float, unit: str) -> str | None:

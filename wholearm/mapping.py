@@ -100,10 +100,14 @@ class WorkspaceMap:
         """
         try:
             X = np.asarray(X_m, dtype=float)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             X = np.empty(0)
         if X.ndim not in (1, 2) or X.shape[-1] != 3:
+            try:
+                got = str(np.shape(X_m))
+            except ValueError:
+                got = "a ragged sequence"
             raise ParameterError(f"master positions must have shape (3,) or (N, 3), got "
-                                 f"{np.shape(X_m)}", parameter="X_m")
+                                 f"{got}", parameter="X_m")
         X = X[..., list(self.axes)]
         return np.asarray(self.offset) + X @ self.matrix.T

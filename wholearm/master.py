@@ -64,7 +64,8 @@ class ParallelMaster3(MasterDevice):
         self.q0 = np.array([0.0, 0.0, -math.pi / 2])
 
     def dk(self, qm: np.ndarray) -> np.ndarray:
-        """Direct kinematics (22) in the selected form.
+        """Direct kinematics (22) in the selected form. A NaN in qm gives NaN in X_m (the
+        reference the controller's guards then refuse, :mod:`wholearm.guards`).
 
         Raises:
             ParameterError: qm not three real numbers.

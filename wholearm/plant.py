@@ -17,6 +17,7 @@ import pinocchio as pin
 
 from .exceptions import ParameterError
 from .guards import as_input
+from .schema import finite
 from .robot import Robot
 
 
@@ -55,7 +56,7 @@ class Plant:
         q, v, tau = as_input(q, (n,), "q"), as_input(v, (n,), "v"), as_input(tau, (n,), "tau")
         if not (type(dt) is float and 0 < dt < math.inf) and (
                 isinstance(dt, bool) or not isinstance(dt, numbers.Real)
-                or not (math.isfinite(dt) and dt > 0)):
+                or not (finite(dt) and dt > 0)):
             raise ParameterError(f"plant step dt must be a positive number of seconds, got "
                                  f"{dt!r}", parameter="dt")
         if self.backend == "numba":

@@ -212,6 +212,10 @@ class Robot:
     def kinematics(self, q: np.ndarray, v: np.ndarray) -> Kinematics:
         """Forward kinematics, frame placements and Jacobians at (q, v): once per step.
 
+        q and v are used as given: a NaN in them gives NaN kinematics, as the hot loop's
+        call is not checked twice (the controller screens its measurements first,
+        :mod:`wholearm.guards`; :meth:`tip_position` refuses one).
+
         Raises:
             ParameterError: q or v not of shape ``(n,)``, or not real numbers.
         """
@@ -260,9 +264,9 @@ class Robot:
 def _as_vector(value: ArrayLike, n: int, what: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{what} must be a finite scalar or {n} values, got {value!r}",
-                             parameter=what) from None
+    except (TypeError, ValueError, OverflowError):
+        raise ParameterError(f"{what} must be a finite scalar or {n} values, got {value!r}"
+                             [:300], parameter=what) from None
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
@@ -357,6 +361,9 @@ def load_robot(
         links0 = tuple(model.names[j] for j in range(2, model.njoints)) + (tip,)
     if isinstance(link_frames, str):  # one frame, not its letters
         link_frames = (link_frames,)
+    if link_frames is not None and not isinstance(link_frames, list | tuple):
+        raise ParameterError(f"link_frames must be a list of frame names, got "
+                             f"{link_frames!r}", parameter="link_frames")
     links = tuple(link_frames) if link_frames else links0
     if not all(isinstance(f, str) for f in links):
         raise ParameterError(f"link_frames must be frame names (strings), got {link_frames!r}",
@@ -367,7 +374,7 @@ def load_robot(
     axes = _task_axes(task_axes if task_axes is not None else axes0)
     try:
         g = np.asarray(gravity, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         g = np.full(0, np.nan)
     if g.shape != (3,) or not np.all(np.isfinite(g)):
         raise ParameterError(f"gravity must be 3 finite values, got {gravity!r}",

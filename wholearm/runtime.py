@@ -42,6 +42,7 @@ from .avoidance.base import Avoidance
 from .controller import CartesianPID, ControlInput, ControlOutput, PIDGains, SlaveController
 from .exceptions import MeasurementError, ParameterError, SimulationError
 from .guards import Guard, GuardEvent, as_input
+from .schema import finite
 from .robot import Robot
 from .supervisor import Supervisor, SupervisorConfig
 
@@ -73,7 +74,8 @@ class ControllerConfig:
     ``gradient-flow``, the ``[controller.gradient_flow]`` table, preset included).
 
     Raises:
-        ParameterError: a rate that is not positive and finite, or an unknown method.
+        ParameterError: a rate that is not positive and finite, an unknown method, options
+            that are not a mapping, or a supervision that is not a SupervisorConfig.
     """
 
     kp: Gain = 1000.0  # [N/m]
@@ -92,16 +94,19 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         rate = self.rate_hz
         if isinstance(rate, bool) or not isinstance(rate, int | float) or not rate > 0 \
-                or not np.isfinite(rate):
-            raise ParameterError(f"rate_hz must be a positive, finite number, got {rate!r}",
-                                 parameter="rate_hz")
-        if self.avoidance not in REGISTRY:
+                or not finite(rate):
+            raise ParameterError(f"rate_hz must be a positive, finite number, got {rate!r}"
+                                 [:200], parameter="rate_hz")
+        if not isinstance(self.avoidance, str) or self.avoidance not in REGISTRY:
             raise ParameterError(f"unknown avoidance method '{self.avoidance}'; choices: "
                                  f"{', '.join(choices())}", parameter="avoidance")
         if not isinstance(self.options, Mapping):
             raise ParameterError(f"options must be a mapping of option names to values (the "
                                  f"method's table), got {self.options!r}", parameter="options")
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+        if not isinstance(self.supervision, SupervisorConfig):
+            raise ParameterError(f"supervision must be a SupervisorConfig, got "
+                                 f"{self.supervision!r}", parameter="supervision")
 
     def pid_gains(self, m: int) -> PIDGains:
         """The gains of (6) for a task of dimension ``m`` (validated)."""

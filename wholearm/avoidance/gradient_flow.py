@@ -308,6 +308,11 @@ class GradientFlow(Avoidance):
         if backend is not None:
             options["backend"] = backend
         opts = GradientFlowOptions.resolve({"preset": preset, **options})
+        for k in GradientFlowOptions.per("joint"):  # the scenario checks them at its build
+            size = np.size(opts[k])
+            if size not in (1, n):
+                raise ParameterError(f"must be a number or one per joint ({n}), got {size} "
+                                     "values", parameter=k)
         self.options = opts
         self.n = n
         self._backend = _fast.backend(None if opts["backend"] == "auto" else opts["backend"])
