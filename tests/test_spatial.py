@@ -185,7 +185,7 @@ def test_ur5_forearm_sweep_runs_inside_its_limits():
 
 
 @pytest.mark.xfail(strict=True, reason="a known failure (README 'Spatial arms'): the sphere "
-                   "that sweeps the UR5's whole forearm is not avoided, -12.9 mm")
+                   "that sweeps the UR5's whole forearm is not avoided, -12.7 mm")
 def test_ur5_forearm_sweep_is_avoided():
     m, _, _ = _run(SPATIAL / "ur5-forearm-sweep.toml", 11.0)
     assert not m["collided"] and m["min_clearance_m"] >= 0.010
