@@ -103,6 +103,7 @@ def test_an_integer_beyond_a_floats_range_is_not_finite(tmp_path, cli):
 @pytest.mark.parametrize(("table", "key", "value", "message"), [
     ("camera", "rate_hz", 1e300, "camera.rate_hz: must be at most"),
     ("camera", "reflections", [[0.0, -0.25, 1e300]], "camera.reflections[0]: the radius"),
+    ("camera", "reflections", [[0.0, -0.25, BIG]], "camera.reflections[0]: expected"),
     ("gradient_flow", "plan_horizon_s", 1e300, "gradient_flow.plan_horizon_s: must be at most"),
     ("gradient_flow", "plan_horizon_s", 0.0, "gradient_flow.plan_horizon_s: must be positive"),
     ("gradient_flow", "scan_foresight_s", 1e300, "gradient_flow.scan_foresight_s: must be at"),

@@ -16,8 +16,8 @@ from conftest import one_line_error, terminated_line
 
 from wholearm.exceptions import ScenarioError, SuiteError
 from wholearm.suite import sweep as sweep_mod
-from wholearm.suite.sweep import load_spec, nan_equal, sweep
-from wholearm.suite.table import read_csv
+from wholearm.suite.sweep import load_spec, sweep
+from wholearm.suite.table import nan_equal, read_csv
 
 HERE = Path(__file__).parent / "scenarios"
 

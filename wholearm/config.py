@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 
 from .avoidance import REGISTRY, choices
 from .exceptions import ScenarioError
-from .schema import Gain, Options, Rows, Section, Spec, _join, as_table, check_value, key
+from .schema import Gain, Options, Rows, Section, Spec, _join, as_table, check_value, finite, key
 
 
 # -- the sections of a scenario file ------------------------------------------------------
@@ -278,7 +278,7 @@ def _number_rows(k: str, v: Any, size: int, shape: str, unit: str) -> list[tuple
         raise ScenarioError(k, f"expected a list of {shape}, got {v!r}")
     for i, w in enumerate(v):
         if not isinstance(w, list | tuple) or len(w) != size or any(
-                isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x)
+                isinstance(x, bool) or not isinstance(x, int | float) or not finite(x)
                 for x in w):
             raise ScenarioError(f"{k}[{i}]", f"expected {shape} in {unit}, got {w!r}")
     return [tuple(float(x) for x in w) for w in v]

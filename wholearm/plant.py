@@ -17,8 +17,8 @@ import pinocchio as pin
 
 from .exceptions import ParameterError
 from .guards import as_input
-from .schema import finite
 from .robot import Robot
+from .schema import finite
 
 
 class Plant:

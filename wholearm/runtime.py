@@ -42,8 +42,8 @@ from .avoidance.base import Avoidance
 from .controller import CartesianPID, ControlInput, ControlOutput, PIDGains, SlaveController
 from .exceptions import MeasurementError, ParameterError, SimulationError
 from .guards import Guard, GuardEvent, as_input
-from .schema import finite
 from .robot import Robot
+from .schema import finite
 from .supervisor import Supervisor, SupervisorConfig
 
 #: The avoidance's whole state (its sensitivity included) is checked every this many
@@ -454,30 +454,21 @@ class Controller:
         # A measurement is its centres and their stamps: if either is bad, both are a lost
         # frame, dropped with the last sane ones held (or the estimate going on); no
         # fallback (wholearm.guards). Only with nothing sane to hold yet is it a fault.
+        why_o = None if obstacles is None else g.obstacles(obstacles)
         why_s = None if stamps is None else g.stamps(stamps, t, self.dt)
-        if obstacles is not None:
-            why_o = g.obstacles(obstacles)
-            what, why = ("obstacles", why_o) if why_o is not None else ("stamps", why_s)
-            if why is None:
+        what, why = ("obstacles", why_o) if why_o is not None else ("stamps", why_s)
+        if why is None:
+            if obstacles is not None:
                 self._obstacles[:] = obstacles
                 self._have_obstacles = True
                 self._fresh = True
-                if stamps is not None:
-                    self._stamps[:] = stamps
-                    self._have_stamps = True
-            elif self._have_obstacles or (self.supervisor is not None
-                                          and self.supervisor.kalman):
-                g.reject(t, why if what == "obstacles" else f"stamps {why}", self.dt)
-            else:  # nothing sane to hold yet
-                faults.append((what, why))
-        elif stamps is not None:  # stamps alone (the centres kept)
-            if why_s is None:
+            if stamps is not None:
                 self._stamps[:] = stamps
                 self._have_stamps = True
-            elif not (self._have_stamps or self._have_obstacles):
-                faults.append(("stamps", why_s))
-            else:
-                g.reject(t, f"stamps {why_s}", self.dt)
+        elif self._have_obstacles or (self.supervisor is not None and self.supervisor.kalman):
+            g.reject(t, why if what == "obstacles" else f"stamps {why}", self.dt)
+        else:  # nothing sane to hold yet
+            faults.append((what, why))
         held = any(w in ("q", "v", "x_ref", "xd_ref") for w, _ in faults)
         return (faults[0] if faults else None), held
 

@@ -23,13 +23,12 @@ The statistics are scipy's (``scipy.stats.binomtest``; the ``stats`` extra).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..exceptions import SuiteError
 from .runner import DESCRIPTIVE
-from .table import read_columns, read_csv
+from .table import nan_equal, read_columns, read_csv
 
 #: Columns a suite.csv must have for :func:`diff`.
 NEEDED = ("scenario", "counted", "success")
@@ -161,18 +160,13 @@ def _summary(rows: list[dict]) -> tuple[str, dict[str, dict]]:
     return label, counted
 
 
-def _both_nan(x: object, y: object) -> bool:
-    return isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y)
-
-
 def _same_scenarios(pa: Path, pb: Path, ca: dict[str, dict], cb: dict[str, dict],
                     common: list[str]) -> None:
     """Refuse two tables whose common scenarios differ in a descriptive column (the same
     names drawn by another suite: another --speed, --path-time or generator)."""
     for k in common:
         for c in SAME:
-            if c in ca[k] and c in cb[k] and ca[k][c] != cb[k][c] \
-                    and not _both_nan(ca[k][c], cb[k][c]):
+            if c in ca[k] and c in cb[k] and not nan_equal(ca[k][c], cb[k][c]):
                 raise SuiteError(f"{pa} and {pb} are not runs of one suite: {k}'s {c} is "
                                  f"{ca[k][c]!r} in one and {cb[k][c]!r} in the other")
 

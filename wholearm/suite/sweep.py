@@ -356,10 +356,3 @@ def sweep(spec: str | Path, out: str | Path, *, jobs: int = 1, cluster: str | No
         if client is not None:
             client.close()
     return ordered
-
-
-def nan_equal(a: Any, b: Any) -> bool:
-    """Equality of two row values, NaN equal to NaN."""
-    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
-        return True
-    return bool(a == b)

@@ -10,6 +10,7 @@ import csv
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 from ..exceptions import RunFolderError, SuiteError
 
@@ -100,6 +101,13 @@ def read_columns(path: str | Path) -> list[str]:
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         msg = getattr(exc, "strerror", None) or exc
         raise RunFolderError(f"cannot read {path}: {msg}") from None
+
+
+def nan_equal(a: Any, b: Any) -> bool:
+    """Equality of two row values, NaN equal to NaN."""
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return bool(a == b)
 
 
 def read_csv(path: str | Path) -> list[dict]:
