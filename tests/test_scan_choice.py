@@ -475,3 +475,35 @@ def test_the_scan_cap_is_where_every_posture_is_equally_good(planar):
     with pytest.raises(ParameterError) as err:
         GradientFlow(3, self_motion=0.5, flow="levenberg-marquardt", scan_cap=0.0)
     assert err.value.parameter == "scan_cap"
+
+
+def test_the_pull_counts_progress_with_its_sign_as_the_drive_does(planar):
+    """The pull's distance still to go is d - s n(q).(q - q_scan), as the drive's: a
+    posture moved back along the self-motion is farther from the target, not nearer."""
+    from types import SimpleNamespace
+
+    from wholearm.objective import SelfMotionTerm
+
+    term = SelfMotionTerm(planar, weight=0.5)
+    q0 = np.array([0.3, 0.8, 1.9])
+    kin0 = planar.kinematics(q0, np.zeros(3))
+    n = term._null(kin0.J)
+    term.sign, term.dist, term.q_scan = 1.0, 1.0, q0.copy()
+    term.drive_speed, term.drive_lead = 10.0, 1.0  # the drive's speed is then d left
+    term.scanner.lower, term.scanner.upper = np.full(3, -10.0), np.full(3, 10.0)  # no slowing
+    for step in (-0.05, 0.05, 0.9):
+        q = q0 + step * n  # along the null vector at q0, to first order on the curve
+        kin = planar.kinematics(q, np.zeros(3))
+        nq = term._null(kin.J)
+        along = float(nq @ (q - q0))
+        ctx = SimpleNamespace(n=3, kin=kin)
+        value, g, _ = term.value_grad_hess_q(ctx)
+        expect = max(1.0 - along, 0.0)
+        assert (along < 0) == (step < 0) and abs(along - step) < 0.02
+        np.testing.assert_allclose(value, term.w * expect, rtol=1e-12)
+        np.testing.assert_allclose(g, -term.w * min(1.0, expect / term.d0) * nq,
+                                   rtol=1e-12, atol=1e-15)
+        # the drive asks for the same distance left (its speed is d / lead here)
+        np.testing.assert_allclose(np.linalg.norm(term.velocity_reference(kin)),
+                                   min(term.drive_speed, expect / term.drive_lead),
+                                   rtol=1e-9)

@@ -136,3 +136,52 @@ def test_a_foreseeing_scan_in_parts_is_the_whole_scan_exactly(planar, chunks):
         assert steps in (job.parts - 2, job.parts)
         differs += not same(whole, sc.scan(q, x, o, r))
     assert differs > 5  # the velocities change the answer in these states
+
+
+@pytest.mark.parametrize("chunks,foresee", [(1, True), (8, True), (8, False)])
+def test_a_scan_along_the_reference_in_parts_is_the_whole_scan_exactly(planar, chunks,
+                                                                       foresee):
+    """With the reference's foresight (``reference_s``, a reference velocity given) each
+    slice adds a step for its scores along the task, with or without the obstacles'
+    foresight, and the result is still the whole scan's, bit for bit."""
+    sc = SelfMotionScan(PlanarArm.from_robot(planar), q_limit=2.618,
+                        foresight_s=1.0 if foresee else 0.0, reference_s=0.5)
+    rng = np.random.default_rng(5)
+    differs = 0
+    for q, x, o, r in near_states(planar, 40, seed=40 + chunks):
+        vel = np.c_[rng.normal(0.0, 0.1, (len(r), 2)), np.zeros(len(r))] if foresee else None
+        xd = rng.normal(0.0, 0.1, 2)
+        whole = sc.scan(q, x, o, r, vel, xd)
+        job = sc.start(q, x, o, r, chunks, vel, xd)
+        steps = 1
+        while not job.step():
+            steps += 1
+        assert same(job.result, whole)
+        assert job.parts == (3 + foresee) * chunks + DECISION_PARTS
+        assert steps in (job.parts - 2, job.parts)
+        differs += not same(whole, sc.scan(q, x, o, r, vel))
+        # with the reference at rest it scores the present postures against the same
+        # predictions once more: no posture ranks higher than without it
+        still = sc.scan(q, x, o, r, vel, np.zeros(2))
+        assert still.current <= sc.scan(q, x, o, r, vel).current + 1e-15
+    assert differs > 5  # the reference's motion changes the answer in these states
+
+
+def test_the_reference_scores_are_the_postures_scores_where_the_task_carries_them(planar):
+    """reference_scores at one instant is the present scan's score of the same phi at the
+    extrapolated reference, plus the slack; out of reach there it does not count."""
+    arm = PlanarArm.from_robot(planar)
+    sc = SelfMotionScan(arm, q_limit=2.618, reference_s=0.4, foresight_samples=1,
+                        foresight_slack=0.02)
+    q, x, o, r = next(near_states(planar, 1, seed=3))
+    xd = np.array([0.05, -0.1])
+    F = sc.reference_scores(x, xd, sc.phi, o, None, r)
+    _, reached, V = sc.scores(x + 0.4 * xd, o, r)
+    np.testing.assert_array_equal(F[reached], np.minimum(V[reached] + 0.02 * 0.4, sc.cap))
+    assert (~reached).any() and (F[~reached] == sc.cap).all()  # no constraint from there
+    far = sc.reference_scores(x, np.array([10.0, 0.0]), sc.phi, o, None, r)
+    assert (far == sc.cap).all()  # the reference leaves the workspace: nothing known
+    with pytest.raises(ParameterError, match="reference_s"):
+        SelfMotionScan(arm, reference_s=-1.0)
+    with pytest.raises(ParameterError, match="timed"):
+        SelfMotionScan(arm, reference_s=0.5, foresight_s=1.0, arrival_speed=1.5)

@@ -583,7 +583,8 @@ class SelfMotionTerm(Term):
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
                  timed: bool = False, foresight_samples: int = 4,
                  backend: str | None = None, reverse_margin: float = 0.0,
-                 rise_rate: float = 0.0, joint_reserve: float = 0.0, cap: float = 0.12):
+                 rise_rate: float = 0.0, joint_reserve: float = 0.0, cap: float = 0.12,
+                 reference_s: float = 0.0):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -615,7 +616,7 @@ class SelfMotionTerm(Term):
                                       arrival_speed=drive_speed if timed else 0.0,
                                       backend=backend, rise=rise_rate * self.period,
                                       joint_reserve=reserve,  # the drive reads its limits
-                                      cap=cap)
+                                      cap=cap, reference_s=reference_s)
         if isinstance(chunks, bool) or not isinstance(chunks, int) \
                 or not 0 <= chunks <= self.scanner.P:
             raise ParameterError(f"self-motion chunks must be an integer in [0, "
@@ -632,6 +633,7 @@ class SelfMotionTerm(Term):
         self.dist = 0.0
         self.q_scan = np.zeros(robot.n)
         self.scans = 0
+        self._ref_last: tuple[float, np.ndarray] | None = None  # (t, x_ref) of the last scan
 
     @staticmethod
     def _null(J: np.ndarray) -> np.ndarray:
@@ -653,17 +655,29 @@ class SelfMotionTerm(Term):
             obstacles, vel = ctx.obstacles, None
             if self.scanner.foresight_s > 0 and ctx.estimate is not None:
                 obstacles, vel = ctx.estimate  # the estimate now, and its velocities
+            xd = self._reference_velocity(ctx.x_ref, t)
             if self.chunks == 0:
-                r = self.scanner.scan(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii, vel)
+                r = self.scanner.scan(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii, vel, xd)
                 self._decide(r, ctx.kin.q, self._null(ctx.kin.J))
                 return
             self.job = self.scanner.start(ctx.kin.q, ctx.x_ref, obstacles, ctx.radii,
-                                          self.chunks, vel)
+                                          self.chunks, vel, xd)
             self._job_null = self._null(ctx.kin.J)
         if self.job is not None and self.job.step():
             assert self.job.result is not None
             self._decide(self.job.result, self.job.q, self._job_null)
             self.job = None
+
+    def _reference_velocity(self, x_ref: np.ndarray, t: float) -> np.ndarray | None:
+        """The reference's velocity over the last scan period [m/s] (the difference of the
+        references the scans started at), or None at the first scan or with
+        ``reference_s = 0``."""
+        if self.scanner.reference_s <= 0:
+            return None
+        last, self._ref_last = self._ref_last, (t, np.array(x_ref, float))
+        if last is None or not t > last[0]:
+            return None
+        return (self._ref_last[1] - last[1]) / (t - last[0])
 
     def _decide(self, r: ScanResult, q: np.ndarray, n: np.ndarray) -> None:
         """Take the direction and distance of scan ``r`` made from posture q, where the
@@ -717,7 +731,8 @@ class SelfMotionTerm(Term):
         if self.sign == 0.0 or self.w == 0.0:
             return 0.0, np.zeros(nq), np.zeros((nq, nq))
         n = self._null(ctx.kin.J)
-        left = max(self.dist - abs(float(n @ (ctx.kin.q - self.q_scan))), 0.0)
+        # the distance still to go, as the drive counts it: moving back adds to it
+        left = max(self.dist - self.sign * float(n @ (ctx.kin.q - self.q_scan)), 0.0)
         g = (-self.w * self.sign * min(1.0, left / self.d0)) * n
         return self.w * left, g, (self.w / self.d0) * np.outer(n, n)
 

@@ -129,6 +129,14 @@ class SelfMotionScan:
         joint_reserve: [rad] 0, or the limits the postures are scored against (and that a
             drive reads as ``lower``, ``upper``) are this much inside the joint limits;
             less than half of each joint's range.
+        reference_s: [s] 0, or with the reference's velocity given to :meth:`scan`, each
+            posture is also scored where the task will have carried it: at each of
+            ``foresight_samples`` instants tau in (0, reference_s], the posture of the
+            same last-link angle and elbow at the reference extrapolated at constant
+            velocity, against the obstacles predicted to tau (at rest without their
+            velocities), with ``foresight_slack * tau`` added (:meth:`reference_scores`).
+            It ranks the postures (the current one's included) and leaves the path's
+            floor to the present scores. Not with the timed scan.
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 360, q_limit=None, floor: float = 0.02,
@@ -138,7 +146,7 @@ class SelfMotionScan:
                  joint_floor: float = 0.0, urgency: float = 0.0,
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
                  arrival_speed: float = 0.0, backend: str | None = None,
-                 rise: float = 0.0, joint_reserve: float = 0.0):
+                 rise: float = 0.0, joint_reserve: float = 0.0, reference_s: float = 0.0):
         from . import _fast
 
         self.backend = _fast.backend(backend)
@@ -192,6 +200,13 @@ class SelfMotionScan:
             raise ParameterError(f"scan rise must be non-negative, got {rise!r}",
                                  parameter="rise")
         self.rise = float(rise)
+        if not (math.isfinite(reference_s) and 0 <= reference_s <= 60):
+            raise ParameterError(f"scan reference_s must lie in [0, 60] s, got "
+                                 f"{reference_s!r}", parameter="reference_s")
+        if reference_s > 0 and self.arrival_speed > 0:
+            raise ParameterError("the reference's foresight does not go with the timed scan",
+                                 parameter="reference_s")
+        self.reference_s = float(reference_s)
         self._last: tuple[np.ndarray, np.ndarray, float] | None = None
 
     def forget(self) -> None:
@@ -297,6 +312,31 @@ class SelfMotionScan:
         c += np.repeat(self.foresight_slack * base, K)
         return np.minimum(np.minimum(V, c.min(axis=-1)), self.cap)
 
+    def reference_scores(self, x_ref: np.ndarray, xd_ref: np.ndarray, phi: np.ndarray,
+                         centers: np.ndarray, velocities: np.ndarray | None,
+                         radii: np.ndarray) -> np.ndarray:
+        """Scores ``(2, len(phi))`` [m] of the postures of last-link angles phi where the
+        task will have carried them (``reference_s``): at each instant tau of
+        ``foresight_samples`` in (0, reference_s], the posture of the same phi and elbow at
+        ``x_ref + tau xd_ref``, scored like the present ones (clearance and joint margin)
+        against the obstacles predicted to tau (``centers + tau velocities``; at rest with
+        no velocities), plus ``foresight_slack * tau``; the smallest over the instants,
+        capped. An instant at which the extrapolated reference puts that posture out of
+        reach does not count (the cap, no constraint, where none does)."""
+        taus = self.reference_s * np.arange(1, self.foresight_samples + 1) \
+            / self.foresight_samples
+        x = (np.asarray(x_ref, float)[:2][None]
+             + taus[:, None] * np.asarray(xd_ref, float)[:2][None])  # (T, 2)
+        Qf, rf = self.arm.self_motion(x, phi)  # (T, 2, p, 3), (T, 2, p)
+        centers = np.asarray(centers, float)
+        out = np.full(rf.shape[1:], np.inf)
+        for k, tau in enumerate(taus):
+            pred = centers if velocities is None else centers + tau * np.asarray(
+                velocities, float)
+            sc = self._score(Qf[k], pred, radii) + self.foresight_slack * tau
+            out = np.where(rf[k], np.minimum(out, sc), out)
+        return np.minimum(out, self.cap)
+
     def horizons(self, velocities: np.ndarray) -> np.ndarray:
         """Each obstacle's prediction horizon ``(K,)`` [s]: ``foresight_s``, or with
         ``foresight_reach`` the time to travel it, within [foresight_s, foresight_max_s]."""
@@ -337,33 +377,47 @@ class SelfMotionScan:
         out[..., 1:] = np.minimum(np.minimum(c, jm), self.cap)
         return out
 
+    def looks_along(self, xd_ref: np.ndarray | None) -> bool:
+        """Whether a scan with this reference velocity scores the task's future too."""
+        return xd_ref is not None and self.reference_s > 0
+
     def scan(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
-             radii: np.ndarray, velocities: np.ndarray | None = None) -> ScanResult:
+             radii: np.ndarray, velocities: np.ndarray | None = None,
+             xd_ref: np.ndarray | None = None) -> ScanResult:
         """Where along the self-motion of x_ref lies the best posture reachable from q?
 
         With ``velocities`` ``(K, 3)`` [m/s] and ``foresight_s > 0`` the postures are
         ranked by :meth:`foresight_scores` (``obstacles`` then being the estimate's
-        present positions); the path there is still held to the present clearances."""
+        present positions); with ``xd_ref`` [m/s] and ``reference_s > 0`` also by
+        :meth:`reference_scores`. The path there is still held to the present
+        clearances."""
         Q, reached, V = self.scores(x_ref, obstacles, radii)
         G = V
         if velocities is not None and self.foresees(velocities, radii):
             G = (self.timeline if self.arrival_speed > 0 else self.foresight_scores)(
                 Q, V, obstacles, velocities, radii)
-        return run_parts(self._decide(Q, reached, V, G, q, obstacles, radii, velocities))
+        F = None
+        if self.looks_along(xd_ref):
+            F = self.reference_scores(x_ref, xd_ref, self.phi, obstacles, velocities, radii)
+            G = np.minimum(G, F)
+        return run_parts(self._decide(Q, reached, V, G, q, obstacles, radii, velocities, F))
 
     def start(self, q: np.ndarray, x_ref: np.ndarray, obstacles: np.ndarray,
-              radii: np.ndarray, chunks: int, velocities: np.ndarray | None = None) -> ScanJob:
+              radii: np.ndarray, chunks: int, velocities: np.ndarray | None = None,
+              xd_ref: np.ndarray | None = None) -> ScanJob:
         """:meth:`scan` of these inputs (copied), to be done in parts (:class:`ScanJob`):
         the grid's scores in ``chunks`` slices of phi, then the decision in
         :data:`DECISION_PARTS` parts. The result is :meth:`scan`'s, exactly."""
-        return ScanJob(self, q, x_ref, obstacles, radii, chunks, velocities)
+        return ScanJob(self, q, x_ref, obstacles, radii, chunks, velocities, xd_ref)
 
     def _decide(self, Q: np.ndarray, reached: np.ndarray, V: np.ndarray, G: np.ndarray,
                 q: np.ndarray, obstacles: np.ndarray, radii: np.ndarray,
-                velocities: np.ndarray | None) -> Generator[None, None, ScanResult]:
+                velocities: np.ndarray | None,
+                F: np.ndarray | None = None) -> Generator[None, None, ScanResult]:
         """The walk and the choice of :meth:`scan` on the scored grid (V: the present
-        scores, which the path must keep; G: the scores that rank the postures), yielding
-        between its :data:`DECISION_PARTS` parts."""
+        scores, which the path must keep; G: the scores that rank the postures; F: the
+        reference's foresight scores, or None), yielding between its
+        :data:`DECISION_PARTS` parts."""
         q = np.asarray(q, float)
         now = float(self._score(q[None], obstacles, radii)[0])
         now_goal = now
@@ -377,6 +431,12 @@ class SelfMotionScan:
         elif velocities is not None and self.foresees(velocities, radii):
             now_goal = float(self.foresight_scores(q[None], np.array([now]), obstacles,
                                                    velocities, radii)[0])
+        if F is not None:  # the current posture carried by the task: its phi's scores
+            dq = Q - q
+            dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))
+            dist = np.where(reached, np.abs(dq).max(axis=-1), np.inf)
+            now_goal = min(now_goal, float(F[np.unravel_index(int(np.argmin(dist)),
+                                                              dist.shape)]))
         G, now_goal = self._limit_rise(G, reached, now_goal)
         if timed:  # from each instant on: the score of a posture the arm stays at once there
             S = np.minimum.accumulate(G[..., ::-1], axis=-1)[..., ::-1]
@@ -469,7 +529,7 @@ class ScanJob:
 
     def __init__(self, scanner: SelfMotionScan, q: np.ndarray, x_ref: np.ndarray,
                  obstacles: np.ndarray, radii: np.ndarray, chunks: int,
-                 velocities: np.ndarray | None = None):
+                 velocities: np.ndarray | None = None, xd_ref: np.ndarray | None = None):
         P = scanner.P
         if not 1 <= int(chunks) <= P:
             raise ParameterError(f"scan chunks must lie in [1, {P}], got {chunks!r}",
@@ -481,9 +541,14 @@ class ScanJob:
         self.radii = np.array(radii, float)
         self.velocities = (np.array(velocities, float)
                            if scanner.foresees(velocities, self.radii) else None)
+        self._moving = (np.array(velocities, float)  # the predictions of reference_scores
+                        if velocities is not None else None)
+        self.xd_ref = np.array(xd_ref, float) if scanner.looks_along(xd_ref) else None
         self.bounds = np.linspace(0, P, int(chunks) + 1).round().astype(int)
-        # each slice: postures, scores, and with foresight the predicted scores
-        self.parts = (2 if self.velocities is None else 3) * int(chunks) + DECISION_PARTS
+        # each slice: postures, scores, with foresight the predicted scores, and with the
+        # reference's foresight the scores along the task
+        self.parts = ((2 + (self.velocities is not None) + (self.xd_ref is not None))
+                      * int(chunks) + DECISION_PARTS)
         self.result: ScanResult | None = None
         self._parts = self._run()
 
@@ -518,6 +583,11 @@ class ScanJob:
         vel = self.velocities
         timed = vel is not None and sc.arrival_speed > 0
         G = V if vel is None else np.empty((2, P, sc.foresight_samples + 1) if timed else (2, P))
+        F = None
+        if self.xd_ref is not None:
+            F = np.empty((2, P))
+            if vel is None:
+                G = np.empty((2, P))
         for a, b in zip(self.bounds[:-1], self.bounds[1:], strict=True):
             q, r = sc.arm.self_motion(x, sc.phi[a:b])
             Q[:, a:b], reached[:, a:b] = q[0], r[0]
@@ -528,8 +598,13 @@ class ScanJob:
                 G[:, a:b] = (sc.timeline if timed else sc.foresight_scores)(
                     q[0], V[:, a:b], self.obstacles, vel, self.radii)
                 yield
+            if F is not None:
+                F[:, a:b] = sc.reference_scores(self.x_ref, self.xd_ref, sc.phi[a:b],
+                                                self.obstacles, self._moving, self.radii)
+                G[:, a:b] = np.minimum(V[:, a:b] if vel is None else G[:, a:b], F[:, a:b])
+                yield
         return (yield from sc._decide(Q, reached, V, G, self.q, self.obstacles, self.radii,
-                                      vel))
+                                      vel, F))
 
 
 # -- search over time layers (shared with the feasibility oracle) --------------------------

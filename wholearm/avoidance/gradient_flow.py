@@ -220,6 +220,11 @@ class GradientFlowOptions(Options):
                                  "it are equally good, and the scan chooses only once "
                                  "the current posture scores less", pos=True,
                                  when=("self_motion", ">0"))
+    scan_reference_s: float = option_key(0.0, "[s] 0, or the scan also ranks each posture "
+                                         "where the task will have carried it: at the "
+                                         "reference extrapolated this far ahead at its "
+                                         "velocity, against the obstacles predicted there",
+                                         when=("self_motion", ">0"), hi=60.0)
     self_motion_space: str = choice_key(
         ("curve", "sampled"), "curve", "the planar 3R arm's self-motion curve in closed form, "
         "or the sampled self-motion manifold of any redundant arm "
@@ -433,14 +438,16 @@ class GradientFlow(Avoidance):
                                                  rise_rate=float(o["scan_rise_rate"]),
                                                  joint_reserve=float(
                                                      o["scan_joint_reserve"]),
-                                                 cap=float(o["scan_cap"])))
+                                                 cap=float(o["scan_cap"]),
+                                                 reference_s=float(o["scan_reference_s"])))
             except ParameterError as exc:
                 option = {"chunks": "self_motion_chunks", "period": "self_motion_period",
                           "drive_speed": "drive_speed", "drive_lead": "drive_lead_s",
                           "reverse_margin": "scan_reverse_margin",
                           "rise_rate": "scan_rise_rate",
                           "joint_reserve": "scan_joint_reserve",
-                          "cap": "scan_cap"}.get(exc.parameter or "")
+                          "cap": "scan_cap",
+                          "reference_s": "scan_reference_s"}.get(exc.parameter or "")
                 if option is not None:
                     raise ParameterError(str(exc), parameter=option) from None
                 if exc.parameter == "robot":  # not the planar 3R arm
