@@ -554,3 +554,38 @@ def test_a_tau_o_that_only_leaks_away_is_stuck_whether_the_leak_is_one_number_or
                            "gradient_flow": {"flow": "gradient", "tau_o_leak": leak}}}
     row = classify(scen, arrays, metrics)
     assert row["pre_drive"] < 0.05 and row["collision_class"] == "stuck"
+
+
+def test_the_lm_flows_leak_counts_as_leak_not_drive():
+    """The Levenberg-Marquardt flow's tau_o decays at relative_leak * gamma with no
+    drive (tau_o' = gamma (dtau - kappa tau_o)): "stuck". Its leak was read as 0, and the
+    decay taken for a drive."""
+    from wholearm.robot import load_robot
+    from wholearm.suite.report import classify, flow_leak
+
+    robot = load_robot("planar3r")
+    t = np.arange(0.0, 6.0, 0.002)
+    n = len(t)
+    gamma, kappa = 2.0, 0.25  # a leak of 0.5 1/s
+    arrays = {"t": t, "q": np.tile([0.3, 0.8, 0.7], (n, 1)), "v": np.zeros((n, 3)),
+              "tau_o": 0.5 * robot.effort_limit * np.exp(-gamma * kappa * t)[:, None],
+              "obstacle_true": np.tile([[[0.1096, -0.1517, 0.0]]], (n, 1, 1)),
+              "obstacle_radius": np.array([0.02])}
+    metrics = {"completed": True, "collided": True, "collision_time_s": 5.9,
+               "tracking_rms_m": 0.001, "tracking_max_m": 0.002,
+               "joints_inside_limits": True, "torques_inside_limits": True}
+
+    def scen(flow):
+        return {"robot": {"model": "planar3r"},
+                "controller": {"avoidance": "gradient-flow", "gradient_flow": {
+                    "flow": flow, "gamma": gamma, "relative_leak": kappa,
+                    "tau_o_leak": 0.0}}}
+
+    row = classify(scen("levenberg-marquardt"), arrays, metrics)
+    assert row["pre_drive"] < 0.05 and row["collision_class"] == "stuck"
+    # the first-order flow has no relative leak: the same decay is a drive there
+    assert classify(scen("gradient"), arrays, metrics)["pre_drive"] > 0.1
+    np.testing.assert_allclose(flow_leak({"flow": "levenberg-marquardt", "gamma": [1, 2, 4],
+                                          "relative_leak": 0.5, "tau_o_leak": 1.0}, (3,)),
+                               [1.5, 2.0, 3.0])
+    assert (flow_leak("not a table", (3,)) == 0).all()

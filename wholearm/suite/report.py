@@ -28,7 +28,8 @@ true clearance, before the collision time t_c (the first instant with a clearanc
   from the last instant with a clearance >= :data:`APPROACH_CLEARANCE_M` (at most 5 s and
   at least 0.5 s before t_c) to t_c. Over it, in 0.1 s steps h, the drive is
   ``sum |d tau_o + leak * h * tau_o| / tau_max`` for each joint, with ``leak`` the
-  method's ``tau_o_leak`` (0 if it has none); for the gradient flow
+  method's ``tau_o_leak`` (0 if it has none; plus ``relative_leak * gamma`` for the
+  Levenberg-Marquardt flow, :func:`flow_leak`); for the gradient flow
   ``tau_o' = -gamma grad - leak tau_o``, so this is the integral of gamma |grad| over the
   window, in units of the effort limit. ``stuck`` when its largest joint value is below
   :data:`STUCK_DRIVE`. With avoidance "none" every collision is ``stuck``.
@@ -145,6 +146,27 @@ def collision_features(arrays: dict, t_c: float, clearance: np.ndarray, tau_max:
             "pre_v_reversals": rev, "pre_tau_o_swings": swings}
 
 
+def flow_leak(opts, shape: tuple[int, ...]) -> np.ndarray:
+    """The leak ``(n,)`` [1/s] a method's tau_o decays by with no drive, from its options
+    table: ``tau_o_leak`` (a number or one per joint; 0 if none), plus ``relative_leak *
+    gamma`` for the Levenberg-Marquardt flow, whose update is ``tau_o' = gamma (dtau -
+    kappa tau_o) - leak tau_o`` (0 for a table that is not one, or an entry that is not a
+    number)."""
+    if not isinstance(opts, dict):
+        return np.zeros(shape)
+
+    def per_joint(value) -> np.ndarray:
+        try:
+            return np.broadcast_to(np.asarray(value, float), shape).copy()
+        except (TypeError, ValueError):
+            return np.zeros(shape)
+
+    leak = per_joint(opts.get("tau_o_leak", 0.0))
+    if opts.get("flow") == "levenberg-marquardt":
+        leak += per_joint(opts.get("relative_leak", 0.0)) * per_joint(opts.get("gamma", 0.0))
+    return leak
+
+
 def collision_class(f: dict) -> str:
     """``unstable``, ``stuck`` or ``too slow`` from :func:`collision_features`."""
     grows = (f["pre_v_rms_late"] >= UNSTABLE_V_RMS
@@ -180,11 +202,7 @@ def classify(scenario: dict, arrays: dict, metrics: dict) -> dict:
             c[sel] = cc.min(axis=(1, 2))
         ctl = scenario.get("controller", {})
         opts = ctl.get(str(ctl.get("avoidance", "none")).replace("-", "_"), {})
-        leak = opts.get("tau_o_leak", 0.0) if isinstance(opts, dict) else 0.0
-        try:  # a number or one per joint (a per-joint leak was read as 0)
-            leak = np.broadcast_to(np.asarray(leak, float), robot.effort_limit.shape)
-        except (TypeError, ValueError):
-            leak = np.zeros_like(robot.effort_limit)
+        leak = flow_leak(opts, robot.effort_limit.shape)
         f = collision_features(arrays, t_c, c, robot.effort_limit, leak)
         row.update(f)
         row["collision_class"] = collision_class(f)
@@ -289,7 +307,8 @@ def markdown(rows: list[dict], index: list[dict], meta: dict) -> str:
         f"  - *stuck*: over the approach (from the last instant with clearance >= "
         f"{APPROACH_CLEARANCE_M * 1e3:g} mm, 0.5-5 s before t_c), the flow's drive "
         "sum |d tau_o + leak h tau_o| / tau_max (0.1 s steps h, leak = the method's "
-        f"tau_o_leak, else 0; for the gradient flow the integral of gamma |grad|) stays below "
+        "tau_o_leak, else 0, plus relative_leak gamma for the Levenberg-Marquardt flow; for "
+        f"the first-order flow the integral of gamma |grad|) stays below "
         f"{STUCK_DRIVE:g} on every joint.",
         "  - *too slow*: any other collision.",
         "",
