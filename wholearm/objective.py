@@ -584,7 +584,7 @@ class SelfMotionTerm(Term):
                  timed: bool = False, foresight_samples: int = 4,
                  backend: str | None = None, reverse_margin: float = 0.0,
                  rise_rate: float = 0.0, joint_reserve: float = 0.0, cap: float = 0.12,
-                 reference_s: float = 0.0):
+                 reference_s: float = 0.0, evidence: float = 0.0):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -634,6 +634,9 @@ class SelfMotionTerm(Term):
         self.q_scan = np.zeros(robot.n)
         self.scans = 0
         self._ref_last: tuple[float, np.ndarray] | None = None  # (t, x_ref) of the last scan
+        #: [m s] the evidence rule's threshold (0: off, :meth:`_weigh`)
+        self.evidence = _self_motion_number("evidence", evidence, positive=False)
+        self._evidence: dict[float, float] = {}  # each way's summed advantage [m s]
 
     @staticmethod
     def _null(J: np.ndarray) -> np.ndarray:
@@ -685,8 +688,30 @@ class SelfMotionTerm(Term):
         align = float(np.sign(n @ r.tangent))  # the scan's +1 direction against n(q)
         direction, self.dist = r.choose(int(self.sign * align), self.scanner.margin,
                                         self.reverse_margin)
+        if self.evidence > 0:
+            direction, self.dist = self._weigh(r, align, direction, self.dist)
         self.sign = direction * align
         self.q_scan = q.copy()
+
+    def _weigh(self, r: ScanResult, align: float, direction: int,
+               dist: float) -> tuple[int, float]:
+        """The evidence rule (``evidence`` h [m s]): each way's advantage over staying,
+        ``score - per_rad bias d - current``, is summed over the scans while it lasts
+        (``E = max(0, E + period advantage)``, a one-sided CUSUM, kept by the way's
+        direction along n(q)); a scan that would stay takes the way whose sum has reached
+        h. A way that stays a little better for long is taken, as one much better at
+        once is; a noisy advantage that swings about zero is not."""
+        per_rad = self.scanner.per_rad * r.bias
+        seen = {}
+        for s, v, d in r.options:
+            key = s * align
+            adv = v - per_rad * d - r.current
+            seen[key] = (max(0.0, self._evidence.get(key, 0.0) + self.period * adv), s, d)
+        self._evidence = {k: e for k, (e, _, _) in seen.items()}
+        if direction != 0 or not seen:
+            return direction, dist
+        e, s, d = max(seen.values())
+        return (s, d) if e >= self.evidence else (direction, dist)
 
     def _follow_plan(self, ctx: ObjectiveContext) -> None:
         """Plan again and pull toward the planned posture at the lead time."""

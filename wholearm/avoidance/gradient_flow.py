@@ -225,6 +225,10 @@ class GradientFlowOptions(Options):
                                          "reference extrapolated this far ahead at its "
                                          "velocity, against the obstacles predicted there",
                                          when=("self_motion", ">0"), hi=60.0)
+    scan_evidence: float = option_key(0.0, "[m s] 0, or a scan that would stay takes a "
+                                      "way whose advantage over staying, summed over the "
+                                      "scans while it lasts, has reached this",
+                                      when=("self_motion", ">0"), hi=60.0)
     self_motion_space: str = choice_key(
         ("curve", "sampled"), "curve", "the planar 3R arm's self-motion curve in closed form, "
         "or the sampled self-motion manifold of any redundant arm "
@@ -439,7 +443,8 @@ class GradientFlow(Avoidance):
                                                  joint_reserve=float(
                                                      o["scan_joint_reserve"]),
                                                  cap=float(o["scan_cap"]),
-                                                 reference_s=float(o["scan_reference_s"])))
+                                                 reference_s=float(o["scan_reference_s"]),
+                                                 evidence=float(o["scan_evidence"])))
             except ParameterError as exc:
                 option = {"chunks": "self_motion_chunks", "period": "self_motion_period",
                           "drive_speed": "drive_speed", "drive_lead": "drive_lead_s",
@@ -447,7 +452,8 @@ class GradientFlow(Avoidance):
                           "rise_rate": "scan_rise_rate",
                           "joint_reserve": "scan_joint_reserve",
                           "cap": "scan_cap",
-                          "reference_s": "scan_reference_s"}.get(exc.parameter or "")
+                          "reference_s": "scan_reference_s",
+                          "evidence": "scan_evidence"}.get(exc.parameter or "")
                 if option is not None:
                     raise ParameterError(str(exc), parameter=option) from None
                 if exc.parameter == "robot":  # not the planar 3R arm
