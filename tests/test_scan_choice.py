@@ -507,3 +507,39 @@ def test_the_pull_counts_progress_with_its_sign_as_the_drive_does(planar):
         np.testing.assert_allclose(np.linalg.norm(term.velocity_reference(kin)),
                                    min(term.drive_speed, expect / term.drive_lead),
                                    rtol=1e-9)
+
+
+def test_the_evidence_rule_takes_a_way_that_stays_a_little_better(planar):
+    """scan_evidence h: a way whose advantage over staying (score - per_rad bias d -
+    current) is small but lasting is taken once its sum over the scans reaches h; one
+    that swings about zero is not; with h = 0 the scan's own choice stands."""
+    from wholearm.objective import SelfMotionTerm
+    from wholearm.self_motion import ScanResult
+
+    def result(current, way):  # the -1 way 2 rad long; +1 a step, no better than now;
+        # the scan's one-shot rule stays (direction 0)
+        return ScanResult(0, 0.0, current, current, np.array([1.0, 0.0, 0.0]),
+                          ((1, current, 0.03), (-1, way, 2.0)), 1.0)
+
+    n = np.array([1.0, 0.0, 0.0])  # aligned with the scan's +1 tangent
+    q = np.zeros(3)
+    term = SelfMotionTerm(planar, weight=0.5, evidence=0.005)
+    per_rad = term.scanner.per_rad
+    adv = 0.004  # 4 mm better than staying after the travel cost: 0.4 mm s a scan
+    taken = []
+    for _ in range(20):
+        term._decide(result(0.08, 0.08 + adv + per_rad * 2.0), q, n)
+        taken.append(term.sign)
+    k = taken.index(-1.0)  # the sum reaches 5 mm s at the 13th scan
+    assert k == int(np.ceil(0.005 / (term.period * adv))) - 1
+    assert all(s == 0.0 for s in taken[:k]) and term.dist == 2.0
+    # an advantage that swings about zero (+-20 mm) sums to nothing lasting
+    swing = SelfMotionTerm(planar, weight=0.5, evidence=0.005)
+    for i in range(40):
+        swing._decide(result(0.08, 0.08 + per_rad * 2.0 + (0.02 if i % 2 else -0.02)),
+                      q, n)
+        assert swing.sign == 0.0
+    off = SelfMotionTerm(planar, weight=0.5)  # h = 0: the one-shot rule alone
+    for _ in range(40):
+        off._decide(result(0.08, 0.08 + adv + per_rad * 2.0), q, n)
+        assert off.sign == 0.0
