@@ -543,3 +543,27 @@ def test_the_evidence_rule_takes_a_way_that_stays_a_little_better(planar):
     for _ in range(40):
         off._decide(result(0.08, 0.08 + adv + per_rad * 2.0), q, n)
         assert off.sign == 0.0
+
+
+def test_the_reference_foresight_and_the_evidence_reach_the_term_from_the_options(planar):
+    """``scan_reference_s`` and ``scan_evidence`` reach the preset's scan and term; a
+    negative value, or the reference's foresight with the timed scan, is refused at the
+    option's own name."""
+    from wholearm.avoidance.gradient_flow import GradientFlow
+    from wholearm.runtime import ControllerConfig
+    from wholearm.objective import SelfMotionTerm
+
+    ctl = ControllerConfig().slave_controller(planar)
+    for kw, ref, ev in (({}, 0.0, 0.0), ({"scan_reference_s": 0.5, "scan_evidence": 0.01},
+                                         0.5, 0.01)):
+        f = GradientFlow(planar.n, **kw)
+        f.reset(planar, ctl, 0.002)
+        (term,) = [t for t in f.extra if isinstance(t, SelfMotionTerm)]
+        assert term.scanner.reference_s == ref and term.evidence == ev
+    for kw, name in (({"scan_reference_s": -1.0}, "scan_reference_s"),
+                     ({"scan_evidence": -0.1}, "scan_evidence"),
+                     ({"scan_reference_s": 0.5, "scan_timed": True}, "scan_reference_s")):
+        with pytest.raises(ParameterError) as err:
+            f = GradientFlow(planar.n, **kw)
+            f.reset(planar, ctl, 0.002)
+        assert err.value.parameter == name
