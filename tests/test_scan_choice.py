@@ -550,8 +550,8 @@ def test_the_reference_foresight_and_the_evidence_reach_the_term_from_the_option
     negative value, or the reference's foresight with the timed scan, is refused at the
     option's own name."""
     from wholearm.avoidance.gradient_flow import GradientFlow
-    from wholearm.runtime import ControllerConfig
     from wholearm.objective import SelfMotionTerm
+    from wholearm.runtime import ControllerConfig
 
     ctl = ControllerConfig().slave_controller(planar)
     for kw, ref, ev in (({}, 0.0, 0.0), ({"scan_reference_s": 0.5, "scan_evidence": 0.01},
