@@ -397,7 +397,7 @@ class SelfMotionScan:
             G = (self.timeline if self.arrival_speed > 0 else self.foresight_scores)(
                 Q, V, obstacles, velocities, radii)
         F = None
-        if self.looks_along(xd_ref):
+        if xd_ref is not None and self.looks_along(xd_ref):
             F = self.reference_scores(x_ref, xd_ref, self.phi, obstacles, velocities, radii)
             G = np.minimum(G, F)
         return run_parts(self._decide(Q, reached, V, G, q, obstacles, radii, velocities, F))
@@ -584,7 +584,8 @@ class ScanJob:
         timed = vel is not None and sc.arrival_speed > 0
         G = V if vel is None else np.empty((2, P, sc.foresight_samples + 1) if timed else (2, P))
         F = None
-        if self.xd_ref is not None:
+        xd = self.xd_ref
+        if xd is not None:
             F = np.empty((2, P))
             if vel is None:
                 G = np.empty((2, P))
@@ -598,8 +599,8 @@ class ScanJob:
                 G[:, a:b] = (sc.timeline if timed else sc.foresight_scores)(
                     q[0], V[:, a:b], self.obstacles, vel, self.radii)
                 yield
-            if F is not None:
-                F[:, a:b] = sc.reference_scores(self.x_ref, self.xd_ref, sc.phi[a:b],
+            if F is not None and xd is not None:
+                F[:, a:b] = sc.reference_scores(self.x_ref, xd, sc.phi[a:b],
                                                 self.obstacles, self._moving, self.radii)
                 G[:, a:b] = np.minimum(V[:, a:b] if vel is None else G[:, a:b], F[:, a:b])
                 yield
