@@ -431,20 +431,16 @@ class SelfMotionScan:
         elif velocities is not None and self.foresees(velocities, radii):
             now_goal = float(self.foresight_scores(q[None], np.array([now]), obstacles,
                                                    velocities, radii)[0])
+        dq = Q - q  # the grid posture nearest the current one
+        dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))
+        dist = np.where(reached, np.abs(dq).max(axis=-1), np.inf)
+        b0, i0 = np.unravel_index(int(np.argmin(dist)), dist.shape)
         if F is not None:  # the current posture carried by the task: its phi's scores
-            dq = Q - q
-            dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))
-            dist = np.where(reached, np.abs(dq).max(axis=-1), np.inf)
-            now_goal = min(now_goal, float(F[np.unravel_index(int(np.argmin(dist)),
-                                                              dist.shape)]))
+            now_goal = min(now_goal, float(F[b0, i0]))
         G, now_goal = self._limit_rise(G, reached, now_goal)
         if timed:  # from each instant on: the score of a posture the arm stays at once there
             S = np.minimum.accumulate(G[..., ::-1], axis=-1)[..., ::-1]
         yield
-        dq = Q - np.asarray(q, float)
-        dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))
-        dist = np.where(reached, np.abs(dq).max(axis=-1), np.inf)
-        b0, i0 = np.unravel_index(int(np.argmin(dist)), dist.shape)
         t = Q[b0, (i0 + 1) % self.P] - Q[b0, i0]
         t -= (2 * math.pi) * np.rint(t / (2 * math.pi))
         tangent = t / max(float(np.linalg.norm(t)), 1e-12)
@@ -539,10 +535,9 @@ class ScanJob:
         self.x_ref = np.array(x_ref, float)
         self.obstacles = np.array(obstacles, float)
         self.radii = np.array(radii, float)
-        self.velocities = (np.array(velocities, float)
-                           if scanner.foresees(velocities, self.radii) else None)
-        self._moving = (np.array(velocities, float)  # the predictions of reference_scores
-                        if velocities is not None else None)
+        # the predictions of reference_scores; those of the foresight, when it looks ahead
+        self._moving = np.array(velocities, float) if velocities is not None else None
+        self.velocities = self._moving if scanner.foresees(velocities, self.radii) else None
         self.xd_ref = np.array(xd_ref, float) if scanner.looks_along(xd_ref) else None
         self.bounds = np.linspace(0, P, int(chunks) + 1).round().astype(int)
         # each slice: postures, scores, with foresight the predicted scores, and with the
