@@ -1,0 +1,176 @@
+"""Is a loss the choice's or the execution's? Each counted scenario is run with the
+recommended flow whose self-motion target is taken from a plan made off line with the
+obstacles' and the reference's true future (a perfect choice), and the outcome is set
+beside the preset's.
+
+    python benchmarks/oracle_follow.py SUITE_DIR [--runs RUN_DIR] [--only NAME ...]
+        [--jobs 2] [--speed 1.5] [--lead 0.5] [--out OUT.csv]
+
+The plan is the on-line planner's dynamic programme (``wholearm.self_motion.search_layers``,
+"sum"; the same node cost: clearance capped at ``cap``, steep below ``floor``, the joint
+margin, a cost of joint travel) over the whole run at 10 Hz layers from ``settle_s``, from
+the PID-only posture at settling, each joint moving at most ``--speed`` rad/s, with
+the true obstacle centres and the true reference at every layer; branch changes where the
+elbow is within a step of straight, as the suite's oracle allows them. The flow is the
+preset with ``self_motion_mode = "plan"``, its planner replaced by a lookup of that path
+``--lead`` s ahead: the drive, the damping and the flow are the preset's own, so a
+scenario that fails here fails for the execution, not for the choice.
+
+``--runs`` is a suite run of the preset (``wholearm suite run``) whose outcomes are set
+beside; ``--out`` keeps one row per scenario (written as each finishes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import tomllib
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+
+def offline_plan(s: dict, speed: float, rate_hz: float = 10.0, cap: float = 0.08,
+                 floor: float = 0.015, steep: float = 10.0, per_rad: float = 0.05,
+                 rad_to_m: float = 0.25, samples: int = 360):
+    """The plan over the whole run with the true future: ``(t, path, clearance)``."""
+    from wholearm.planar import PlanarArm
+    from wholearm.scenario import build_obstacles, robot_from_config
+    from wholearm.self_motion import backtrack, joint_margin, search_layers, start_values
+    from wholearm.suite.oracle import Q_STAR, layer_times, nominal_run
+
+    arm = PlanarArm.from_robot(robot_from_config(s["robot"]))
+    nom = nominal_run(s)
+    t = layer_times(s["settle_s"], s["duration"], rate_hz)
+    k = np.clip(np.searchsorted(nom.t, t - 1e-9), 0, len(nom.t) - 1)
+    obstacles = build_obstacles(s)
+    radii = np.array([ob.radius for ob in obstacles])
+    centers = np.array([[ob.position(float(ti)) for ob in obstacles] for ti in t])
+    centers = centers.reshape(len(t), len(radii), 3)
+    P = samples
+    phi = np.linspace(-math.pi, math.pi, P, endpoint=False)
+    Q, reached = arm.self_motion(nom.x_ref[k], phi)  # (L, 2, P, 3)
+    lo, hi = np.maximum(arm.lower, -Q_STAR), np.minimum(arm.upper, Q_STAR)
+    ok = reached & np.all((Q > lo) & (Q < hi), axis=-1)
+    sc = np.where(ok, joint_margin(Q, lo, hi) * rad_to_m, -np.inf)
+    c = np.full(ok.shape, np.inf)
+    if len(radii):
+        idx = np.nonzero(ok)
+        c[idx] = arm.clearance(Q[idx], centers[idx[0]], radii).min(axis=(1, 2))
+    score = np.minimum(sc, c)
+    capped = np.minimum(score, cap)
+    node = (-((cap - capped) / cap) ** 2 - steep * np.maximum(floor - score, 0.0) / floor)
+    node = np.where(ok, node, -np.inf)
+    step = speed / rate_hz
+    W = min(int(math.ceil(3 * step / (2 * math.pi / P))), (P - 1) // 2)
+    start, dist = start_values(nom.q_at(s["settle_s"]), Q[0], ok[0], step)
+    V0 = np.where(start, node[0] - per_rad * dist, -np.inf)
+    elbow_ok = np.abs(arm.elbow(Q)) <= step
+    V, back, best = search_layers(Q, node, V0, step, W, elbow_ok, "sum", per_rad)
+    finite = np.nonzero(np.isfinite(best))[0]
+    last = int(finite[-1])
+    if last != len(t) - 1:
+        V, back, _ = search_layers(Q[: last + 1], node[: last + 1], V0, step, W,
+                                   elbow_ok[: last + 1], "sum", per_rad)
+    path, nodes = backtrack(Q, back, last, int(np.argmax(V)))
+    return t[: last + 1], path, score[np.arange(last + 1), nodes[:, 0], nodes[:, 1]]
+
+
+class PathLookup:
+    """Stands in for the planner: the offline path's posture ``lead`` s ahead."""
+
+    def __init__(self, t: np.ndarray, path: np.ndarray, lead: float):
+        self.t, self.path, self.lead, self.now, self.calls = t, path, lead, 0.0, 0
+
+    def plan(self, q, x_ref, centers, velocities, radii):
+        from wholearm.self_motion import PlanResult
+
+        i = int(np.clip(np.searchsorted(self.t, self.now + self.lead), 0, len(self.t) - 1))
+        if self.now < self.t[0]:
+            return PlanResult(None, self.t, None, None)
+        return PlanResult(self.path, self.t, None, self.path[i])
+
+
+def one(job) -> dict:
+    path, speed, lead = job
+    from wholearm.scenario import build, resolve
+    from wholearm.suite.report import classify
+    from wholearm.suite.runner import apply_overrides
+
+    with open(path, "rb") as f:
+        raw = tomllib.load(f)
+    s = resolve(apply_overrides(raw, "gradient-flow",
+                                {"controller.gradient_flow.self_motion_mode": "plan"}))
+    t, p, c = offline_plan(s, speed)
+    from wholearm.objective import SelfMotionTerm
+
+    look = PathLookup(t, p, lead)
+    update = SelfMotionTerm.update
+
+    def timed_update(self, ctx, now):  # the flow builds its terms again at reset
+        self.planner = look
+        look.now = now
+        look.calls += 1
+        return update(self, ctx, now)
+
+    SelfMotionTerm.update = timed_update
+    sim = build(s)
+    res = sim.run()
+    v = classify(s, res.arrays, res.metrics)
+    m = res.metrics
+    assert look.calls > 0, "the lookup was never asked"
+    return {"scenario": os.path.basename(path)[:-5], "plan_min_clearance_mm":
+            round(float(c.min()) * 1e3, 1), "success": bool(v.get("success")),
+            "failure": v.get("failure"), "collision_class": v.get("collision_class"),
+            "min_clearance_mm": round(float(m["min_clearance_m"]) * 1e3, 1),
+            "tracking_max_mm": round(float(m["tracking_max_m"]) * 1e3, 1)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("suite")
+    ap.add_argument("--runs", default=None)
+    ap.add_argument("--only", nargs="*", default=None)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--speed", type=float, default=1.5)
+    ap.add_argument("--lead", type=float, default=0.5)
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args()
+    with open(os.path.join(a.suite, "index.csv")) as f:
+        names = [r["scenario"] for r in csv.DictReader(f) if r["counted"] == "true"]
+    if a.only:
+        names = [n for n in names if n in set(a.only)]
+    preset = {}
+    if a.runs:
+        with open(os.path.join(a.runs, "suite.csv")) as f:
+            preset = {r["scenario"]: r["success"] == "true" for r in csv.DictReader(f)}
+    jobs = [(os.path.join(a.suite, n + ".toml"), a.speed, a.lead) for n in names]
+    rows = []
+    out = open(a.out, "w", newline="") if a.out else None
+    w = None
+    with ProcessPoolExecutor(a.jobs) as ex:
+        for r in ex.map(one, jobs):
+            r["preset_success"] = preset.get(r["scenario"])
+            rows.append(r)
+            print(r, flush=True)
+            if out:
+                if w is None:
+                    w = csv.DictWriter(out, list(r))
+                    w.writeheader()
+                w.writerow(r)
+                out.flush()
+    ok = sum(r["success"] for r in rows)
+    clear = [r for r in rows if r["plan_min_clearance_mm"] >= 10]
+    print(f"perfect choice: {ok} of {len(rows)} succeed; the plan keeps >= 10 mm in "
+          f"{len(clear)}, of which {sum(r['success'] for r in clear)} succeed")
+    if preset:
+        both = [r for r in rows if r["preset_success"] is not None]
+        print(f"the preset: {sum(bool(r['preset_success']) for r in both)} of {len(both)}; "
+              f"won {sum(r['success'] and not r['preset_success'] for r in both)}, "
+              f"lost {sum(r['preset_success'] and not r['success'] for r in both)}")
+
+
+if __name__ == "__main__":
+    main()
