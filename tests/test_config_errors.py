@@ -71,7 +71,8 @@ def test_plant_substeps_are_not_called_master_origin():
     s["simulation"]["plant_substeps"] = 0
     e = build_error(s)
     assert e.key == "simulation.plant_substeps"
-    assert str(e) == "simulation.plant_substeps: plant substeps must be >= 1, got 0"
+    assert str(e) == ("simulation.plant_substeps: plant substeps must be an integer in [1, 1000], "
+                      "got 0")
 
 
 def test_a_pen_path_the_master_cannot_follow_names_what_made_it():

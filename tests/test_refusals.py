@@ -211,3 +211,66 @@ def test_the_api_refuses_ragged_huge_and_mistyped_arguments_with_parameter_error
                 ctl.reset()
                 f()
             assert err.value.parameter == name, (name, err.value)
+
+
+def _public_classes():
+    """Every public class of the package that needs nothing but a robot or an arm."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    import wholearm
+
+    for m in pkgutil.walk_packages(wholearm.__path__, "wholearm."):
+        if any(part in m.name for part in ("viz", "_fast", "cli")):
+            continue
+        mod = importlib.import_module(m.name)
+        for name, cls in inspect.getmembers(mod, inspect.isclass):
+            if cls.__module__ != mod.__name__ or name.startswith("_"):
+                continue
+            try:
+                sig = inspect.signature(cls)
+            except (TypeError, ValueError):
+                continue
+            params = sig.parameters.values()
+            required = [p.name for p in params if p.default is inspect.Parameter.empty
+                        and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+            numeric = [p.name for p in params if isinstance(p.default, int | float)
+                       and not isinstance(p.default, bool)]
+            if numeric and set(required) <= {"robot", "arm"}:
+                yield cls, required, numeric
+
+
+def test_every_constructor_refuses_huge_and_non_finite_numbers_with_its_own_errors():
+    """A library class given an integer beyond a float's range, NaN or infinity raises the
+    package's ParameterError (or takes the value), never OverflowError or ValueError."""
+    from wholearm.exceptions import WholearmError
+    from wholearm.planar import PlanarArm
+
+    robot = load_robot("planar3r")
+    fill = {"robot": robot, "arm": PlanarArm.from_robot(robot)}
+    checked, leaks = 0, []
+    for cls, required, numeric in _public_classes():
+        base = {r: fill[r] for r in required}
+        for name in numeric:
+            for value in (BIG, -BIG, float("nan"), float("inf")):
+                try:
+                    cls(**base, **{name: value})
+                except WholearmError:
+                    pass
+                except Exception as exc:  # noqa: BLE001 - the leak is what is tested
+                    leaks.append(f"{cls.__name__}({name}={value!r:.12}): {type(exc).__name__}")
+                checked += 1
+    assert checked > 300  # the sweep reaches the classes it means to
+    assert not leaks, leaks
+
+
+def test_a_count_takes_an_integral_float_and_refuses_a_fraction_nan_and_bool():
+    from wholearm.exceptions import ParameterError
+    from wholearm.schema import count
+
+    assert count("samples", 4.0, 1) == 4 and count("samples", np.int64(9), 8) == 9
+    for bad in (4.5, float("nan"), True, BIG, 0, "4"):
+        with pytest.raises(ParameterError) as err:
+            count("samples", bad, 1, 1000)
+        assert err.value.parameter == "samples"

@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .exceptions import ParameterError
+from .schema import finite
 
 if TYPE_CHECKING:
     from .stereo import StereoCamera
@@ -100,14 +101,14 @@ class CameraConfig:
         }
         for key, ok in checks.items():
             val = getattr(self, key)
-            if not (ok and math.isfinite(val)):
+            if not (ok and finite(val)):
                 raise ParameterError(f"{key} has an impossible value: {val}", parameter=key)
         for key in ("lost_s", "nan_s"):
             try:
                 wins = tuple((float(a), float(b)) for a, b in getattr(self, key))
             except (TypeError, ValueError):
                 wins = ((math.nan, math.nan),)
-            if any(not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b) for a, b in wins):
+            if any(not (finite(a) and finite(b) and 0 <= a < b) for a, b in wins):
                 raise ParameterError(f"{key} windows must be [t0, t1] with 0 <= t0 < t1, got "
                                      f"{getattr(self, key)!r}", parameter=key)
             setattr(self, key, wins)
@@ -115,14 +116,14 @@ class CameraConfig:
             refl = tuple((float(x), float(y), float(r)) for x, y, r in self.reflections)
         except (TypeError, ValueError):
             refl = ((math.nan, 0.0, 0.0),)
-        if any(not all(math.isfinite(v) for v in b) or b[2] <= 0 for b in refl):
+        if any(not all(finite(v) for v in b) or b[2] <= 0 for b in refl):
             raise ParameterError(f"reflections must be [x, y, radius] with a positive radius, "
                                  f"got {self.reflections!r}", parameter="reflections")
         self.reflections = refl
         if self.association not in ("nearest", "gated"):
             raise ParameterError(f"association must be 'nearest' or 'gated', got "
                                  f"{self.association!r}", parameter="association")
-        if not (math.isfinite(self.gate_sigma) and self.gate_sigma > 0):
+        if not (finite(self.gate_sigma) and self.gate_sigma > 0):
             raise ParameterError(f"gate_sigma must be positive, got {self.gate_sigma!r}",
                                  parameter="gate_sigma")
 

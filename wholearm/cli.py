@@ -14,6 +14,7 @@ from pathlib import Path
 
 from .exceptions import ScenarioError, Terminated, WholearmError
 from .io import to_json
+from .schema import finite
 
 
 class _Progress:
@@ -256,7 +257,7 @@ def _duration(text: str) -> float:
         v = float(text)
     except ValueError:
         v = math.nan
-    if not (math.isfinite(v) and v > 0):
+    if not (finite(v) and v > 0):
         raise argparse.ArgumentTypeError(
             f"must be a positive, finite number of seconds, got '{text}'")
     return v
@@ -306,7 +307,7 @@ def _speed(text: str) -> float:
         v = float(text)
     except ValueError:
         v = math.nan
-    if not (math.isfinite(v) and 0 < v <= 10):
+    if not (finite(v) and 0 < v <= 10):
         raise argparse.ArgumentTypeError(f"must be a number in (0, 10], got '{text}'")
     return v
 

@@ -30,6 +30,7 @@ import pinocchio as pin
 
 from .exceptions import ParameterError
 from .robot import Robot
+from .schema import finite
 
 
 @dataclass(frozen=True)
@@ -109,16 +110,16 @@ class WholeArmDistance:
     def __init__(self, robot: Robot, influence: float | None = None,
                  far_field: float | None = None, far_drift: float = 0.001,
                  far_budget: int = 8):
-        if influence is not None and not (math.isfinite(influence) and influence > 0):
+        if influence is not None and not (finite(influence) and influence > 0):
             raise ParameterError(f"influence must be positive and finite, got {influence}",
                                  parameter="influence")
-        if far_field is not None and not (math.isfinite(far_field) and far_field > 0):
+        if far_field is not None and not (finite(far_field) and far_field > 0):
             raise ParameterError(f"far_field must be positive and finite, got {far_field}",
                                  parameter="far_field")
         if far_field is not None and influence is not None:
             raise ParameterError("influence and far_field are two broad phases; give one",
                                  parameter="far_field")
-        if not (math.isfinite(far_drift) and far_drift > 0):
+        if not (finite(far_drift) and far_drift > 0):
             raise ParameterError(f"far_drift must be positive and finite, got {far_drift}",
                                  parameter="far_drift")
         if isinstance(far_budget, bool) or not isinstance(far_budget, (int, np.integer)) \

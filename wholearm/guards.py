@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from .exceptions import ParameterError
+from .schema import finite
 
 
 @dataclass(frozen=True)
@@ -146,7 +147,7 @@ class Guard:
     def __init__(self, effort_limit: np.ndarray, decay_s: float = 0.05,
                  limits: GuardLimits | None = None):
         if isinstance(decay_s, bool) or not isinstance(decay_s, int | float) \
-                or not math.isfinite(decay_s) or not decay_s > 0:
+                or not finite(decay_s) or not decay_s > 0:
             raise ParameterError(f"fallback_decay_s must be a positive, finite time [s], got "
                                  f"{decay_s!r}", parameter="fallback_decay_s")
         self.decay_s = float(decay_s)
@@ -224,7 +225,7 @@ class Guard:
     @staticmethod
     def state(x: np.ndarray) -> str | None:
         """Why the avoidance's internal state (tau_o, sensitivity, ...) is not sane."""
-        return None if math.isfinite(float(np.sum(x))) or np.isfinite(x).all() \
+        return None if finite(float(np.sum(x))) or np.isfinite(x).all() \
             else "not finite"
 
     def reject(self, t: float, why: str, dt: float) -> None:

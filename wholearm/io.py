@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import signal
 import tempfile
@@ -27,6 +26,7 @@ from .exceptions import (
     ScenarioError,
     Terminated,
 )
+from .schema import finite
 
 if TYPE_CHECKING:
     from .robot import Robot
@@ -52,7 +52,7 @@ def _clean(obj: Any) -> Any:
         return _clean(obj.tolist())
     if isinstance(obj, np.generic):
         obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
+    if isinstance(obj, float) and not finite(obj):
         return None
     return obj
 

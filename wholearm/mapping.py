@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .exceptions import ParameterError
-
+from .schema import finite
 
 #: The board's orientations: the master's axes in the slave's frame before ``rpy``.
 BOARDS = {
@@ -62,19 +62,19 @@ class WorkspaceMap:
             raise ParameterError(f"axes must be distinct master axes, got {list(self.axes)}: "
                                  "one master coordinate cannot drive two task axes",
                                  parameter="axes")
-        if not (math.isfinite(self.scale) and self.scale > 0):
+        if not (finite(self.scale) and self.scale > 0):
             raise ParameterError(f"scale must be positive and finite, got {self.scale}",
                                  parameter="scale")
-        if len(self.offset) != m or not all(math.isfinite(o) for o in self.offset):
+        if len(self.offset) != m or not all(finite(o) for o in self.offset):
             raise ParameterError(f"offset must be {m} finite values, got {self.offset}",
                                  parameter="offset")
-        if not math.isfinite(self.rotation) or (m != 2 and self.rotation != 0.0):
+        if not finite(self.rotation) or (m != 2 and self.rotation != 0.0):
             raise ParameterError("rotation must be finite, and 0 for a spatial task",
                                  parameter="rotation")
         if self.board not in BOARDS:
             raise ParameterError(f"board must be one of {', '.join(BOARDS)}, got "
                                  f"{self.board!r}", parameter="board")
-        if len(self.rpy) != 3 or not all(math.isfinite(a) for a in self.rpy):
+        if len(self.rpy) != 3 or not all(finite(a) for a in self.rpy):
             raise ParameterError(f"rpy must be 3 finite angles, got {self.rpy}",
                                  parameter="rpy")
         if m != 3 and (self.board != "flat" or any(self.rpy)):

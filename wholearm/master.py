@@ -14,6 +14,7 @@ import numpy as np
 
 from .exceptions import ParameterError
 from .guards import as_input
+from .schema import finite
 
 
 class MasterDevice(ABC):
@@ -54,7 +55,7 @@ class ParallelMaster3(MasterDevice):
     """
 
     def __init__(self, l2: float = 0.25, l3: float = 0.26, form: str = "consistent"):
-        if not (l2 > 0 and l3 > 0 and math.isfinite(l2) and math.isfinite(l3)):
+        if not (l2 > 0 and l3 > 0 and finite(l2) and finite(l3)):
             raise ParameterError(f"master link lengths must be positive, got {l2}, {l3}",
                                  parameter="lengths")
         if form not in ("consistent", "printed"):

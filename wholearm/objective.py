@@ -21,6 +21,7 @@ from . import _fast
 from .distance import WholeArmDistance
 from .exceptions import ParameterError
 from .robot import Kinematics, Robot
+from .schema import finite
 
 if TYPE_CHECKING:
     from .self_motion import ScanJob, ScanResult
@@ -134,8 +135,8 @@ class TrackingTerm(Term):
     name = "track"
 
     def __init__(self, weight: float = 1.0):
-        if not weight >= 0:
-            raise ParameterError(f"tracking weight must be non-negative, got {weight}",
+        if not (finite(weight) and weight >= 0):
+            raise ParameterError(f"tracking weight must be finite and non-negative, got {weight}",
                                  parameter="weight")
         self.w = float(weight)
 
@@ -364,7 +365,7 @@ class InfluenceClearanceTerm(ClearanceTerm):
 
     def __init__(self, robot: Robot, alpha, rho, influence: float):
         super().__init__(robot, alpha, rho)
-        if not (math.isfinite(influence) and influence > 0):
+        if not (finite(influence) and influence > 0):
             raise ParameterError(f"influence must be positive and finite, got {influence}",
                                  parameter="influence")
         self.d0 = float(influence)
@@ -540,9 +541,9 @@ def _self_motion_number(what: str, value, *, positive: bool = True) -> float:
     positive (``positive=False``: non-negative): the self-motion terms' numeric options."""
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         v = math.nan
-    if not (math.isfinite(v) and (v > 0 if positive else v >= 0)):
+    if not (finite(v) and (v > 0 if positive else v >= 0)):
         raise ParameterError(f"self-motion {what} must be "
                              f"{'positive' if positive else 'non-negative'}, got {value!r}",
                              parameter=what)
@@ -864,7 +865,7 @@ class PostureTerm(Term):
     name = "posture"
 
     def __init__(self, n: int, weight: float, q_rest: np.ndarray | None = None):
-        if not (math.isfinite(weight) and weight >= 0):
+        if not (finite(weight) and weight >= 0):
             raise ParameterError(f"posture weight must be finite and non-negative, got "
                                  f"{weight}", parameter="posture")
         self.n, self.w = n, float(weight)

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .exceptions import ParameterError
+from .schema import finite
 
 
 class Motion(ABC):
@@ -71,7 +72,7 @@ class CircularMotion(Motion):
 
     def __init__(self, center, radius: float, omega: float, phase: float = 0.0):
         self.c = _vec3(center, "obstacle circle centre")
-        if not (radius > 0 and math.isfinite(radius) and math.isfinite(omega)):
+        if not (radius > 0 and finite(radius) and finite(omega)):
             raise ParameterError("circle radius must be positive and omega finite")
         self.r, self.w, self.phase = float(radius), float(omega), float(phase)
 
@@ -95,9 +96,9 @@ class Obstacle:
     axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.radius) and self.radius > 0):
+        if not (finite(self.radius) and self.radius > 0):
             raise ParameterError(f"obstacle radius must be positive, got {self.radius}")
-        if not (math.isfinite(self.length) and self.length >= 0):
+        if not (finite(self.length) and self.length >= 0):
             raise ParameterError(f"obstacle length must be finite and >= 0, got {self.length}",
                                  parameter="length")
         a = np.asarray(self.axis, float)

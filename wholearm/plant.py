@@ -18,7 +18,7 @@ import pinocchio as pin
 from .exceptions import ParameterError
 from .guards import as_input
 from .robot import Robot
-from .schema import finite
+from .schema import count, finite
 
 
 class Plant:
@@ -27,9 +27,7 @@ class Plant:
     def __init__(self, robot: Robot, substeps: int = 4, backend: str | None = None):
         from . import _fast
 
-        if int(substeps) < 1:
-            raise ParameterError(f"plant substeps must be >= 1, got {substeps}",
-                                 parameter="substeps")
+        substeps = count("substeps", substeps, 1, 1000, "plant substeps")
         self.robot = robot
         self.model = robot.model
         self.data = robot.model.createData()

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike
 
 from .exceptions import InvalidFrame, ModelError, ParameterError
 from .guards import as_input
+from .schema import finite
 
 if TYPE_CHECKING:
     from xml.etree.ElementTree import Element
@@ -490,7 +491,7 @@ def _shape_refusal(geometry: Element | None) -> str:
                 vals = [float(x) for x in text.split()]
             except ValueError:
                 vals = []
-            if len(vals) != count or not all(math.isfinite(x) and x > 0 for x in vals):
+            if len(vals) != count or not all(finite(x) and x > 0 for x in vals):
                 return (f"has a {shape.tag} {attr} of \"{text}\": expected {count} positive "
                         "finite number" + ("s" if count > 1 else ""))
     return ""
@@ -507,7 +508,7 @@ def _joint_refusal(joint: Element) -> str:
                 xyz = [float(a) for a in axis.get("xyz", "1 0 0").split()]
             except ValueError:
                 xyz = [math.nan]
-            if len(xyz) == 3 and all(math.isfinite(a) for a in xyz) and not any(xyz):
+            if len(xyz) == 3 and all(finite(a) for a in xyz) and not any(xyz):
                 return "has a zero axis (xyz = \"0 0 0\"): it would move nothing"
     dyn = joint.find("dynamics")
     if dyn is not None:
@@ -523,7 +524,7 @@ def _joint_refusal(joint: Element) -> str:
 def _body_refusal(mass: float, inertia: np.ndarray) -> str:
     """Why a body's mass [kg] and rotational inertia ``(3, 3)`` [kg m^2] are impossible
     (negative or non-finite mass, inertia not positive semi-definite), or ""."""
-    if not math.isfinite(mass) or mass < 0:
+    if not finite(mass) or mass < 0:
         return f"has mass {mass:g} kg; a mass must be finite and >= 0"
     eig = np.linalg.eigvalsh(inertia) if np.all(np.isfinite(inertia)) else np.full(3, math.nan)
     if not np.all(eig >= -1e-12 * max(1.0, float(np.max(np.abs(eig))))):  # NaN: refused

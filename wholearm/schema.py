@@ -84,6 +84,23 @@ def finite(v: int | float) -> bool:
         return False
 
 
+def count(what: str, value: Any, lo: int, hi: int | None = None, label: str = "") -> int:
+    """``value`` as an integer in ``[lo, hi]``, or a ParameterError keyed ``what`` (its
+    message names ``label``, default ``what``): a library constructor's count (grid
+    samples, substeps, iterations). A float with an integral value (4.0) is taken; NaN, a
+    fraction, a bool or an integer beyond ``hi`` is refused."""
+    if isinstance(value, np.integer | np.floating):
+        value = value.item()
+    ok = not isinstance(value, bool) and isinstance(value, int | float) and finite(value) \
+        and float(value).is_integer()
+    v = int(value) if ok else None
+    if v is None or v < lo or (hi is not None and v > hi):
+        span = f"in [{lo}, {hi}]" if hi is not None else f"at least {lo}"
+        raise ParameterError(f"{label or what} must be an integer {span}, got {value!r}",
+                             parameter=what)
+    return v
+
+
 def _num(k: str, v: Any, s: Spec) -> float | int:
     if isinstance(v, list | tuple):
         raise ScenarioError(k, f"expected a number (one value, not a list), got {v!r}")

@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Generator
-from typing import TypeVar
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
 from .exceptions import ParameterError
 from .planar import PlanarArm
+from .schema import count, finite
 
 
 def joint_margin(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -150,57 +151,54 @@ class SelfMotionScan:
         from . import _fast
 
         self.backend = _fast.backend(backend)
-        if int(samples) < 8:
-            raise ParameterError(f"scan samples must be at least 8, got {samples!r}")
+        samples = count("samples", samples, 8, 100_000)
         for name, val in (("floor", floor), ("cap", cap), ("rad_to_m", rad_to_m)):
-            if not (math.isfinite(val) and val > 0):
+            if not (finite(val) and val > 0):
                 raise ParameterError(f"scan {name} must be positive, got {val!r}")
-        if not (math.isfinite(margin) and margin >= 0):
+        if not (finite(margin) and margin >= 0):
             raise ParameterError(f"scan margin must be non-negative, got {margin!r}")
         self.arm = arm
         self.P, self.phi, self.lower, self.upper = _grid(arm, samples, q_limit)
-        if not (math.isfinite(joint_reserve) and joint_reserve >= 0):
+        if not (finite(joint_reserve) and joint_reserve >= 0):
             raise ParameterError(f"scan joint_reserve must be non-negative, got "
                                  f"{joint_reserve!r}", parameter="joint_reserve")
         if joint_reserve >= 0.5 * float(np.min(self.upper - self.lower)):
             raise ParameterError("scan joint_reserve must be less than half of each joint's "
                                  f"range, got {joint_reserve!r}", parameter="joint_reserve")
         self.lower, self.upper = self.lower + joint_reserve, self.upper - joint_reserve
-        if not (math.isfinite(per_rad) and per_rad >= 0):
+        if not (finite(per_rad) and per_rad >= 0):
             raise ParameterError(f"scan per_rad must be non-negative, got {per_rad!r}")
         self.floor, self.cap, self.margin, self.rad_to_m = floor, cap, margin, rad_to_m
         self.per_rad = per_rad
-        if not (math.isfinite(foresight_s) and foresight_s >= 0 and math.isfinite(
+        if not (finite(foresight_s) and foresight_s >= 0 and finite(
                 foresight_slack) and foresight_slack >= 0):
             raise ParameterError("scan foresight_s and foresight_slack must be non-negative, "
                                  f"got {foresight_s!r}, {foresight_slack!r}")
-        if int(foresight_samples) < 1:
-            raise ParameterError(f"scan foresight_samples must be at least 1, got "
-                                 f"{foresight_samples!r}")
+        foresight_samples = count("foresight_samples", foresight_samples, 1, 1000)
         self.foresight_s, self.foresight_slack = float(foresight_s), float(foresight_slack)
         self.foresight_samples = int(foresight_samples)
-        if not (math.isfinite(foresight_reach) and foresight_reach >= 0
-                and math.isfinite(foresight_max_s) and foresight_max_s >= self.foresight_s):
+        if not (finite(foresight_reach) and foresight_reach >= 0
+                and finite(foresight_max_s) and foresight_max_s >= self.foresight_s):
             raise ParameterError("scan foresight_reach must be non-negative and "
                                  "foresight_max_s at least foresight_s, got "
                                  f"{foresight_reach!r}, {foresight_max_s!r}")
         self.foresight_reach, self.foresight_max_s = float(foresight_reach), float(
             foresight_max_s)
-        if not (math.isfinite(arrival_speed) and arrival_speed >= 0):
+        if not (finite(arrival_speed) and arrival_speed >= 0):
             raise ParameterError(f"scan arrival_speed must be non-negative, got "
                                  f"{arrival_speed!r}")
         self.arrival_speed = float(arrival_speed)
-        if not (math.isfinite(joint_floor) and joint_floor >= 0):
+        if not (finite(joint_floor) and joint_floor >= 0):
             raise ParameterError(f"scan joint_floor must be non-negative, got {joint_floor!r}")
         self.joint_floor = float(joint_floor)
-        if not (math.isfinite(urgency) and 0 <= urgency <= 1):
+        if not (finite(urgency) and 0 <= urgency <= 1):
             raise ParameterError(f"scan urgency must lie in [0, 1], got {urgency!r}")
         self.urgency = float(urgency)
-        if not (math.isfinite(rise) and rise >= 0):
+        if not (finite(rise) and rise >= 0):
             raise ParameterError(f"scan rise must be non-negative, got {rise!r}",
                                  parameter="rise")
         self.rise = float(rise)
-        if not (math.isfinite(reference_s) and 0 <= reference_s <= 60):
+        if not (finite(reference_s) and 0 <= reference_s <= 60):
             raise ParameterError(f"scan reference_s must lie in [0, 60] s, got "
                                  f"{reference_s!r}", parameter="reference_s")
         if reference_s > 0 and self.arrival_speed > 0:
@@ -775,16 +773,15 @@ class SelfMotionPlanner:
         from . import _fast
 
         self.backend = _fast.backend(backend)
-        if int(samples) < 8:
-            raise ParameterError(f"planner samples must be at least 8, got {samples!r}")
+        samples = count("samples", samples, 8, 100_000)
         for name, val in (("horizon", horizon), ("layer_dt", layer_dt),
                           ("max_joint_speed", max_joint_speed), ("cap", cap),
                           ("rad_to_m", rad_to_m), ("floor", floor)):
-            if not (math.isfinite(val) and val > 0):
+            if not (finite(val) and val > 0):
                 raise ParameterError(f"planner {name} must be positive, got {val!r}")
         for name, val in (("lead", lead), ("growth", growth), ("per_rad", per_rad),
                           ("steep", steep)):
-            if not (math.isfinite(val) and val >= 0):
+            if not (finite(val) and val >= 0):
                 raise ParameterError(f"planner {name} must be non-negative, got {val!r}")
         self.arm = arm
         self.P, self.phi, self.lower, self.upper = _grid(arm, samples, q_limit)
@@ -794,7 +791,7 @@ class SelfMotionPlanner:
         self.step = max_joint_speed * layer_dt
         self.W = min(int(math.ceil(3 * self.step / (2 * math.pi / self.P))), (self.P - 1) // 2)
         self.cap, self.growth = cap, growth
-        if not (math.isfinite(spread) and 0.0 <= spread <= 1.0):
+        if not (finite(spread) and 0.0 <= spread <= 1.0):
             raise ParameterError(f"planner spread must lie in [0, 1], got {spread!r}")
         self.spread = float(spread)
         self._spread = [(int(math.ceil(k * (1.0 - spread) - 1e-9)), k) for k in range(self.L)]

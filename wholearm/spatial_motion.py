@@ -21,7 +21,6 @@ space basis: the scan is deterministic.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +29,7 @@ import pinocchio as pin
 from .distance import WholeArmDistance
 from .exceptions import ParameterError
 from .robot import Robot
+from .schema import count, finite
 from .self_motion import joint_margin, run_parts
 
 
@@ -78,18 +78,20 @@ class SpatialScan:
         if self.free < 1:
             raise ParameterError(f"a self-motion scan needs a redundant arm; this one has "
                                  f"{n} joints for a {m}-D task")
-        if int(directions) < 0 or int(iterations) < 1:
-            raise ParameterError("scan directions must be >= 0 and iterations >= 1")
+        directions = count("directions", directions, 0, 10_000)
+        iterations = count("iterations", iterations, 1, 10_000)
+        seed = count("seed", seed, 0)
+        foresight_samples = count("foresight_samples", foresight_samples, 1, 1000)
         steps = tuple(float(s) for s in steps)
-        if not steps or any(not (math.isfinite(s) and s > 0) for s in steps) or \
+        if not steps or any(not (finite(s) and s > 0) for s in steps) or \
                 list(steps) != sorted(steps):
             raise ParameterError(f"scan steps must be positive and increasing, got {steps}")
         for name, val in (("floor", floor), ("cap", cap), ("rad_to_m", rad_to_m),
                           ("tolerance", tolerance)):
-            if not (math.isfinite(val) and val > 0):
+            if not (finite(val) and val > 0):
                 raise ParameterError(f"scan {name} must be positive, got {val!r}")
         for name, val in (("margin", margin), ("per_rad", per_rad)):
-            if not (math.isfinite(val) and val >= 0):
+            if not (finite(val) and val >= 0):
                 raise ParameterError(f"scan {name} must be non-negative, got {val!r}")
         eye = np.eye(self.free)
         extra = np.random.default_rng(seed).normal(size=(int(directions), self.free))
@@ -109,8 +111,8 @@ class SpatialScan:
         # one query for both sizes would rebuild its geometry model at every switch
         self.rank_distance = WholeArmDistance(robot)
         self.rows = robot.task_rows
-        if not (math.isfinite(foresight_s) and foresight_s >= 0 and int(foresight_samples) >= 1
-                and math.isfinite(foresight_slack) and foresight_slack >= 0):
+        if not (finite(foresight_s) and foresight_s >= 0 and int(foresight_samples) >= 1
+                and finite(foresight_slack) and foresight_slack >= 0):
             raise ParameterError("scan foresight_s and foresight_slack must be non-negative "
                                  "and foresight_samples at least 1")
         self.taus = float(foresight_s) * np.arange(1, int(foresight_samples) + 1) \

@@ -48,6 +48,7 @@ from .avoidance.base import Avoidance
 from .controller import ControlInput
 from .exceptions import ParameterError
 from .plant import Plant
+from .schema import finite
 from .sim import Simulation, StepSnapshot
 
 #: Default block scales used for the finite-difference steps and the mode shares:
@@ -226,7 +227,7 @@ class LoopMap:
         self.size = i
         sc = {**SCALES, **(scales or {})}
         for key, val in sc.items():
-            if not (val > 0 and math.isfinite(val)):
+            if not (val > 0 and finite(val)):
                 raise ParameterError(f"scale of block '{key}' must be positive, got {val}")
         s_xi = np.concatenate([np.full(n, sc["q"]), np.full(n, sc["v"]), np.full(m, sc["q_I"])])
         scale = np.ones(self.size)
@@ -377,7 +378,7 @@ def local_stability(lin: Linearization, dt: float, held_tol: float = 1e-8,
 def sample_steps(sim: Simulation, every: float, start: float = 0.0,
                  end: float | None = None) -> np.ndarray:
     """Control-step indices every ``every`` seconds from ``start`` to ``end`` [s]."""
-    if not (every > 0 and math.isfinite(every)):
+    if not (every > 0 and finite(every)):
         raise ParameterError(f"every must be a positive number of seconds, got {every}")
     stride = max(1, int(round(every * sim.rate_hz)))
     k0 = int(round(start * sim.rate_hz))

@@ -34,6 +34,7 @@ import numpy as np
 
 from .camera import CameraConfig, Frame, nearest_groups
 from .exceptions import ParameterError
+from .schema import finite
 
 
 class PinholeView:
@@ -93,7 +94,7 @@ class PinholeView:
         img = np.zeros((self.H, self.W), bool)
         centers = np.atleast_2d(centers)
         for k, (c, r) in enumerate(zip(centers, radii, strict=True)):
-            if not (np.all(np.isfinite(c)) and math.isfinite(r)):
+            if not (np.all(np.isfinite(c)) and finite(r)):
                 continue
             h = None if segments is None or not np.any(segments[k]) else \
                 np.asarray(segments[k], float)
@@ -192,7 +193,7 @@ class StereoCamera:
 
     def __init__(self, config: CameraConfig):
         c = config
-        if not (math.isfinite(c.baseline) and c.baseline > 0):
+        if not (finite(c.baseline) and c.baseline > 0):
             raise ParameterError(f"a stereo camera needs a positive baseline, got "
                                  f"{c.baseline!r}", parameter="baseline")
         if c.association != "nearest" or c.reflections:
@@ -238,7 +239,6 @@ class StereoCamera:
         each image's centroid is corrected by the offset of the capsule's own rendered
         centroid from its projected centre, at the triangulated estimate, twice.
         """
-        K = len(guesses)
         uv = [v.centroids(img, guesses) for v, img in zip(self.views, images, strict=True)]
         if self.config.noise_px > 0:
             uv = [u + self.rng.normal(0.0, self.config.noise_px, u.shape) for u in uv]

@@ -50,6 +50,7 @@ import numpy as np
 
 from .estimation import ObstacleEstimator
 from .exceptions import ParameterError
+from .schema import finite
 
 BEHAVIOURS = ("hold", "slow", "stop")
 
@@ -92,7 +93,7 @@ class SupervisorConfig:
                                  ("stop_kq", 0.0, False), ("stop_kd", 0.0, False),
                                  ("stop_blend_s", 0.0, True)):
             v = getattr(self, name)
-            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) \
+            ok = isinstance(v, int | float) and not isinstance(v, bool) and finite(v) \
                 and (v > lo if strict else v >= lo)
             if not ok:
                 raise ParameterError(f"{name} must be a {'positive' if strict else 'non-negative'}"

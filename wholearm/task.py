@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .exceptions import ParameterError
+from .schema import finite
 
 
 def _smoothstep(tau: np.ndarray):
@@ -210,12 +211,12 @@ def writing_path(
         lift: pen-up height along master z [m].
         ds: spacing of the B-spline control points along each stroke [m].
     """
-    if not (duration > 0 and math.isfinite(duration)):
+    if not (duration > 0 and finite(duration)):
         raise ParameterError(f"duration must be positive, got {duration}")
     # Short runs (previews, tests) keep the same shape: holds shrink with the duration.
     hold_start = min(hold_start, 0.25 * duration)
     hold_end = min(hold_end, 0.15 * duration)
-    if not (height > 0 and math.isfinite(height)):
+    if not (height > 0 and finite(height)):
         raise ParameterError(f"height must be positive, got {height}", parameter="height")
     strokes = text_strokes(text, font)
     allp = np.vstack(strokes)

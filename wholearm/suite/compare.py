@@ -29,9 +29,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..exceptions import ScenarioError
+from ..schema import finite
 from .report import CAUSES
-from .runner import (STEP_TIME_FILE, SUITE_COLUMNS, SuiteInterrupted, _run_one,
-                     check_run, run)
+from .runner import STEP_TIME_FILE, SUITE_COLUMNS, SuiteInterrupted, _run_one, check_run, run
 
 #: compare.csv's columns: the suite's, then the step times.
 COMPARE_COLUMNS = (*SUITE_COLUMNS, "step_mean_us", "step_p99_us")
@@ -155,7 +155,7 @@ def _write(out: Path, rows: list[dict], items: list[str], suite_dir, wall: float
 # -- the report -----------------------------------------------------------------------------
 def _num(rows: list[dict], col: str) -> list[float]:
     return [float(r[col]) for r in rows if isinstance(r.get(col), int | float)
-            and not isinstance(r.get(col), bool) and math.isfinite(r[col])]
+            and not isinstance(r.get(col), bool) and finite(r[col])]
 
 
 def _med(x: list[float], scale: float = 1.0, fmt: str = ".1f") -> str:

@@ -70,6 +70,7 @@ import numpy as np
 
 from ..exceptions import ParameterError
 from ..planar import PlanarArm
+from ..schema import finite
 from .oracle import Q_STAR, Nominal, OracleOptions, check, nominal_run
 
 #: Words of the writing task (Hershey "scripts", lowercase).
@@ -581,7 +582,7 @@ def _toml_value(v) -> str:
     if isinstance(v, int | np.integer):
         return str(int(v))
     if isinstance(v, float | np.floating):
-        if not math.isfinite(v):
+        if not finite(v):
             raise ParameterError(f"cannot write the non-finite number {v!r} to TOML")
         return repr(float(v))
     if isinstance(v, str):
@@ -658,7 +659,7 @@ def index_row(name: str, number: int, seed: int, speed_factor: float, lab: Label
         "dropout": cam.get("dropout", 0.0), "noise_px": cam.get("noise_px", 0.0),
         "nominal_min_clearance_m": _r(lab.nominal_min_clearance_m, 6),
         "oracle_min_clearance_m": (_r(lab.oracle_min_clearance_m, 6)
-                                   if math.isfinite(lab.oracle_min_clearance_m) else None),
+                                   if finite(lab.oracle_min_clearance_m) else None),
         "oracle_blocked_at_s": (None if lab.oracle_blocked_at_s is None
                                 else round(lab.oracle_blocked_at_s, 3)),
         "nominal_tracking_rms_m": _r(nominal.tracking_rms_m, 7),
@@ -719,7 +720,7 @@ def _check_args(seed, count, speed, jobs) -> None:
         raise ParameterError(f"seed must be a non-negative integer, got {seed!r}")
     if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= 100_000:
         raise ParameterError(f"count must be an integer in [1, 100000], got {count!r}")
-    if not (isinstance(speed, int | float) and math.isfinite(speed) and 0 < speed <= 10):
+    if not (isinstance(speed, int | float) and finite(speed) and 0 < speed <= 10):
         raise ParameterError(f"speed must be a number in (0, 10], got {speed!r}")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ParameterError(f"jobs must be a positive integer, got {jobs!r}")

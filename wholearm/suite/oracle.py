@@ -48,6 +48,7 @@ import numpy as np
 
 from ..exceptions import ParameterError
 from ..planar import PlanarArm
+from ..schema import finite
 from ..self_motion import backtrack, search_layers
 
 #: The joint limit the controller's barrier enforces (the README's ``q_star``) [rad].
@@ -106,11 +107,11 @@ class OracleOptions:
     def __post_init__(self) -> None:
         for k in ("rate_hz", "max_joint_speed", "q_star"):
             v = getattr(self, k)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if not (isinstance(v, int | float) and finite(v) and v > 0):
                 raise ParameterError(f"oracle {k} must be a positive number, got {v!r}")
         if not (isinstance(self.n_phi, int) and self.n_phi >= 8):
             raise ParameterError(f"oracle n_phi must be an integer >= 8, got {self.n_phi!r}")
-        if not math.isfinite(self.clearance_m):
+        if not finite(self.clearance_m):
             raise ParameterError(f"oracle clearance_m must be finite, got {self.clearance_m!r}")
 
 
@@ -291,7 +292,7 @@ def check(scenario: dict, nominal: Nominal | None = None,
 
     if start not in ("nominal", "any", "causal"):
         raise ParameterError(f"oracle start must be 'nominal', 'any' or 'causal', got {start!r}")
-    if not (math.isfinite(reaction_s) and reaction_s >= 0):
+    if not (finite(reaction_s) and reaction_s >= 0):
         raise ParameterError(f"oracle reaction_s must be non-negative, got {reaction_s!r}")
     o = options or OracleOptions()
     s = resolve(scenario)

@@ -57,10 +57,26 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..exceptions import ParameterError
+from ..schema import finite
 from .generator import (
-    HOLD_END_S, HOLD_START_S, OBSTACLE_SETS, PATH_TIME_S, PEN_SPEEDS, SETTLE_S, WORDS,
-    Generated, Labels, _check_args, _check_span, _r, _rng, _text_duration, draw_camera,
-    file_header, index_row, write_suite,
+    HOLD_END_S,
+    HOLD_START_S,
+    OBSTACLE_SETS,
+    PATH_TIME_S,
+    PEN_SPEEDS,
+    SETTLE_S,
+    WORDS,
+    Generated,
+    Labels,
+    _check_args,
+    _check_span,
+    _r,
+    _rng,
+    _text_duration,
+    draw_camera,
+    file_header,
+    index_row,
+    write_suite,
 )
 from .oracle import Feasibility, Nominal, nominal_run
 
@@ -155,15 +171,15 @@ class SpatialOracleOptions:
         for k in ("rate_hz", "max_joint_speed", "branch_within_m", "tolerance_m",
                   "rank_cap_m"):
             v = getattr(self, k)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if not (isinstance(v, int | float) and finite(v) and v > 0):
                 raise ParameterError(f"oracle {k} must be a positive number, got {v!r}")
         if not (isinstance(self.beam, int) and self.beam >= 1):
             raise ParameterError(f"oracle beam must be a positive integer, got {self.beam!r}")
-        if not self.steps or not all(math.isfinite(s) and s > 0 for s in self.steps):
+        if not self.steps or not all(finite(s) and s > 0 for s in self.steps):
             raise ParameterError(f"oracle steps must be positive, got {self.steps!r}")
-        if not (math.isfinite(self.lookahead_s) and self.lookahead_s >= 0):
+        if not (finite(self.lookahead_s) and self.lookahead_s >= 0):
             raise ParameterError(f"oracle lookahead_s must be >= 0, got {self.lookahead_s!r}")
-        if not (math.isfinite(self.clearance_m) and math.isfinite(self.joint_margin_rad)):
+        if not (finite(self.clearance_m) and finite(self.joint_margin_rad)):
             raise ParameterError("oracle clearance_m and joint_margin_rad must be finite")
 
 

@@ -110,7 +110,7 @@ def load_spec(path: str | Path) -> tuple[dict, list[dict]]:
             raise ScenarioError(f"parameters.{k}", "expected [low, high] numbers for a "
                                 "random sample")
         if sample == "random" and not (finite(v[0]) and finite(v[1])
-                                       and math.isfinite(float(v[1]) - float(v[0]))):
+                                       and finite(float(v[1]) - float(v[0]))):
             shown = ", ".join(str(x) if finite(x) else
                               (f"an integer of {len(str(abs(x)))} digits"
                                if isinstance(x, int) else str(x)) for x in v)

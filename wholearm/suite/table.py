@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..exceptions import RunFolderError, SuiteError
+from ..schema import finite
 
 
 def _cell(v) -> str:
@@ -21,7 +22,7 @@ def _cell(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ""
+        return repr(v) if finite(v) else ""
     return str(v)
 
 

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike
 
 from ..exceptions import ParameterError, WholearmError
 from ..io import check_arrays, read_run, run_robot
+from ..schema import finite
 from . import html
 from ._common import (
     ARM_RGBA,
@@ -134,7 +135,7 @@ class Replay:
     @staticmethod
     def _positive(name: str, value: float) -> float:
         v = _number(value)
-        if not (math.isfinite(v) and v > 0):
+        if not (finite(v) and v > 0):
             raise ParameterError(f"{name} must be a positive number, got {value!r}")
         return v
 
@@ -144,12 +145,12 @@ class Replay:
             raise WholearmError(f"{self.run_dir}: the run has fewer than two samples")
         t0, t1 = float(t[0]), float(t[-1])
         for name, value in (("start", start), ("end", end)):
-            if value is not None and not math.isfinite(_number(value)):
+            if value is not None and not finite(_number(value)):
                 raise ParameterError(f"{name} must be a finite time [s], got {value!r}",
                                      parameter=name)
         a = t0 if start is None else _number(start)
         b = t1 if end is None else _number(end)
-        if not (math.isfinite(a) and math.isfinite(b)) or a >= b or a >= t1 or b <= t0:
+        if not (finite(a) and finite(b)) or a >= b or a >= t1 or b <= t0:
             raise ParameterError(
                 f"empty time range: start {a:g} s, end {b:g} s; the run spans {t0:g} .. {t1:g} s"
             )
