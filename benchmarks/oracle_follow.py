@@ -115,9 +115,11 @@ def one(job) -> dict:
         look.calls += 1
         return update(self, ctx, now)
 
-    SelfMotionTerm.update = timed_update
-    sim = build(s)
-    res = sim.run()
+    SelfMotionTerm.update = timed_update  # a worker's next scenario restores it first
+    try:
+        res = build(s).run()
+    finally:
+        SelfMotionTerm.update = update
     v = classify(s, res.arrays, res.metrics)
     m = res.metrics
     assert look.calls > 0, "the lookup was never asked"
