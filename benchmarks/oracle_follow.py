@@ -16,6 +16,12 @@ preset with ``self_motion_mode = "plan"``, its planner replaced by a lookup of t
 ``--lead`` s ahead: the drive, the damping and the flow are the preset's own, so a
 scenario that fails here fails for the execution, not for the choice.
 
+``--foresight H`` asks less: the on-line planner (``self_motion_mode = "plan"``, horizon H,
+no spread) replans every 0.1 s from where the arm is, with the reference held as on line,
+but against the obstacles' true positions over the next H seconds
+(``SelfMotionPlanner.plan_through``) in place of the Kalman estimate's constant-velocity
+prediction: how far ahead a perfect prediction must reach.
+
 ``--runs`` is a suite run of the preset (``wholearm suite run``) whose outcomes are set
 beside; ``--out`` keeps one row per scenario (written as each finishes).
 """
@@ -82,37 +88,60 @@ class PathLookup:
     """Stands in for the planner: the offline path's posture ``lead`` s ahead."""
 
     def __init__(self, t: np.ndarray, path: np.ndarray, lead: float):
-        self.t, self.path, self.lead, self.now, self.calls = t, path, lead, 0.0, 0
+        self.t, self.path, self.lead, self.now, self.plans = t, path, lead, 0.0, 0
 
     def plan(self, q, x_ref, centers, velocities, radii):
         from wholearm.self_motion import PlanResult
 
+        self.plans += 1
         i = int(np.clip(np.searchsorted(self.t, self.now + self.lead), 0, len(self.t) - 1))
         if self.now < self.t[0]:
             return PlanResult(None, self.t, None, None)
         return PlanResult(self.path, self.t, None, self.path[i])
 
 
+class TrueFuture:
+    """Stands in for the planner: its search against the obstacles' true future."""
+
+    def __init__(self, planner, obstacles, clock: PathLookup):
+        self.planner, self.obstacles, self.clock = planner, obstacles, clock
+
+    def plan(self, q, x_ref, centers, velocities, radii):
+        self.clock.plans += 1
+        ts = self.clock.now + self.planner.times
+        c = np.array([[ob.position(float(t)) for ob in self.obstacles] for t in ts])
+        return self.planner.plan_through(q, x_ref, c.reshape(len(ts), len(radii), 3), radii)
+
+
 def one(job) -> dict:
-    path, speed, lead = job
+    path, speed, lead, foresight = job
     from wholearm.scenario import build, resolve
     from wholearm.suite.report import classify
     from wholearm.suite.runner import apply_overrides
 
     with open(path, "rb") as f:
         raw = tomllib.load(f)
-    s = resolve(apply_overrides(raw, "gradient-flow",
-                                {"controller.gradient_flow.self_motion_mode": "plan"}))
+    ov = {"controller.gradient_flow.self_motion_mode": "plan"}
+    if foresight:
+        ov.update({"controller.gradient_flow.plan_horizon_s": foresight,
+                   "controller.gradient_flow.plan_spread": 0.0,
+                   "controller.gradient_flow.plan_joint_speed": speed,
+                   "controller.gradient_flow.plan_lead_s": lead})
+    s = resolve(apply_overrides(raw, "gradient-flow", ov))
     t, p, c = offline_plan(s, speed)
     from wholearm.objective import SelfMotionTerm
+    from wholearm.scenario import build_obstacles
 
     look = PathLookup(t, p, lead)
     update = SelfMotionTerm.update
+    obstacles = build_obstacles(s)
 
     def timed_update(self, ctx, now):  # the flow builds its terms again at reset
-        self.planner = look
+        if not foresight:
+            self.planner = look
+        elif not isinstance(self.planner, TrueFuture):
+            self.planner = TrueFuture(self.planner, obstacles, look)
         look.now = now
-        look.calls += 1
         return update(self, ctx, now)
 
     SelfMotionTerm.update = timed_update  # a worker's next scenario restores it first
@@ -122,7 +151,7 @@ def one(job) -> dict:
         SelfMotionTerm.update = update
     v = classify(s, res.arrays, res.metrics)
     m = res.metrics
-    assert look.calls > 0, "the lookup was never asked"
+    assert look.plans > 0, "the flow never asked for a plan"
     return {"scenario": os.path.basename(path)[:-5], "plan_min_clearance_mm":
             round(float(c.min()) * 1e3, 1), "success": bool(v.get("success")),
             "failure": v.get("failure"), "collision_class": v.get("collision_class"),
@@ -138,6 +167,7 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--speed", type=float, default=1.5)
     ap.add_argument("--lead", type=float, default=0.5)
+    ap.add_argument("--foresight", type=float, default=0.0)
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
     with open(os.path.join(a.suite, "index.csv")) as f:
@@ -148,7 +178,8 @@ def main() -> None:
     if a.runs:
         with open(os.path.join(a.runs, "suite.csv")) as f:
             preset = {r["scenario"]: r["success"] == "true" for r in csv.DictReader(f)}
-    jobs = [(os.path.join(a.suite, n + ".toml"), a.speed, a.lead) for n in names]
+    jobs = [(os.path.join(a.suite, n + ".toml"), a.speed, a.lead, a.foresight)
+            for n in names]
     rows = []
     out = open(a.out, "w", newline="") if a.out else None
     w = None
@@ -165,7 +196,8 @@ def main() -> None:
                 out.flush()
     ok = sum(r["success"] for r in rows)
     clear = [r for r in rows if r["plan_min_clearance_mm"] >= 10]
-    print(f"perfect choice: {ok} of {len(rows)} succeed; the plan keeps >= 10 mm in "
+    what = f"true future over {a.foresight:g} s" if a.foresight else "perfect choice"
+    print(f"{what}: {ok} of {len(rows)} succeed; the plan keeps >= 10 mm in "
           f"{len(clear)}, of which {sum(r['success'] for r in clear)} succeed")
     if preset:
         both = [r for r in rows if r["preset_success"] is not None]

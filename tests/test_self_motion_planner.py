@@ -77,6 +77,30 @@ def test_the_prediction_moves_the_arm_out_of_the_obstacles_way(arm, planner, sta
                                                abs=1e-9)
 
 
+def test_a_plan_through_given_positions_is_the_plan_of_their_prediction(arm, planner, start):
+    """``plan_through`` searches against any obstacle path: given the constant-velocity
+    prediction it is :meth:`plan`, bit for bit; given an obstacle that stops 4 cm short of
+    the elbow (which the constant-velocity prediction sweeps through) it keeps clear of that
+    obstacle with less joint travel than the plan against the sweep."""
+    q, elbow = start
+    c, v = _approach(elbow)
+    cs = c[None] + planner.times[:, None, None] * v[None]
+    a, b = planner.plan(q, X, c, v, R), planner.plan_through(q, X, cs, R)
+    np.testing.assert_array_equal(a.path, b.path)
+    np.testing.assert_array_equal(a.score, b.score)
+    stop = c[0, 0] - (0.15 - 0.04 - R[0])  # the centre's x where it stops
+    held = cs.copy()
+    held[:, 0, 0] = np.maximum(cs[:, 0, 0], stop)
+    p = planner.plan_through(q, X, held, R)
+    assert float(arm.clearance(p.path, held[: len(p.path)], R).min()) > 0.01
+
+    def travel(path):
+        d = np.diff(path, axis=0)
+        return float(np.abs(d - 2 * math.pi * np.rint(d / (2 * math.pi))).sum())
+
+    assert travel(p.path) < travel(a.path)
+
+
 def test_the_plan_stays_put_when_nothing_is_near(arm, planner, start):
     q, _ = start
     p = planner.plan(q, X, np.array([[1.0, 1.0, 0.0]]), np.zeros((1, 3)), R)

@@ -825,6 +825,16 @@ class SelfMotionPlanner:
         radii = np.asarray(radii, float)
         c = (np.asarray(centers, float)[None] + tau[:, None, None]
              * np.asarray(velocities, float)[None]) if len(radii) else np.zeros((self.L, 0, 3))
+        return self.plan_through(q, x_ref, c, radii)
+
+    def plan_through(self, q: np.ndarray, x_ref: np.ndarray, centers: np.ndarray,
+                     radii: np.ndarray) -> PlanResult:
+        """Plan from posture q ``(3,)`` at the reference x_ref ``(2,)`` (held) with the
+        obstacle centres given at the layers ``(L, K, 3)`` (:attr:`times` from now): the
+        search of :meth:`plan` against any prediction, or against the true future."""
+        tau = self.times
+        radii = np.asarray(radii, float)
+        c = np.asarray(centers, float).reshape(self.L, len(radii), 3)
         Q1, reached = self.arm.self_motion(np.asarray(x_ref, float)[None, :2], self.phi)
         ok1 = reached[0] & np.all((Q1[0] > self.lower) & (Q1[0] < self.upper), axis=-1)
         s = self.scores(Q1[0], c, radii)  # (L, 2, P)
@@ -841,10 +851,10 @@ class SelfMotionPlanner:
         elbow_ok = np.zeros(s.shape, bool)
         V, back, best = search_layers(Q, node, V0, self.step, self.W, elbow_ok, "sum",
                                       self.per_rad)
-        finite = np.nonzero(np.isfinite(best))[0]
-        if not len(finite):
+        reached_layers = np.nonzero(np.isfinite(best))[0]
+        if not len(reached_layers):
             return PlanResult(None, tau, None, None)
-        last = int(finite[-1])
+        last = int(reached_layers[-1])
         if last != self.L - 1:  # the search stopped early: redo it to that layer
             V, back, _ = search_layers(Q[: last + 1], node[: last + 1], V0, self.step, self.W,
                                        elbow_ok[: last + 1], "sum", self.per_rad)
