@@ -20,7 +20,9 @@ scenario that fails here fails for the execution, not for the choice.
 no spread) replans every 0.1 s from where the arm is, with the reference held as on line,
 but against the obstacles' true positions over the next H seconds
 (``SelfMotionPlanner.plan_through``) in place of the Kalman estimate's constant-velocity
-prediction: how far ahead a perfect prediction must reach.
+prediction: how far ahead a perfect prediction must reach. With ``--true-reference`` the
+planner also knows the reference's future over its horizon (the postures of each layer
+reach that layer's reference) instead of holding the present one.
 
 ``--runs`` is a suite run of the preset (``wholearm suite run``) whose outcomes are set
 beside; ``--out`` keeps one row per scenario (written as each finishes).
@@ -41,7 +43,8 @@ import numpy as np
 def offline_plan(s: dict, speed: float, rate_hz: float = 10.0, cap: float = 0.08,
                  floor: float = 0.015, steep: float = 10.0, per_rad: float = 0.05,
                  rad_to_m: float = 0.25, samples: int = 360):
-    """The plan over the whole run with the true future: ``(t, path, clearance)``."""
+    """The plan over the whole run with the true future: ``(t, path, clearance)`` and the
+    PID-only run whose reference it reaches."""
     from wholearm.planar import PlanarArm
     from wholearm.scenario import build_obstacles, robot_from_config
     from wholearm.self_motion import backtrack, joint_margin, search_layers, start_values
@@ -81,7 +84,7 @@ def offline_plan(s: dict, speed: float, rate_hz: float = 10.0, cap: float = 0.08
         V, back, _ = search_layers(Q[: last + 1], node[: last + 1], V0, step, W,
                                    elbow_ok[: last + 1], "sum", per_rad)
     path, nodes = backtrack(Q, back, last, int(np.argmax(V)))
-    return t[: last + 1], path, score[np.arange(last + 1), nodes[:, 0], nodes[:, 1]]
+    return t[: last + 1], path, score[np.arange(last + 1), nodes[:, 0], nodes[:, 1]], nom
 
 
 class PathLookup:
@@ -103,18 +106,23 @@ class PathLookup:
 class TrueFuture:
     """Stands in for the planner: its search against the obstacles' true future."""
 
-    def __init__(self, planner, obstacles, clock: PathLookup):
+    def __init__(self, planner, obstacles, clock: PathLookup, reference=None):
         self.planner, self.obstacles, self.clock = planner, obstacles, clock
+        self.reference = reference  # (t, x_ref) of the whole run, or None: held
 
     def plan(self, q, x_ref, centers, velocities, radii):
         self.clock.plans += 1
         ts = self.clock.now + self.planner.times
         c = np.array([[ob.position(float(t)) for ob in self.obstacles] for t in ts])
+        if self.reference is not None:
+            t, xr = self.reference
+            k = np.clip(np.searchsorted(t, ts - 1e-9), 0, len(t) - 1)
+            x_ref = xr[k]
         return self.planner.plan_through(q, x_ref, c.reshape(len(ts), len(radii), 3), radii)
 
 
 def one(job) -> dict:
-    path, speed, lead, foresight = job
+    path, speed, lead, foresight, true_ref = job
     from wholearm.scenario import build, resolve
     from wholearm.suite.report import classify
     from wholearm.suite.runner import apply_overrides
@@ -128,7 +136,8 @@ def one(job) -> dict:
                    "controller.gradient_flow.plan_joint_speed": speed,
                    "controller.gradient_flow.plan_lead_s": lead})
     s = resolve(apply_overrides(raw, "gradient-flow", ov))
-    t, p, c = offline_plan(s, speed)
+    t, p, c, nom = offline_plan(s, speed)
+    reference = (nom.t, nom.x_ref) if true_ref else None
     from wholearm.objective import SelfMotionTerm
     from wholearm.scenario import build_obstacles
 
@@ -140,7 +149,7 @@ def one(job) -> dict:
         if not foresight:
             self.planner = look
         elif not isinstance(self.planner, TrueFuture):
-            self.planner = TrueFuture(self.planner, obstacles, look)
+            self.planner = TrueFuture(self.planner, obstacles, look, reference)
         look.now = now
         return update(self, ctx, now)
 
@@ -168,6 +177,7 @@ def main() -> None:
     ap.add_argument("--speed", type=float, default=1.5)
     ap.add_argument("--lead", type=float, default=0.5)
     ap.add_argument("--foresight", type=float, default=0.0)
+    ap.add_argument("--true-reference", action="store_true")
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
     with open(os.path.join(a.suite, "index.csv")) as f:
@@ -178,7 +188,8 @@ def main() -> None:
     if a.runs:
         with open(os.path.join(a.runs, "suite.csv")) as f:
             preset = {r["scenario"]: r["success"] == "true" for r in csv.DictReader(f)}
-    jobs = [(os.path.join(a.suite, n + ".toml"), a.speed, a.lead, a.foresight)
+    jobs = [(os.path.join(a.suite, n + ".toml"), a.speed, a.lead, a.foresight,
+             a.true_reference)
             for n in names]
     rows = []
     out = open(a.out, "w", newline="") if a.out else None
@@ -196,7 +207,9 @@ def main() -> None:
                 out.flush()
     ok = sum(r["success"] for r in rows)
     clear = [r for r in rows if r["plan_min_clearance_mm"] >= 10]
-    what = f"true future over {a.foresight:g} s" if a.foresight else "perfect choice"
+    what = (f"true future over {a.foresight:g} s"
+            + (" (the reference's too)" if a.true_reference else " (the reference held)")
+            if a.foresight else "perfect choice")
     print(f"{what}: {ok} of {len(rows)} succeed; the plan keeps >= 10 mm in "
           f"{len(clear)}, of which {sum(r['success'] for r in clear)} succeed")
     if preset:

@@ -99,6 +99,17 @@ def test_a_plan_through_given_positions_is_the_plan_of_their_prediction(arm, pla
         return float(np.abs(d - 2 * math.pi * np.rint(d / (2 * math.pi))).sum())
 
     assert travel(p.path) < travel(a.path)
+    # a reference given per layer: held, it is the held reference's plan; moving, every
+    # planned posture reaches its own layer's reference
+    many = planner.plan_through(q, np.tile(X, (planner.L, 1)), cs, R)
+    np.testing.assert_array_equal(many.path, b.path)
+    np.testing.assert_allclose(many.score, b.score, rtol=0, atol=1e-15)
+    xs = X + np.outer(planner.times, [-0.02, 0.01])
+    moving = planner.plan_through(q, xs, cs, R)
+    tips = arm.joint_origins(moving.path)[:, -1]
+    assert np.abs(tips - xs[: len(tips)]).max() < 1e-9
+    with pytest.raises(ParameterError):
+        planner.plan_through(q, np.tile(X, (3, 1)), cs, R)
 
 
 def test_the_plan_stays_put_when_nothing_is_near(arm, planner, start):

@@ -816,6 +816,21 @@ class SelfMotionPlanner:
             s = np.minimum(s, c)
         return s
 
+    def scores_along(self, Q: np.ndarray, centers: np.ndarray,
+                     radii: np.ndarray) -> np.ndarray:
+        """Scores ``(L, 2, P)`` [m] of postures given per layer ``(L, 2, P, 3)`` (the
+        self-motion set of a moving reference), each against the predictions between
+        ``(1 - spread) k`` and k, as :meth:`scores`."""
+        s = joint_margin(Q, self.lower, self.upper) * self.rad_to_m  # (L, 2, P)
+        if not len(radii):
+            return s
+        L = len(Q)
+        c = self.arm.clearance(Q.reshape(L, 1, -1, 3), centers[None, :, None], radii,
+                               self.backend)  # (L postures' layer, L obstacles', 2P, K, 3)
+        c = c.min(axis=(-1, -2))  # (L, L, 2P): layer of the posture, of the prediction
+        c = np.array([c[k, j:k + 1].min(axis=0) for j, k in self._spread]).reshape(s.shape)
+        return np.minimum(s, c - (self.growth * self.times)[:, None, None])
+
     def plan(self, q: np.ndarray, x_ref: np.ndarray, centers: np.ndarray,
              velocities: np.ndarray, radii: np.ndarray) -> PlanResult:
         """Plan from posture q ``(3,)`` at the reference x_ref ``(2,)`` (held over the
@@ -829,17 +844,27 @@ class SelfMotionPlanner:
 
     def plan_through(self, q: np.ndarray, x_ref: np.ndarray, centers: np.ndarray,
                      radii: np.ndarray) -> PlanResult:
-        """Plan from posture q ``(3,)`` at the reference x_ref ``(2,)`` (held) with the
-        obstacle centres given at the layers ``(L, K, 3)`` (:attr:`times` from now): the
-        search of :meth:`plan` against any prediction, or against the true future."""
+        """Plan from posture q ``(3,)`` with the obstacle centres given at the layers
+        ``(L, K, 3)`` (:attr:`times` from now): the search of :meth:`plan` against any
+        prediction, or against the true future. The reference x_ref is ``(2,)``, held, as
+        on line, or ``(L, 2)``, one per layer (a reference whose future is known)."""
         tau = self.times
         radii = np.asarray(radii, float)
         c = np.asarray(centers, float).reshape(self.L, len(radii), 3)
-        Q1, reached = self.arm.self_motion(np.asarray(x_ref, float)[None, :2], self.phi)
-        ok1 = reached[0] & np.all((Q1[0] > self.lower) & (Q1[0] < self.upper), axis=-1)
-        s = self.scores(Q1[0], c, radii)  # (L, 2, P)
-        Q = np.broadcast_to(Q1, (self.L,) + Q1.shape[1:])
-        ok = np.broadcast_to(ok1, s.shape)
+        x_ref = np.asarray(x_ref, float)
+        if x_ref.ndim == 2:
+            if x_ref.shape != (self.L, 2):
+                raise ParameterError(f"a reference per layer must be ({self.L}, 2), got "
+                                     f"{x_ref.shape}", parameter="x_ref")
+            Q, reached = self.arm.self_motion(x_ref, self.phi)  # (L, 2, P, 3)
+            ok = reached & np.all((Q > self.lower) & (Q < self.upper), axis=-1)
+            s = self.scores_along(Q, c, radii)
+        else:
+            Q1, reached = self.arm.self_motion(x_ref[None, :2], self.phi)
+            ok1 = reached[0] & np.all((Q1[0] > self.lower) & (Q1[0] < self.upper), axis=-1)
+            s = self.scores(Q1[0], c, radii)  # (L, 2, P)
+            Q = np.broadcast_to(Q1, (self.L,) + Q1.shape[1:])
+            ok = np.broadcast_to(ok1, s.shape)
         sc = np.minimum(s, self.cap)
         node = (-((self.cap - sc) / self.cap) ** 2
                 - self.steep * np.maximum(self.floor - s, 0.0) / self.floor)
