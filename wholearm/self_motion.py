@@ -825,11 +825,12 @@ class SelfMotionPlanner:
         if not len(radii):
             return s
         L = len(Q)
-        c = self.arm.clearance(Q.reshape(L, 1, -1, 3), centers[None, :, None], radii,
-                               self.backend)  # (L postures' layer, L obstacles', 2P, K, 3)
-        c = c.min(axis=(-1, -2))  # (L, L, 2P): layer of the posture, of the prediction
-        c = np.array([c[k, j:k + 1].min(axis=0) for j, k in self._spread]).reshape(s.shape)
-        return np.minimum(s, c - (self.growth * self.times)[:, None, None])
+        c = np.empty(s.shape)
+        for j, k in self._spread:  # layer k's postures against predictions j..k
+            ck = self.arm.clearance(Q[k].reshape(1, -1, 3), centers[j:k + 1, None], radii,
+                                    self.backend)  # (k - j + 1, 2P, K, 3)
+            c[k] = ck.min(axis=(0, -1, -2)).reshape(s.shape[1:])
+        return np.minimum(s, c - (self.growth * self.times[:L])[:, None, None])
 
     def plan(self, q: np.ndarray, x_ref: np.ndarray, centers: np.ndarray,
              velocities: np.ndarray, radii: np.ndarray) -> PlanResult:
