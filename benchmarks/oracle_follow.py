@@ -43,11 +43,17 @@ import numpy as np
 def offline_plan(s: dict, speed: float, rate_hz: float = 10.0, cap: float = 0.08,
                  floor: float = 0.015, steep: float = 10.0, per_rad: float = 0.05,
                  rad_to_m: float = 0.25, samples: int = 360):
-    """The plan over the whole run with the true future: ``(t, path, clearance)`` and the
-    PID-only run whose reference it reaches."""
+    """The plan over the whole run with the true future: ``(t, path, clearance, nominal)``,
+    the last being the PID-only run whose reference it reaches.
+
+    It is the on-line planner's search (:meth:`SelfMotionPlanner.plan_through
+    <wholearm.self_motion.SelfMotionPlanner.plan_through>`, no spread) with one layer
+    every ``1 / rate_hz`` s from ``settle_s`` to the end, the true obstacle centres and the
+    true reference at every layer, the oracle's joint limits, and branch changes where the
+    elbow is within a step of straight, from the PID-only posture at settling."""
     from wholearm.planar import PlanarArm
     from wholearm.scenario import build_obstacles, robot_from_config
-    from wholearm.self_motion import backtrack, joint_margin, search_layers, start_values
+    from wholearm.self_motion import SelfMotionPlanner
     from wholearm.suite.oracle import Q_STAR, layer_times, nominal_run
 
     arm = PlanarArm.from_robot(robot_from_config(s["robot"]))
@@ -57,34 +63,18 @@ def offline_plan(s: dict, speed: float, rate_hz: float = 10.0, cap: float = 0.08
     obstacles = build_obstacles(s)
     radii = np.array([ob.radius for ob in obstacles])
     centers = np.array([[ob.position(float(ti)) for ob in obstacles] for ti in t])
-    centers = centers.reshape(len(t), len(radii), 3)
-    P = samples
-    phi = np.linspace(-math.pi, math.pi, P, endpoint=False)
-    Q, reached = arm.self_motion(nom.x_ref[k], phi)  # (L, 2, P, 3)
-    lo, hi = np.maximum(arm.lower, -Q_STAR), np.minimum(arm.upper, Q_STAR)
-    ok = reached & np.all((Q > lo) & (Q < hi), axis=-1)
-    sc = np.where(ok, joint_margin(Q, lo, hi) * rad_to_m, -np.inf)
-    c = np.full(ok.shape, np.inf)
-    if len(radii):
-        idx = np.nonzero(ok)
-        c[idx] = arm.clearance(Q[idx], centers[idx[0]], radii).min(axis=(1, 2))
-    score = np.minimum(sc, c)
-    capped = np.minimum(score, cap)
-    node = (-((cap - capped) / cap) ** 2 - steep * np.maximum(floor - score, 0.0) / floor)
-    node = np.where(ok, node, -np.inf)
-    step = speed / rate_hz
-    W = min(int(math.ceil(3 * step / (2 * math.pi / P))), (P - 1) // 2)
-    start, dist = start_values(nom.q_at(s["settle_s"]), Q[0], ok[0], step)
-    V0 = np.where(start, node[0] - per_rad * dist, -np.inf)
-    elbow_ok = np.abs(arm.elbow(Q)) <= step
-    V, back, best = search_layers(Q, node, V0, step, W, elbow_ok, "sum", per_rad)
-    finite = np.nonzero(np.isfinite(best))[0]
-    last = int(finite[-1])
-    if last != len(t) - 1:
-        V, back, _ = search_layers(Q[: last + 1], node[: last + 1], V0, step, W,
-                                   elbow_ok[: last + 1], "sum", per_rad)
-    path, nodes = backtrack(Q, back, last, int(np.argmax(V)))
-    return t[: last + 1], path, score[np.arange(last + 1), nodes[:, 0], nodes[:, 1]], nom
+    planner = SelfMotionPlanner(arm, samples=samples, q_limit=Q_STAR,
+                                horizon=(len(t) - 1) / rate_hz, layer_dt=1.0 / rate_hz,
+                                lead=0.0, max_joint_speed=speed, cap=cap, floor=floor,
+                                steep=steep, rad_to_m=rad_to_m, per_rad=per_rad, spread=0.0,
+                                branch_changes=True)
+    assert planner.L == len(t), (planner.L, len(t))
+    res = planner.plan_through(nom.q_at(s["settle_s"]), nom.x_ref[k][:, :2],
+                               centers.reshape(len(t), len(radii), 3), radii)
+    if res.path is None:
+        raise RuntimeError("no admissible posture at settling")
+    n = len(res.path)
+    return t[:n], res.path, res.score, nom
 
 
 class PathLookup:

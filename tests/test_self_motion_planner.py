@@ -112,6 +112,50 @@ def test_a_plan_through_given_positions_is_the_plan_of_their_prediction(arm, pla
         planner.plan_through(q, np.tile(X, (3, 1)), cs, R)
 
 
+def _plan_value(planner, q, p):
+    """What the planner's search maximizes, recomputed from a plan's path and scores."""
+    s = p.score
+    sc = np.minimum(s, planner.cap)
+    node = (-((planner.cap - sc) / planner.cap) ** 2
+            - planner.steep * np.maximum(planner.floor - s, 0.0) / planner.floor)
+    d = np.diff(np.vstack([q, p.path]), axis=0)
+    d -= 2 * math.pi * np.rint(d / (2 * math.pi))
+    return float(node.sum() - planner.per_rad * np.abs(d).max(axis=1).sum())
+
+
+def test_branch_changes_happen_only_at_a_straight_elbow_and_never_cost(arm):
+    """With ``branch_changes`` a path may cross to the other elbow branch, only where the
+    elbow is within a step of straight (the oracle's rule); the search then has more ways,
+    so its plan is worth at least the one-branch plan (the value recomputed from both
+    paths), and here more: an obstacle at rest by the first elbow branch, which the other
+    branch keeps farther from. Without the option the path keeps its branch.
+
+    The reference is one whose grid holds a nearly straight elbow (0.006 rad), and the
+    speed bound 4 rad/s: next to the straight elbow the grid's postures are 0.37 rad
+    apart in q2 (the curve's square-root turn), more than a 0.1 s layer allows at 1.5
+    rad/s, where no path passes the junction on this grid."""
+    x = np.array([0.05, -0.34035])
+    kw = dict(q_limit=2.618, horizon=2.0, spread=0.0, max_joint_speed=4.0)
+    one = SelfMotionPlanner(arm, **kw)
+    both = SelfMotionPlanner(arm, branch_changes=True, **kw)
+    Q, reached = arm.self_motion(x[None], one.phi)
+    e = arm.elbow(Q[0])
+    assert np.abs(e[reached[0]]).min() < 0.01
+    q = Q[0, 0, 69]  # on the first branch, 0.9 rad from straight
+    assert reached[0, 0, 69] and arm.elbow(q) > 0.5
+    cs = np.tile([[[-0.02, -0.1257, 0.0]]], (one.L, 1, 1))
+    cs[:5] = [[10.0, 10.0, 0.0]]  # it appears after 0.4 s
+    R3 = np.array([0.03])
+    a, b = one.plan_through(q, x, cs, R3), both.plan_through(q, x, cs, R3)
+    ea, eb = arm.elbow(a.path), arm.elbow(b.path)
+    assert np.all(ea > 0)  # one branch: the elbow's sign never changes
+    crossed = np.nonzero(np.sign(eb[1:]) != np.sign(eb[:-1]))[0]
+    assert len(crossed) == 1 and eb[-1] < 0  # the other plan crosses, once
+    assert min(abs(eb[crossed[0]]), abs(eb[crossed[0] + 1])) <= both.step
+    assert _plan_value(both, q, b) > _plan_value(one, q, a)
+    assert b.score[-1] > a.score[-1] + 0.02  # 77 against 44 mm
+
+
 def test_the_plan_stays_put_when_nothing_is_near(arm, planner, start):
     q, _ = start
     p = planner.plan(q, X, np.array([[1.0, 1.0, 0.0]]), np.zeros((1, 3)), R)

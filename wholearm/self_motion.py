@@ -763,13 +763,19 @@ class SelfMotionPlanner:
         per_rad: [1/rad].
         spread: [-] fraction by which an obstacle may be slower than its estimate.
         backend: the clearance's backend, as :class:`SelfMotionScan`'s.
+        branch_changes: let a path change elbow branch where the elbow is within a step
+            of straight, as the feasibility oracle's paths may (a plan made off line over a
+            whole run, ``benchmarks/oracle_follow.py``). Off on line: the change passes the
+            stretched (or folded) elbow, a singularity of the first two links, at speed,
+            which set off tracking bursts.
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 180, q_limit=None, horizon: float = 1.5,
                  layer_dt: float = 0.1, lead: float = 0.5, max_joint_speed: float = 1.5,
                  cap: float = 0.08, floor: float = 0.015, steep: float = 10.0,
                  growth: float = 0.0, rad_to_m: float = 0.25, per_rad: float = 0.05,
-                 spread: float = 0.5, backend: str | None = None):
+                 spread: float = 0.5, backend: str | None = None,
+                 branch_changes: bool = False):
         from . import _fast
 
         self.backend = _fast.backend(backend)
@@ -797,6 +803,7 @@ class SelfMotionPlanner:
         self._spread = [(int(math.ceil(k * (1.0 - spread) - 1e-9)), k) for k in range(self.L)]
         self.rad_to_m, self.per_rad = rad_to_m, per_rad
         self.floor, self.steep = floor, steep
+        self.branch_changes = bool(branch_changes)
 
     def scores(self, q: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
         """Scores ``(L, 2, P)`` [m] of the postures ``(2, P, 3)`` at each layer against
@@ -872,9 +879,10 @@ class SelfMotionPlanner:
         node = np.where(ok, node, -np.inf)
         start, dist = start_values(np.asarray(q, float), Q[0], ok[0], self.step)
         V0 = np.where(start, node[0] - self.per_rad * dist, -np.inf)
-        # No path changes elbow branch: it would pass the stretched (or folded) elbow, a
-        # singularity of the first two links, at speed.
-        elbow_ok = np.zeros(s.shape, bool)
+        if self.branch_changes:  # where the elbow is within a step of straight
+            elbow_ok = np.abs(self.arm.elbow(Q)) <= self.step
+        else:
+            elbow_ok = np.zeros(s.shape, bool)
         V, back, best = search_layers(Q, node, V0, self.step, self.W, elbow_ok, "sum",
                                       self.per_rad)
         reached_layers = np.nonzero(np.isfinite(best))[0]
