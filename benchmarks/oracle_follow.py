@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import math
 import os
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
