@@ -585,7 +585,7 @@ class SelfMotionTerm(Term):
                  timed: bool = False, foresight_samples: int = 4,
                  backend: str | None = None, reverse_margin: float = 0.0,
                  rise_rate: float = 0.0, joint_reserve: float = 0.0, cap: float = 0.12,
-                 reference_s: float = 0.0, evidence: float = 0.0):
+                 reference_s: float = 0.0, evidence: float = 0.0, room: float = 0.0):
         from .exceptions import ModelError
         from .planar import PlanarArm
         from .self_motion import SelfMotionPlanner, SelfMotionScan
@@ -617,7 +617,7 @@ class SelfMotionTerm(Term):
                                       arrival_speed=drive_speed if timed else 0.0,
                                       backend=backend, rise=rise_rate * self.period,
                                       joint_reserve=reserve,  # the drive reads its limits
-                                      cap=cap, reference_s=reference_s)
+                                      cap=cap, reference_s=reference_s, room=room)
         if isinstance(chunks, bool) or not isinstance(chunks, int) \
                 or not 0 <= chunks <= self.scanner.P:
             raise ParameterError(f"self-motion chunks must be an integer in [0, "

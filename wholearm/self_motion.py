@@ -138,6 +138,13 @@ class SelfMotionScan:
             velocities), with ``foresight_slack * tau`` added (:meth:`reference_scores`).
             It ranks the postures (the current one's included) and leaves the path's
             floor to the present scores. Not with the timed scan.
+        room: [rad] 0, or each posture ranks by the lowest ranking score within ``room``
+            of its last-link angle along its branch of the curve (:meth:`eroded`): a
+            posture ranks high only if the curve around it is clear too, so the arm keeps
+            away from a blocked stretch of its self-motion before that stretch reaches it,
+            and waits in the middle of a clear one, from which a way stays open whichever
+            side an obstacle comes from. The path's floor keeps the present scores. Not
+            with the timed scan.
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 360, q_limit=None, floor: float = 0.02,
@@ -147,7 +154,8 @@ class SelfMotionScan:
                  joint_floor: float = 0.0, urgency: float = 0.0,
                  foresight_reach: float = 0.0, foresight_max_s: float = 4.0,
                  arrival_speed: float = 0.0, backend: str | None = None,
-                 rise: float = 0.0, joint_reserve: float = 0.0, reference_s: float = 0.0):
+                 rise: float = 0.0, joint_reserve: float = 0.0, reference_s: float = 0.0,
+                 room: float = 0.0):
         from . import _fast
 
         self.backend = _fast.backend(backend)
@@ -205,6 +213,14 @@ class SelfMotionScan:
             raise ParameterError("the reference's foresight does not go with the timed scan",
                                  parameter="reference_s")
         self.reference_s = float(reference_s)
+        if not (finite(room) and 0 <= room <= math.pi):
+            raise ParameterError(f"scan room must lie in [0, pi] rad, got {room!r}",
+                                 parameter="room")
+        if room > 0 and self.arrival_speed > 0:
+            raise ParameterError("the scan's room does not go with the timed scan",
+                                 parameter="room")
+        self.room = float(room)
+        self._room_w = int(round(self.room / (2 * math.pi / self.P)))
         self._last: tuple[np.ndarray, np.ndarray, float] | None = None
 
     def forget(self) -> None:
@@ -227,6 +243,19 @@ class SelfMotionScan:
             now_goal = min(now_goal, now_last + self.rise)
         self._last = (np.array(G, float), np.array(reached, bool), now_goal)
         return G, now_goal
+
+    def eroded(self, G: np.ndarray, reached: np.ndarray) -> np.ndarray:
+        """Ranking scores ``(2, P)`` with ``room``: each reached posture's is the smallest
+        of G over the reached postures of its branch whose last-link angle lies within
+        ``room`` of its own (the grid is circular; unreached samples do not count). G
+        itself when ``room`` is 0."""
+        w = self._room_w
+        if w <= 0:
+            return G
+        Gi = np.where(reached, G, np.inf)
+        padded = np.concatenate([Gi[:, -w:], Gi, Gi[:, :w]], axis=1)
+        low = np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1, axis=1).min(-1)
+        return np.where(reached, low, G)
 
     def scores(self, x_ref: np.ndarray, obstacles: np.ndarray, radii: np.ndarray):
         """Postures ``(2, P, 3)``, reached ``(2, P)`` and scores ``(2, P)`` [m] at x_ref."""
@@ -435,6 +464,10 @@ class SelfMotionScan:
         b0, i0 = np.unravel_index(int(np.argmin(dist)), dist.shape)
         if F is not None:  # the current posture carried by the task: its phi's scores
             now_goal = min(now_goal, float(F[b0, i0]))
+        if self._room_w > 0 and not timed:  # the curve around each posture (room)
+            G = self.eroded(G, reached)
+            if np.isfinite(dist[b0, i0]):
+                now_goal = min(now_goal, float(G[b0, i0]))
         G, now_goal = self._limit_rise(G, reached, now_goal)
         if timed:  # from each instant on: the score of a posture the arm stays at once there
             S = np.minimum.accumulate(G[..., ::-1], axis=-1)[..., ::-1]

@@ -229,6 +229,11 @@ class GradientFlowOptions(Options):
                                       "way whose advantage over staying, summed over the "
                                       "scans while it lasts, has reached this",
                                       when=("self_motion", ">0"), hi=60.0)
+    scan_room: float = option_key(0.0, "[rad] 0, or the scan ranks each posture by the "
+                                  "lowest score within this much of its last-link angle "
+                                  "along the curve: the arm keeps this far, along its "
+                                  "self-motion, from postures an obstacle blocks",
+                                  when=("self_motion", ">0"), hi=math.pi)
     self_motion_space: str = choice_key(
         ("curve", "sampled"), "curve", "the planar 3R arm's self-motion curve in closed form, "
         "or the sampled self-motion manifold of any redundant arm "
@@ -444,7 +449,8 @@ class GradientFlow(Avoidance):
                                                      o["scan_joint_reserve"]),
                                                  cap=float(o["scan_cap"]),
                                                  reference_s=float(o["scan_reference_s"]),
-                                                 evidence=float(o["scan_evidence"])))
+                                                 evidence=float(o["scan_evidence"]),
+                                                 room=float(o["scan_room"])))
             except ParameterError as exc:
                 option = {"chunks": "self_motion_chunks", "period": "self_motion_period",
                           "drive_speed": "drive_speed", "drive_lead": "drive_lead_s",
@@ -453,7 +459,8 @@ class GradientFlow(Avoidance):
                           "joint_reserve": "scan_joint_reserve",
                           "cap": "scan_cap",
                           "reference_s": "scan_reference_s",
-                          "evidence": "scan_evidence"}.get(exc.parameter or "")
+                          "evidence": "scan_evidence",
+                          "room": "scan_room"}.get(exc.parameter or "")
                 if option is not None:
                     raise ParameterError(str(exc), parameter=option) from None
                 if exc.parameter == "robot":  # not the planar 3R arm
