@@ -567,3 +567,44 @@ def test_the_reference_foresight_and_the_evidence_reach_the_term_from_the_option
             f = GradientFlow(planar.n, **kw)
             f.reset(planar, ctl, 0.002)
         assert err.value.parameter == name
+
+
+def test_the_room_keeps_the_arm_away_from_a_blocked_stretch_of_its_self_motion(planar):
+    """``room``: a posture ranks by the lowest score within ``room`` of its last-link angle
+    along its branch. An obstacle blocks a stretch of the curve 0.75 rad of phi from the
+    arm's posture, which itself scores the cap: the plain scan stays; with 0.5 rad of room
+    the posture ranks by the nearer, lower scores and the scan goes the other way, to a
+    posture whose whole stretch of room scores the cap. The erosion is the window's
+    minimum over reached samples, circular, and nothing with room 0."""
+    from wholearm.planar import PlanarArm
+    from wholearm.self_motion import SelfMotionScan
+
+    arm = PlanarArm.from_robot(planar)
+    plain = SelfMotionScan(arm, q_limit=2.618)
+    roomy = SelfMotionScan(arm, q_limit=2.618, room=0.5)
+    x = np.array([0.05, -0.30])
+    Q, reached, _ = plain.scores(x, np.zeros((0, 3)), np.zeros(0))
+    p = arm.joint_origins(Q[0, 200])[2]
+    ob, radii = np.array([[p[0] + 0.15, p[1], 0.0]]), np.array([0.02])
+    _, _, V = plain.scores(x, ob, radii)
+    i0 = 208
+    assert reached[0, i0] and V[0, i0] >= plain.cap
+    low = [i for i in range(150, 251) if reached[0, i] and V[0, i] < 0.03]
+    assert low and min(abs(i0 - i) for i in low) > roomy._room_w  # beyond the room
+    a, b = plain.scan(Q[0, i0], x, ob, radii), roomy.scan(Q[0, i0], x, ob, radii)
+    assert a.direction == 0 and a.current == plain.cap
+    E = roomy.eroded(V, reached)
+    assert b.current == pytest.approx(E[0, i0]) and b.current < 0.07
+    assert b.direction == 1 and b.score >= roomy.cap - 1e-12
+    w = roomy._room_w
+    for i in (i0, 120, 259):  # the window's minimum over the reached samples
+        win = [(i + k) % plain.P for k in range(-w, w + 1)]
+        win = [j for j in win if reached[0, j]]
+        assert E[0, i] == min(V[0, j] for j in win)
+    np.testing.assert_array_equal(plain.eroded(V, reached), V)
+    for bad in (-0.1, 4.0, float("nan")):
+        with pytest.raises(ParameterError) as err:
+            SelfMotionScan(arm, room=bad)
+        assert err.value.parameter == "room"
+    with pytest.raises(ParameterError):
+        SelfMotionScan(arm, room=0.5, arrival_speed=1.5)
