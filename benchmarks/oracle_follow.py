@@ -48,7 +48,8 @@ def offline_plan(s: dict, speed: float, rate_hz: float = 10.0, cap: float = 0.08
     It is the on-line planner's search (:meth:`SelfMotionPlanner.plan_through
     <wholearm.self_motion.SelfMotionPlanner.plan_through>`, no spread) with one layer
     every ``1 / rate_hz`` s from ``settle_s`` to the end, the true obstacle centres and the
-    true reference at every layer, the oracle's joint limits, and branch changes where the
+    true reference at every layer, the oracle's joint limits (+-Q_STAR, inside the arm's
+    own, which is checked), and branch changes where the
     elbow is within a step of straight, from the PID-only posture at settling."""
     from wholearm.planar import PlanarArm
     from wholearm.scenario import build_obstacles, robot_from_config
@@ -56,6 +57,9 @@ def offline_plan(s: dict, speed: float, rate_hz: float = 10.0, cap: float = 0.08
     from wholearm.suite.oracle import Q_STAR, layer_times, nominal_run
 
     arm = PlanarArm.from_robot(robot_from_config(s["robot"]))
+    if np.any(arm.lower > -Q_STAR) or np.any(arm.upper < Q_STAR):  # the oracle's limits
+        raise ValueError("the offline plan keeps +-Q_STAR; this arm's own limits are "
+                         "narrower (the oracle would take those)")
     nom = nominal_run(s)
     t = layer_times(s["settle_s"], s["duration"], rate_hz)
     k = np.clip(np.searchsorted(nom.t, t - 1e-9), 0, len(nom.t) - 1)

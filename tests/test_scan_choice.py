@@ -554,14 +554,18 @@ def test_the_reference_foresight_and_the_evidence_reach_the_term_from_the_option
     from wholearm.runtime import ControllerConfig
 
     ctl = ControllerConfig().slave_controller(planar)
-    for kw, ref, ev in (({}, 0.0, 0.0), ({"scan_reference_s": 0.5, "scan_evidence": 0.01},
-                                         0.5, 0.01)):
+    for kw, ref, ev, room in (({}, 0.0, 0.0, 0.0),
+                              ({"scan_reference_s": 0.5, "scan_evidence": 0.01,
+                                "scan_room": 0.3}, 0.5, 0.01, 0.3)):
         f = GradientFlow(planar.n, **kw)
         f.reset(planar, ctl, 0.002)
         (term,) = [t for t in f.extra if isinstance(t, SelfMotionTerm)]
         assert term.scanner.reference_s == ref and term.evidence == ev
+        assert term.scanner.room == room
     for kw, name in (({"scan_reference_s": -1.0}, "scan_reference_s"),
                      ({"scan_evidence": -0.1}, "scan_evidence"),
+                     ({"scan_room": -0.1}, "scan_room"),
+                     ({"scan_room": 0.3, "scan_timed": True}, "scan_room"),
                      ({"scan_reference_s": 0.5, "scan_timed": True}, "scan_reference_s")):
         with pytest.raises(ParameterError) as err:
             f = GradientFlow(planar.n, **kw)
@@ -602,6 +606,16 @@ def test_the_room_keeps_the_arm_away_from_a_blocked_stretch_of_its_self_motion(p
         win = [j for j in win if reached[0, j]]
         assert E[0, i] == min(V[0, j] for j in win)
     np.testing.assert_array_equal(plain.eroded(V, reached), V)
+    # the grid is circular: with every sample reached, the first sample's window holds the
+    # last w ones, and a window never crosses to the other branch
+    G = np.vstack([np.arange(plain.P, dtype=float), np.full(plain.P, 5.0)])
+    G[0, -1] = -1.0
+    E = roomy.eroded(G, np.ones((2, plain.P), bool))
+    assert E[0, 0] == -1.0 and E[0, w - 1] == -1.0 and E[0, w] == 0.0
+    assert E[0, plain.P - 1 - w] == -1.0 and E[0, plain.P - 2 - w] == plain.P - 2 - 2 * w
+    assert np.all(E[1] == 5.0)
+    tiny = SelfMotionScan(arm, room=1e-4)  # below half a grid step: still one sample
+    assert tiny._room_w == 1
     for bad in (-0.1, 4.0, float("nan")):
         with pytest.raises(ParameterError) as err:
             SelfMotionScan(arm, room=bad)

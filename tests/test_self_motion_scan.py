@@ -185,3 +185,19 @@ def test_the_reference_scores_are_the_postures_scores_where_the_task_carries_the
         SelfMotionScan(arm, reference_s=-1.0)
     with pytest.raises(ParameterError, match="timed"):
         SelfMotionScan(arm, reference_s=0.5, foresight_s=1.0, arrival_speed=1.5)
+
+
+def test_a_scan_with_room_in_parts_is_the_whole_scan_exactly(planar):
+    """``room`` erodes the ranking scores in the decision, after the slices: the scan in
+    parts gives the whole scan's result, with foresight too, and the room changes it."""
+    sc = SelfMotionScan(PlanarArm.from_robot(planar), q_limit=2.618, foresight_s=1.0,
+                        room=0.3)
+    plain = SelfMotionScan(PlanarArm.from_robot(planar), q_limit=2.618, foresight_s=1.0)
+    rng = np.random.default_rng(12)
+    differs = 0
+    for q, x, o, r in near_states(planar, 40, seed=31):
+        vel = np.c_[rng.normal(0.0, 0.1, (len(r), 2)), np.zeros(len(r))]
+        whole = sc.scan(q, x, o, r, vel)
+        assert same(sc.start(q, x, o, r, 8, vel).finish(), whole)
+        differs += not same(whole, plain.scan(q, x, o, r, vel))
+    assert differs > 5

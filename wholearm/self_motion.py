@@ -139,12 +139,13 @@ class SelfMotionScan:
             It ranks the postures (the current one's included) and leaves the path's
             floor to the present scores. Not with the timed scan.
         room: [rad] 0, or each posture ranks by the lowest ranking score within ``room``
-            of its last-link angle along its branch of the curve (:meth:`eroded`): a
-            posture ranks high only if the curve around it is clear too, so the arm keeps
-            away from a blocked stretch of its self-motion before that stretch reaches it,
-            and waits in the middle of a clear one, from which a way stays open whichever
-            side an obstacle comes from. The path's floor keeps the present scores. Not
-            with the timed scan.
+            of its last-link angle on its own elbow branch (:meth:`eroded`; rounded to the
+            grid, at least one sample): a posture ranks high only if the curve around it is
+            clear too, so the arm keeps away from a blocked stretch of its branch before
+            that stretch reaches it, and waits in the middle of a clear one. The window
+            stops where the branch's reached arc ends: near the stretched or folded elbow,
+            where the curve goes on along the other branch, a posture sees one side only.
+            The path's floor keeps the present scores. Not with the timed scan.
     """
 
     def __init__(self, arm: PlanarArm, samples: int = 360, q_limit=None, floor: float = 0.02,
@@ -220,7 +221,9 @@ class SelfMotionScan:
             raise ParameterError("the scan's room does not go with the timed scan",
                                  parameter="room")
         self.room = float(room)
-        self._room_w = int(round(self.room / (2 * math.pi / self.P)))
+        # the window's half-width in grid samples: room rounded to the grid, at least one
+        self._room_w = max(1, int(round(self.room / (2 * math.pi / self.P)))) \
+            if self.room > 0 else 0
         self._last: tuple[np.ndarray, np.ndarray, float] | None = None
 
     def forget(self) -> None:
@@ -247,8 +250,9 @@ class SelfMotionScan:
     def eroded(self, G: np.ndarray, reached: np.ndarray) -> np.ndarray:
         """Ranking scores ``(2, P)`` with ``room``: each reached posture's is the smallest
         of G over the reached postures of its branch whose last-link angle lies within
-        ``room`` of its own (the grid is circular; unreached samples do not count). G
-        itself when ``room`` is 0."""
+        ``room`` of its own (the grid is circular; unreached samples do not count, so the
+        window does not cross to the other branch where the arc ends). G itself when
+        ``room`` is 0."""
         w = self._room_w
         if w <= 0:
             return G
@@ -775,7 +779,7 @@ class SelfMotionPlanner:
     feasibility oracle does but on line, for the posture path that keeps clear of them
     over that horizon with little joint travel: a dynamic programme over layers
     ``layer_dt`` apart, each joint moving at most ``max_joint_speed``, on one elbow branch
-    (:func:`search_layers`, "sum"). A posture's score at a layer is its smallest clearance
+    unless ``branch_changes`` (:func:`search_layers`, "sum"). A posture's score at a layer is its smallest clearance
     from the predictions between ``1 - spread`` times that layer's time and that time (the
     obstacle may be slower than estimated), less ``growth`` [m/s] times the prediction's
     age, or its joint margin times ``rad_to_m``, whichever is smaller. A path is worth the

@@ -230,9 +230,10 @@ class GradientFlowOptions(Options):
                                       "scans while it lasts, has reached this",
                                       when=("self_motion", ">0"), hi=60.0)
     scan_room: float = option_key(0.0, "[rad] 0, or the scan ranks each posture by the "
-                                  "lowest score within this much of its last-link angle "
-                                  "along the curve: the arm keeps this far, along its "
-                                  "self-motion, from postures an obstacle blocks",
+                                  "lowest ranking score within this much of its last-link "
+                                  "angle on its elbow branch (the path's floor keeps the "
+                                  "present scores; not with scan_timed): the arm keeps "
+                                  "away from stretches of its branch an obstacle blocks",
                                   when=("self_motion", ">0"), hi=math.pi)
     self_motion_space: str = choice_key(
         ("curve", "sampled"), "curve", "the planar 3R arm's self-motion curve in closed form, "
