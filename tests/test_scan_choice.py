@@ -545,10 +545,11 @@ def test_the_evidence_rule_takes_a_way_that_stays_a_little_better(planar):
         assert off.sign == 0.0
 
 
-def test_the_reference_foresight_and_the_evidence_reach_the_term_from_the_options(planar):
-    """``scan_reference_s`` and ``scan_evidence`` reach the preset's scan and term; a
-    negative value, or the reference's foresight with the timed scan, is refused at the
-    option's own name."""
+def test_the_reference_foresight_the_evidence_and_the_room_reach_the_term_from_the_options(
+        planar):
+    """``scan_reference_s``, ``scan_evidence`` and ``scan_room`` reach the preset's scan
+    and term; a negative value, or the reference's foresight or the room with the timed
+    scan, is refused at the option's own name."""
     from wholearm.avoidance.gradient_flow import GradientFlow
     from wholearm.objective import SelfMotionTerm
     from wholearm.runtime import ControllerConfig

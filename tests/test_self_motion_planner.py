@@ -114,10 +114,7 @@ def test_a_plan_through_given_positions_is_the_plan_of_their_prediction(arm, pla
 
 def _plan_value(planner, q, p):
     """What the planner's search maximizes, recomputed from a plan's path and scores."""
-    s = p.score
-    sc = np.minimum(s, planner.cap)
-    node = (-((planner.cap - sc) / planner.cap) ** 2
-            - planner.steep * np.maximum(planner.floor - s, 0.0) / planner.floor)
+    node = planner.node_values(p.score)
     d = np.diff(np.vstack([q, p.path]), axis=0)
     d -= 2 * math.pi * np.rint(d / (2 * math.pi))
     return float(node.sum() - planner.per_rad * np.abs(d).max(axis=1).sum())

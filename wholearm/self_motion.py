@@ -468,7 +468,7 @@ class SelfMotionScan:
         b0, i0 = np.unravel_index(int(np.argmin(dist)), dist.shape)
         if F is not None:  # the current posture carried by the task: its phi's scores
             now_goal = min(now_goal, float(F[b0, i0]))
-        if self._room_w > 0 and not timed:  # the curve around each posture (room)
+        if self._room_w > 0:  # the curve around each posture (room; never timed)
             G = self.eroded(G, reached)
             if np.isfinite(dist[b0, i0]):
                 now_goal = min(now_goal, float(G[b0, i0]))
@@ -779,12 +779,13 @@ class SelfMotionPlanner:
     feasibility oracle does but on line, for the posture path that keeps clear of them
     over that horizon with little joint travel: a dynamic programme over layers
     ``layer_dt`` apart, each joint moving at most ``max_joint_speed``, on one elbow branch
-    unless ``branch_changes`` (:func:`search_layers`, "sum"). A posture's score at a layer is its smallest clearance
-    from the predictions between ``1 - spread`` times that layer's time and that time (the
-    obstacle may be slower than estimated), less ``growth`` [m/s] times the prediction's
-    age, or its joint margin times ``rad_to_m``, whichever is smaller. A path is worth the
-    sum over its layers of ``-((cap - s) / cap)^2 - steep * max(0, floor - s) / floor``
-    (s capped at ``cap``), less ``per_rad`` per radian of joint travel. The arm is sent
+    unless ``branch_changes`` (:func:`search_layers`, "sum"). A posture's score at a layer
+    is its smallest clearance from the predictions between ``1 - spread`` times that
+    layer's time and that time (the obstacle may be slower than estimated), less ``growth``
+    [m/s] times the prediction's age, or its joint margin times ``rad_to_m``, whichever is
+    smaller. A path is worth the sum over its layers of :meth:`node_values`,
+    ``-((cap - s) / cap)^2 - steep * max(0, floor - s) / floor`` (s capped at ``cap`` in the
+    first part), less ``per_rad`` per radian of joint travel. The arm is sent
     toward the path's posture ``lead`` [s] ahead
     (:class:`~wholearm.objective.SelfMotionTerm`).
 
@@ -841,6 +842,13 @@ class SelfMotionPlanner:
         self.rad_to_m, self.per_rad = rad_to_m, per_rad
         self.floor, self.steep = floor, steep
         self.branch_changes = bool(branch_changes)
+
+    def node_values(self, s: np.ndarray) -> np.ndarray:
+        """What a posture of score s [m] adds to a path's worth: ``-((cap - min(s, cap)) /
+        cap)^2 - steep max(0, floor - s) / floor`` (the path's travel is charged apart)."""
+        sc = np.minimum(s, self.cap)
+        return (-((self.cap - sc) / self.cap) ** 2
+                - self.steep * np.maximum(self.floor - s, 0.0) / self.floor)
 
     def scores(self, q: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
         """Scores ``(L, 2, P)`` [m] of the postures ``(2, P, 3)`` at each layer against
@@ -910,10 +918,7 @@ class SelfMotionPlanner:
             s = self.scores(Q1[0], c, radii)  # (L, 2, P)
             Q = np.broadcast_to(Q1, (self.L,) + Q1.shape[1:])
             ok = np.broadcast_to(ok1, s.shape)
-        sc = np.minimum(s, self.cap)
-        node = (-((self.cap - sc) / self.cap) ** 2
-                - self.steep * np.maximum(self.floor - s, 0.0) / self.floor)
-        node = np.where(ok, node, -np.inf)
+        node = np.where(ok, self.node_values(s), -np.inf)
         start, dist = start_values(np.asarray(q, float), Q[0], ok[0], self.step)
         V0 = np.where(start, node[0] - self.per_rad * dist, -np.inf)
         if self.branch_changes:  # where the elbow is within a step of straight
