@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wholearm.camera import Camera, CameraConfig, CameraStream
+from wholearm.camera import Camera, CameraConfig, CameraStream, nearest_groups
 from wholearm.exceptions import ParameterError
 from wholearm.obstacle import CircularMotion, Obstacle, WaypointMotion
 
@@ -38,6 +38,32 @@ def test_render_is_a_binary_disc_of_the_right_area():
     rpx = 0.02 / cam.config.metres_per_px
     assert img.dtype == bool
     assert abs(img.sum() - np.pi * rpx**2) / (np.pi * rpx**2) < 0.05
+
+
+def test_white_pixels_are_nonzero_of_the_whole_image_in_its_order():
+    """nearest_groups looks only inside the block of rows and columns holding white
+    pixels: the same pixels, in the same order, as nonzero over the whole image."""
+    rng = np.random.default_rng(3)
+    cam = Camera()
+    for trial in range(60):
+        if trial % 3 == 0:  # rendered discs, one to three, some at the image's edges
+            k = int(rng.integers(1, 4))
+            c = np.column_stack([rng.uniform(-0.25, 0.25, k), rng.uniform(-0.2, 0.2, k),
+                                 np.zeros(k)])
+            img = cam.render(c, rng.uniform(0.005, 0.04, k))
+        elif trial % 3 == 1:  # scattered pixels anywhere, or none
+            img = rng.random((48, 64)) < rng.choice([0.0, 0.002, 0.05, 0.5])
+        else:  # one pixel in a corner or on an edge
+            img = np.zeros((48, 64), bool)
+            img[rng.choice([0, 47, int(rng.integers(48))]),
+                rng.choice([0, 63, int(rng.integers(64))])] = True
+        vs, us = np.nonzero(img)
+        guesses = rng.uniform(0, 60, (int(rng.integers(1, 4)), 2))
+        pix, labels = nearest_groups(img, guesses)
+        assert np.array_equal(pix, np.column_stack([us, vs]).astype(float))
+        want = np.zeros(len(pix), int) if len(guesses) == 1 or len(pix) == 0 else \
+            np.argmin(((pix[:, None, :] - guesses[None]) ** 2).sum(-1), axis=1)
+        assert np.array_equal(labels, want)
 
 
 def test_latency_delays_and_dropout_holds():
