@@ -324,8 +324,9 @@ def _walk_reference(P, b, i, step, reached):
     return out
 
 
-def test_the_scans_walk_matches_the_node_by_node_definition(arm, rng):
-    sc = SelfMotionScan(arm, samples=24, q_limit=2.618)
+@pytest.mark.parametrize("backend", ["numpy"] + (["numba"] if _fast.AVAILABLE else []))
+def test_the_scans_walk_matches_the_node_by_node_definition(arm, rng, backend):
+    sc = SelfMotionScan(arm, samples=24, q_limit=2.618, backend=backend)
     masks = [np.ones((2, 24), bool), np.zeros((2, 24), bool)]
     for _ in range(300):
         m = np.zeros((2, 24), bool)

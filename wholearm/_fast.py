@@ -421,6 +421,33 @@ def box_clearance(c, s, cb, sb, ca, sa, base, offsets, centers, radii, box_link,
 
 
 @njit(cache=True)
+def self_motion_walk(b, i, step, reached):  # pragma: no cover - compiled
+    """:meth:`wholearm.self_motion.SelfMotionScan._walk` node by node: from sample i of
+    branch b, phi moving by ``step``; past a branch's last reached sample onto the other
+    branch (which meets it there), going back; stopping at the end of both arcs, where the
+    walk would revisit its start, or after ``2 P`` nodes. ``reached`` ``(2, P)`` bool;
+    returns the nodes ``(M, 2)`` (branch, index), the numpy walk's integers exactly."""
+    P = reached.shape[1]
+    out = np.empty((2 * P, 2), np.int64)
+    n = 0
+    for _ in range(2 * P):
+        j = (i + step) % P
+        if reached[b, j]:
+            i = j
+        else:
+            if not reached[1 - b, i]:
+                break
+            b = 1 - b
+            step = -step
+        out[n, 0] = b
+        out[n, 1] = i
+        n += 1
+        if n > 2 and out[n - 1, 0] == out[0, 0] and out[n - 1, 1] == out[0, 1]:
+            break
+    return out[:n].copy()
+
+
+@njit(cache=True)
 def rk4_stage(q, v, vs, a, c, tau, friction, q_out, v_out, tau_out):  # pragma: no cover
     """One stage of :meth:`wholearm.plant.Plant.step`: ``q_out = q + c vs``,
     ``v_out = v + c a`` and the torque the next ABA call takes, ``tau - F v_out``

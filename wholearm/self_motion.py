@@ -281,9 +281,15 @@ class SelfMotionScan:
         Past the last reached sample of a branch the walk turns onto the other branch,
         which meets it there (stretched or folded elbow), going back; it stops where it
         would revisit its start or after ``2 P`` nodes. Run by run: each stretch of reached
-        samples of one branch is taken at once.
+        samples of one branch is taken at once. With the numba backend, node by node in one
+        compiled call (:func:`wholearm._fast.self_motion_walk`; the same nodes).
         """
         P = self.P
+        if self.backend == "numba":
+            from . import _fast
+
+            return _fast.self_motion_walk(int(b), int(i), int(step),
+                                          np.ascontiguousarray(reached, dtype=bool))
         ar = np.arange(1, P + 1)
         branch: list[int] = []  # the runs' branches, lengths and indices
         length: list[int] = []
@@ -448,11 +454,21 @@ class SelfMotionScan:
         """The walk and the choice of :meth:`scan` on the scored grid (V: the present
         scores, which the path must keep; G: the scores that rank the postures; F: the
         reference's foresight scores, or None), yielding between its
-        :data:`DECISION_PARTS` parts."""
+        :data:`DECISION_PARTS` parts. The first two parts share the current posture's
+        work: its present score and the nearest grid posture, then its ranking score and
+        the rise limit (the same computations as in one part, each of the two no heavier
+        than a slice's postures)."""
         q = np.asarray(q, float)
         now = float(self._score(q[None], obstacles, radii)[0])
-        now_goal = now
         timed = G.ndim == 3  # G: (2, P, T + 1) scores over the instants of times()
+        dq = Q - q  # the grid posture nearest the current one
+        dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))
+        dist = np.where(reached, np.abs(dq).max(axis=-1), np.inf)
+        b0, i0 = np.unravel_index(int(np.argmin(dist)), dist.shape)
+        if self._room_w > 0:  # the curve around each posture (room; never timed)
+            G = self.eroded(G, reached)
+        yield
+        now_goal = now
         if timed:
             assert velocities is not None
             now_goal = float(self.timeline(q[None], np.array([now]), obstacles, velocities,
@@ -462,20 +478,13 @@ class SelfMotionScan:
         elif velocities is not None and self.foresees(velocities, radii):
             now_goal = float(self.foresight_scores(q[None], np.array([now]), obstacles,
                                                    velocities, radii)[0])
-        dq = Q - q  # the grid posture nearest the current one
-        dq -= (2 * math.pi) * np.rint(dq / (2 * math.pi))
-        dist = np.where(reached, np.abs(dq).max(axis=-1), np.inf)
-        b0, i0 = np.unravel_index(int(np.argmin(dist)), dist.shape)
         if F is not None:  # the current posture carried by the task: its phi's scores
             now_goal = min(now_goal, float(F[b0, i0]))
-        if self._room_w > 0:  # the curve around each posture (room; never timed)
-            G = self.eroded(G, reached)
-            if np.isfinite(dist[b0, i0]):
-                now_goal = min(now_goal, float(G[b0, i0]))
+        if self._room_w > 0 and np.isfinite(dist[b0, i0]):
+            now_goal = min(now_goal, float(G[b0, i0]))
         G, now_goal = self._limit_rise(G, reached, now_goal)
         if timed:  # from each instant on: the score of a posture the arm stays at once there
             S = np.minimum.accumulate(G[..., ::-1], axis=-1)[..., ::-1]
-        yield
         t = Q[b0, (i0 + 1) % self.P] - Q[b0, i0]
         t -= (2 * math.pi) * np.rint(t / (2 * math.pi))
         tangent = t / max(float(np.linalg.norm(t)), 1e-12)
