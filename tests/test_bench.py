@@ -74,3 +74,23 @@ def test_the_panda_benchmark_state_has_its_spheres_near_the_arm_but_clear_of_it(
                                               gradient=False)
         assert c.clearance.shape == (k, 7)
         assert 0.0 < c.min < 0.5
+
+
+def test_fixed_step_percentiles_time_each_call():
+    """Each call is timed: a call that sleeps 1 ms in one of every 10 calls puts p99 at
+    least 1 ms above a p50 of no sleep."""
+    import time
+
+    from wholearm.bench import fixed_step_percentiles
+
+    n = [0]
+
+    def step():
+        n[0] += 1
+        if n[0] % 10 == 0:
+            time.sleep(1e-3)
+
+    r = fixed_step_percentiles(step, 200)
+    assert n[0] == 200
+    assert r["fixed_step_p50_us"] < 500 and r["fixed_step_p99_us"] >= 1000
+    assert r["fixed_step_p99_over_p50"] == r["fixed_step_p99_us"] / r["fixed_step_p50_us"]

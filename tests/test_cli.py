@@ -466,7 +466,8 @@ def test_bench_json_quick_prints_one_object_of_positive_numbers(cli):
               "jacobians_fd_forward_us", "jacobians_speedup_forward",
               "pinocchio_floor_us", "step_over_floor", "step_p50_us", "step_p99_us",
               "step_latency_p50_us", "step_latency_p99_us", "advance_p50_us", "advance_p99_us",
-              "self_motion_scan_us", "self_motion_plan_us"):
+              "self_motion_scan_us", "self_motion_plan_us", "fixed_step_p50_us",
+              "fixed_step_p99_us", "fixed_step_p99_over_p50"):
         v = res[k]
         assert isinstance(v, int | float) and not isinstance(v, bool), (k, v)
         assert math.isfinite(v) and v > 0, (k, v)
@@ -475,6 +476,9 @@ def test_bench_json_quick_prints_one_object_of_positive_numbers(cli):
     # reproduces exactly; a percentile of 10 000 calls, p99 at least p50.
     assert res["step_replay_exact"] is True and res["step_calls"] == 10_000
     assert res["step_p99_us"] >= res["step_p50_us"]
+    assert res["fixed_step_p99_us"] >= res["fixed_step_p50_us"]
+    assert res["fixed_step_p99_over_p50"] == pytest.approx(
+        res["fixed_step_p99_us"] / res["fixed_step_p50_us"], rel=1e-3)
     # The evaluation counts (22 central, 12 forward) are counted in test_bench.py; their
     # timing ratio is a benchmark figure, not asserted here (it follows the machine's load).
     assert res["jacobians_speedup_forward"] == pytest.approx(

@@ -143,6 +143,22 @@ def step_percentiles(calls: int = 100_000, duration: float = 60.0) -> dict[str, 
     return res
 
 
+def fixed_step_percentiles(step: Callable[[], object], calls: int) -> dict[str, float]:
+    """p50 and p99 [us] of ``calls`` calls of ``step``, each timed with
+    ``perf_counter_ns`` (``fixed_step_p50_us``, ``fixed_step_p99_us`` and their ratio
+    ``fixed_step_p99_over_p50``): for a call whose work is the same every time, the
+    spread is the machine's (caches, frequency, interrupts), not the code's."""
+    took = np.empty(calls, np.int64)
+    clock = time.perf_counter_ns
+    for i in range(calls):
+        t0 = clock()
+        step()
+        took[i] = clock() - t0
+    p50, p99 = np.percentile(took, [50, 99]) / 1e3
+    return {"fixed_step_p50_us": float(p50), "fixed_step_p99_us": float(p99),
+            "fixed_step_p99_over_p50": float(p99 / p50)}
+
+
 def cbf_qp_timing(raw: dict[str, Any], q: np.ndarray, v: np.ndarray, q_int: np.ndarray,
                   x_ref: np.ndarray, xd_ref: np.ndarray, obs: np.ndarray, radii: np.ndarray,
                   reps: int) -> dict[str, tuple[Callable[[], object], int]]:
@@ -316,6 +332,11 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
                                                          - traj[1]["x_slave"])))
     res["plant_halving_joint_diff_rad"] = float(np.max(np.abs(traj[0]["q"] - traj[1]["q"])))
     res.update(step_percentiles(10_000 if quick else 100_000, 10.0 if quick else 60.0))
+    # The same percentiles of a call whose work never changes: the avoiding step at the
+    # benchmark's state (no scan under way), timed call by call. Its p99 over p50 is the
+    # machine's own spread for a call of this size, which the run's ratio is read against.
+    res.update(fixed_step_percentiles(full_step, 10_000 if quick else 100_000))
+    av.tau_o = tau_o0.copy()
     res.update(panda_step_figures(quick))
     res["quick"] = bool(quick)
     return {k: (float(f"{v:.4g}") if isinstance(v, float) else v) for k, v in res.items()}
