@@ -623,3 +623,34 @@ def test_the_room_keeps_the_arm_away_from_a_blocked_stretch_of_its_self_motion(p
         assert err.value.parameter == "room"
     with pytest.raises(ParameterError):
         SelfMotionScan(arm, room=0.5, arrival_speed=1.5)
+
+
+def test_the_scan_arguments_table_names_the_terms_arguments_and_the_flows_options(planar):
+    """``SCAN_ARGUMENTS`` (the one statement of which option gives which argument of the
+    scan's term): every argument is one of ``SelfMotionTerm``'s, every option one of the
+    flow's, and the term built from the options holds each value; a parameter error the
+    term raises for an argument carries its option's name."""
+    import inspect
+
+    from wholearm.avoidance.gradient_flow import SCAN_ARGUMENTS, GradientFlow
+    from wholearm.objective import SelfMotionTerm
+    from wholearm.runtime import ControllerConfig
+
+    params = inspect.signature(SelfMotionTerm.__init__).parameters
+    fields = set(GradientFlow(planar.n).options)  # every option, resolved
+    for arg, (opt, cast) in SCAN_ARGUMENTS.items():
+        assert arg in params, arg
+        assert opt in fields, opt
+        assert cast in (float, int, bool)
+    ctl = ControllerConfig().slave_controller(planar)
+    f = GradientFlow(planar.n, self_motion_chunks=5, drive_lead_s=0.25, scan_cap=0.1)
+    f.reset(planar, ctl, 0.002)
+    (term,) = [t for t in f.extra if isinstance(t, SelfMotionTerm)]
+    assert (term.chunks, term.drive_lead, term.scanner.cap) == (5, 0.25, 0.1)
+    for kw, name in (({"self_motion_chunks": 10_000}, "self_motion_chunks"),
+                     ({"drive_lead_s": 0.0}, "drive_lead_s"),
+                     ({"scan_cap": 0.0}, "scan_cap")):
+        with pytest.raises(ParameterError) as err:
+            g = GradientFlow(planar.n, **kw)
+            g.reset(planar, ctl, 0.002)
+        assert err.value.parameter == name

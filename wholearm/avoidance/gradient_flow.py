@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -33,9 +34,6 @@ from .. import _fast
 from ..closed_loop import ClosedLoop
 from ..controller import SlaveController
 from ..estimation import ObstacleEstimator
-from typing import Any
-
-from ..schema import Gain, Options, choice_key, key, option_key
 from ..exceptions import ParameterError
 from ..objective import (
     JointLimitBarrier,
@@ -49,6 +47,7 @@ from ..objective import (
     obstacle_term_class,
 )
 from ..robot import Robot
+from ..schema import Gain, Options, choice_key, key, option_key
 from ..sensitivity import SensitivitySystem
 from . import register
 from .base import Avoidance
@@ -84,6 +83,24 @@ SPATIAL = {
     **RECOMMENDED, "gamma": 40.0, "self_motion_space": "sampled",  # the gain its suites measured
     "joint_limits": "model", "relative_leak": 2.0, "posture": 0.1, "sampled_per_step": 2,
     "far_field": 0.1, "scan_urgency": 0.0,  # the planar curve's scan only
+}
+
+#: :class:`~wholearm.objective.SelfMotionTerm`'s keyword arguments, each with the option
+#: that gives it and its type: the term is built from this table, and a parameter error
+#: the term raises is relabelled with the option's name by it.
+SCAN_ARGUMENTS: dict[str, tuple[str, type]] = {
+    "period": ("self_motion_period", float), "drive_speed": ("drive_speed", float),
+    "drive_lead": ("drive_lead_s", float), "chunks": ("self_motion_chunks", int),
+    "foresight_s": ("scan_foresight_s", float),
+    "foresight_slack": ("scan_foresight_slack", float),
+    "joint_floor": ("scan_joint_floor", float), "urgency": ("scan_urgency", float),
+    "foresight_reach": ("scan_foresight_reach", float),
+    "foresight_max_s": ("scan_foresight_max_s", float), "timed": ("scan_timed", bool),
+    "foresight_samples": ("scan_foresight_samples", int),
+    "reverse_margin": ("scan_reverse_margin", float),
+    "rise_rate": ("scan_rise_rate", float), "joint_reserve": ("scan_joint_reserve", float),
+    "cap": ("scan_cap", float), "reference_s": ("scan_reference_s", float),
+    "evidence": ("scan_evidence", float), "room": ("scan_room", float),
 }
 
 PRESETS = {"paper": PAPER, "gradient": GRADIENT, "recommended": RECOMMENDED,
@@ -424,44 +441,12 @@ class GradientFlow(Avoidance):
                            "lead": float(o["plan_lead_s"]),
                            "max_joint_speed": float(o["plan_joint_speed"]),
                            "spread": float(o["plan_spread"])}
-                self.extra.append(SelfMotionTerm(robot, float(o["self_motion"]),
-                                                 float(o["self_motion_period"]), q_limit=lim,
-                                                 mode=o["self_motion_mode"], planner=planner,
-                                                 drive_speed=float(o["drive_speed"]),
-                                                 drive_lead=float(o["drive_lead_s"]),
-                                                 chunks=int(o["self_motion_chunks"]),
-                                                 foresight_s=float(o["scan_foresight_s"]),
-                                                 foresight_slack=float(
-                                                     o["scan_foresight_slack"]),
-                                                 joint_floor=float(o["scan_joint_floor"]),
-                                                 urgency=float(o["scan_urgency"]),
-                                                 foresight_reach=float(
-                                                     o["scan_foresight_reach"]),
-                                                 foresight_max_s=float(
-                                                     o["scan_foresight_max_s"]),
-                                                 timed=bool(o["scan_timed"]),
-                                                 foresight_samples=int(
-                                                     o["scan_foresight_samples"]),
-                                                 backend=self._backend,
-                                                 reverse_margin=float(
-                                                     o["scan_reverse_margin"]),
-                                                 rise_rate=float(o["scan_rise_rate"]),
-                                                 joint_reserve=float(
-                                                     o["scan_joint_reserve"]),
-                                                 cap=float(o["scan_cap"]),
-                                                 reference_s=float(o["scan_reference_s"]),
-                                                 evidence=float(o["scan_evidence"]),
-                                                 room=float(o["scan_room"])))
+                self.extra.append(SelfMotionTerm(
+                    robot, float(o["self_motion"]), q_limit=lim, mode=o["self_motion_mode"],
+                    planner=planner, backend=self._backend,
+                    **{arg: cast(o[opt]) for arg, (opt, cast) in SCAN_ARGUMENTS.items()}))
             except ParameterError as exc:
-                option = {"chunks": "self_motion_chunks", "period": "self_motion_period",
-                          "drive_speed": "drive_speed", "drive_lead": "drive_lead_s",
-                          "reverse_margin": "scan_reverse_margin",
-                          "rise_rate": "scan_rise_rate",
-                          "joint_reserve": "scan_joint_reserve",
-                          "cap": "scan_cap",
-                          "reference_s": "scan_reference_s",
-                          "evidence": "scan_evidence",
-                          "room": "scan_room"}.get(exc.parameter or "")
+                option = SCAN_ARGUMENTS.get(exc.parameter or "", (None,))[0]
                 if option is not None:
                     raise ParameterError(str(exc), parameter=option) from None
                 if exc.parameter == "robot":  # not the planar 3R arm
