@@ -3,6 +3,7 @@
     python benchmarks/profile_run.py                      # obstacle-recommended, 60 s
     python benchmarks/profile_run.py obstacle-no-avoidance 20
     python benchmarks/profile_run.py --numpy              # the reference backends
+    python benchmarks/profile_run.py obstacle-no-avoidance 20 --substeps=1  # the plant's
 
 Each part is timed around its own calls inside one ``Simulation.run`` on the thread's CPU
 clock (a busy machine's preemptions do not reach it; the wall clock is printed too). The
@@ -20,6 +21,7 @@ import sys
 import time
 from collections import Counter
 
+import wholearm.sim as simmod
 from wholearm.avoidance.gradient_flow import GradientFlow
 from wholearm.camera import CameraStream
 from wholearm.closed_loop import ClosedLoop
@@ -29,11 +31,10 @@ from wholearm.plant import Plant
 from wholearm.runtime import Controller
 from wholearm.scenario import build, resolve
 from wholearm.sensitivity import SensitivitySystem
-import wholearm.sim as simmod
 
 #: (owner, method, label, depth): depth 0 parts add up to the run with "loop"
 PARTS = [
-    (Plant, "step", "plant (RK4, 4 substeps, ABA)", 0),
+    (Plant, "step", "plant (RK4 substeps, ABA)", 0),
     (CameraStream, "step", "camera (10 Hz frames, rasterized)", 0),
     (Controller, "step", "controller step", 0),
     (GradientFlow, "advance", "  avoidance: (14), (10)", 1),
@@ -46,6 +47,7 @@ PARTS = [
 
 def main(argv: list[str]) -> None:
     numpy = "--numpy" in argv
+    substeps = [int(a.split("=", 1)[1]) for a in argv if a.startswith("--substeps=")]
     args = [a for a in argv if not a.startswith("--")]
     name = args[0] if args else "obstacle-recommended"
     dur = float(args[1]) if len(args) > 1 else 60.0
@@ -73,6 +75,8 @@ def main(argv: list[str]) -> None:
 
     simmod.compute_metrics = timed_metrics
     raw = {**paper_runs()[name], "duration": dur}
+    if substeps:  # the plant's RK4 substeps per control step (the scenario's default: 4)
+        raw["simulation"] = {**raw.get("simulation", {}), "plant_substeps": substeps[-1]}
     if numpy:
         raw["controller"] = {**raw.get("controller", {}),
                              "gradient_flow": {**raw.get("controller", {}).get(
@@ -92,7 +96,7 @@ def main(argv: list[str]) -> None:
     print(f"{name}, {dur:g} s, {steps} steps, backends "
           f"{'numpy' if numpy else 'default'}: CPU {cpu:.2f} s (real-time factor "
           f"{dur / cpu:.2f}), wall {wall:.2f} s ({dur / wall:.2f})")
-    print(f"| part | us/step | share |\n|---|---|---|")
+    print("| part | us/step | share |\n|---|---|---|")
     for lab, v in rows:
         if v > 0 or not lab.startswith(" "):
             print(f"| {lab} | {1e6 * v / steps:.1f} | {100 * v / cpu:.1f} % |")

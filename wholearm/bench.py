@@ -143,6 +143,51 @@ def step_percentiles(calls: int = 100_000, duration: float = 60.0) -> dict[str, 
     return res
 
 
+def bench_state(raw: dict[str, Any]) -> tuple[np.ndarray, ...]:
+    """The benchmark's state (q, v, q_I, x_ref, obstacle centres, radii): the last instant
+    of a 12 s run of scenario ``raw``, mid-run of the paper's writing."""
+    r0 = build(resolve({**raw, "duration": 12.0})).run()
+    k = len(r0.arrays["t"]) - 1
+    a = r0.arrays
+    return (a["q"][k].copy(), a["v"][k].copy(), a["q_int"][k].copy(),
+            a["x_master"][k].copy(), a["obstacle_true"][k].copy(), a["obstacle_radius"])
+
+
+def _steps(sim: Any, q: np.ndarray, v: np.ndarray, q_int: np.ndarray, x_ref: np.ndarray,
+           obs: np.ndarray, radii: np.ndarray) -> tuple[Callable[[], tuple[ControlOutput,
+                                                                         ControlInput]],
+                                                         Callable[[], None]]:
+    """The controller's torque at a fixed state (kinematics, the avoidance's command, (5)),
+    and the whole avoiding step there (the torque, then the avoidance's advance at
+    t = 10 s), of simulation ``sim``."""
+    robot, ctl, av = sim.robot, sim.controller.slave, sim.avoidance
+    xd_ref = np.zeros(robot.m)
+
+    def controller_step() -> tuple[ControlOutput, ControlInput]:
+        kin = robot.kinematics(q, v)
+        u = ControlInput(0.0, kin, x_ref, xd_ref, q_int, obs, radii)
+        return ctl.compute(u, av.command(u)), u
+
+    def full_step() -> None:
+        o, uu = controller_step()
+        uu.t = 10.0
+        av.advance(uu, o, sim.dt)
+
+    return controller_step, full_step
+
+
+def fixed_step_spread(calls: int = 100_000) -> dict[str, float]:
+    """:func:`fixed_step_percentiles` of the paper's recommended avoiding step at the
+    benchmark's state, on a simulation of its own (as :func:`run_bench` times it)."""
+    raw = paper_runs()["obstacle-recommended"]
+    sim = build(resolve(raw))
+    sim.controller.reset()
+    _, full_step = _steps(sim, *bench_state(raw))
+    for _ in range(100):  # the first calls load the kernels and start the scan
+        full_step()
+    return fixed_step_percentiles(full_step, calls)
+
+
 def fixed_step_percentiles(step: Callable[[], object], calls: int) -> dict[str, float]:
     """p50 and p99 [us] of ``calls`` calls of ``step``, each timed with
     ``perf_counter_ns`` (``fixed_step_p50_us``, ``fixed_step_p99_us`` and their ratio
@@ -188,35 +233,15 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     reps = 200 if quick else 2000
     raw = paper_runs()["obstacle-recommended"]
     sim = build(resolve(raw))
-    robot, ctl, av = sim.robot, sim.controller.slave, sim.avoidance
+    robot, av = sim.robot, sim.avoidance
     if not isinstance(av, GradientFlow):
         raise WholearmError(f"the paper's recommended run avoids with {type(av).__name__}, "
                             "not the gradient flow this benchmark measures")
     sim.controller.reset()
-    # A representative state: mid-run of a short PID simulation.
-    pre = build(resolve({**raw, "duration": 12.0}))
-    r0 = pre.run()
-    k = len(r0.arrays["t"]) - 1
-    q, v = r0.arrays["q"][k].copy(), r0.arrays["v"][k].copy()
-    q_int = r0.arrays["q_int"][k].copy()
-    x_ref, obs = r0.arrays["x_master"][k].copy(), r0.arrays["obstacle_true"][k].copy()
-    radii = r0.arrays["obstacle_radius"]
+    q, v, q_int, x_ref, obs, radii = bench_state(raw)
     xd_ref = np.zeros(robot.m)
-
-    def controller_step() -> tuple[ControlOutput, ControlInput]:
-        kin = robot.kinematics(q, v)
-        u = ControlInput(0.0, kin, x_ref, xd_ref, q_int, obs, radii)
-        return ctl.compute(u, av.command(u)), u
-
-    out, u = controller_step()
-    u.t = 10.0
-
-    def full_step() -> None:
-        o, uu = controller_step()
-        uu.t = 10.0
-        av.advance(uu, o, sim.dt)
-
-    tau = out.tau
+    controller_step, full_step = _steps(sim, q, v, q_int, x_ref, obs, radii)
+    tau = controller_step()[0].tau
     # The first-order flow of the first release ("gradient" preset), timed in the same blocks.
     old = build(resolve({**raw, "controller": {**raw["controller"],
                                                "gradient_flow": {"preset": "gradient"}}}))
