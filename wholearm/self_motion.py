@@ -531,8 +531,8 @@ class SelfMotionScan:
         return ScanResult(best[0], best[1], best[2], now_goal, tangent, tuple(options), bias)
 
 
-#: The parts of a scan's decision after its scores: the current posture's score, the
-#: nearest grid posture, each way's walk.
+#: The parts of a scan's decision after its scores: the current posture's present score
+#: and the nearest grid posture; its ranking score and the rise limit; each way's walk.
 DECISION_PARTS = 4
 
 
