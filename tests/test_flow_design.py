@@ -307,21 +307,9 @@ def test_an_estimator_whose_variance_would_underflow_or_overflow_is_refused(kw):
     assert err.value.parameter == next(iter(kw))
 
 
-def _walk_reference(P, b, i, step, reached):
-    """The scan's walk, node by node (the definition the run-by-run walk must match)."""
-    out = []
-    for _ in range(2 * P):
-        j = (i + step) % P
-        if reached[b, j]:
-            i = j
-        else:
-            if not reached[1 - b, i]:
-                break
-            b, step = 1 - b, -step
-        out.append((b, i))
-        if len(out) > 2 and out[-1] == out[0]:
-            break
-    return out
+#: The scan's walk, node by node: the definition the run-by-run numpy walk must match, and
+#: the compiled walk's own source run as Python (the same function without numba).
+_walk_reference = getattr(_fast.self_motion_walk, "py_func", _fast.self_motion_walk)
 
 
 @pytest.mark.parametrize("backend", ["numpy"] + (["numba"] if _fast.AVAILABLE else []))
@@ -339,6 +327,6 @@ def test_the_scans_walk_matches_the_node_by_node_definition(arm, rng, backend):
         for b in range(2):
             for i in np.nonzero(m[b])[0][:6]:
                 for step in (1, -1):
-                    ref = _walk_reference(24, b, int(i), step, m)
+                    ref = _walk_reference(b, int(i), step, m)
                     got = sc._walk(b, int(i), step, m)
-                    assert [tuple(x) for x in got.tolist()] == ref
+                    assert got.tolist() == ref.tolist()

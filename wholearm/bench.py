@@ -361,7 +361,6 @@ def run_bench(quick: bool = False) -> dict[str, float | bool]:
     # benchmark's state (no scan under way), timed call by call. Its p99 over p50 is the
     # machine's own spread for a call of this size, which the run's ratio is read against.
     res.update(fixed_step_percentiles(full_step, 10_000 if quick else 100_000))
-    av.tau_o = tau_o0.copy()
     res.update(panda_step_figures(quick))
     res["quick"] = bool(quick)
     return {k: (float(f"{v:.4g}") if isinstance(v, float) else v) for k, v in res.items()}
